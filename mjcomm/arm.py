@@ -1,0 +1,302 @@
+"""The physics: an MJCF arm on MuJoCo MJX, torque rollouts, trajectories and energy.
+
+This module knows nothing of games, agents or training. It loads an arm, checks that reverse-mode
+gradients can flow through `mjx.step` (no active constraints), and rolls out a torque controller
+for ``horizon`` policy steps, each held for ``substeps`` physics steps, with `jax.lax.scan`.
+Everything here is jit-, vmap- and grad-able.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+with contextlib.redirect_stdout(io.StringIO()):
+    # mujoco-mjx prints a notice when the optional Warp backend is absent; mjcomm uses impl='jax'.
+    from mujoco import mjx
+
+ENERGY_KINDS = ("torque_sq", "work")
+"""Energy measures: ``torque_sq`` is sum_t sum_a tau_a^2 dt in N^2 m^2 s; ``work`` is the
+mechanical work sum_t sum_a |tau_a * omega_a| dt in joules (N m)."""
+
+
+class ArmError(ValueError):
+    """An MJCF arm that mjcomm cannot use; the message names the problem and the fix."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Arm:
+    """An articulated arm: the C model, its MJX copy and static facts about it.
+
+    Attributes:
+        path: where the MJCF came from.
+        mj_model: the C `mujoco.MjModel` (reference simulation, rendering).
+        model: the `mjx.Model` (impl='jax') used in rollouts.
+        joint_body_ids: (J,) ids of the bodies that carry joints; a receiver sees these "joints".
+        ctrl_low, ctrl_high: (nu,) actuator control range (N m for the bundled arm's motors).
+        timestep: physics step in seconds.
+    """
+
+    path: str
+    mj_model: mujoco.MjModel
+    model: mjx.Model
+    joint_body_ids: np.ndarray
+    ctrl_low: np.ndarray
+    ctrl_high: np.ndarray
+    timestep: float
+
+    @property
+    def n_joints(self) -> int:
+        """J: number of articulated bodies (a receiver sees position and rotation of each)."""
+        return int(self.joint_body_ids.shape[0])
+
+    @property
+    def nu(self) -> int:
+        """Number of actuators (size of a torque command)."""
+        return int(self.mj_model.nu)
+
+    @property
+    def nq(self) -> int:
+        return int(self.mj_model.nq)
+
+    @property
+    def nv(self) -> int:
+        return int(self.mj_model.nv)
+
+    def init_data(self) -> mjx.Data:
+        """The reference pose (qpos0, at rest) as MJX data with kinematics computed."""
+        return mjx.kinematics(self.model, mjx.make_data(self.model))
+
+
+class Trajectory(NamedTuple):
+    """A rollout of ``horizon`` (T) policy steps of ``substeps`` (k) physics steps each.
+
+    The per-policy-step fields hold the state after that step (s_1 ... s_T).
+
+    Attributes:
+        joint_pos: (T, J, 3) world position of each articulated body's frame, metres.
+        joint_rot: (T, J, 3) world orientation of each articulated body as a rotation vector
+            (axis times angle, radians, angle in [0, pi]).
+        qpos: (T, nq) generalized positions.
+        qvel: (T, nv) generalized velocities.
+        ctrl: (T, nu) the command held during each policy step.
+        actuator_force: (T, k, nu) the force (torque, N m) the simulator applied at each physics
+            step; the energy is computed from this, not from the controller's output.
+        actuator_velocity: (T, k, nu) actuator velocity (rad/s) at each physics step.
+        substep_qpos: (T, k, nq) qpos after every physics step (for rendering at physics rate).
+    """
+
+    joint_pos: jax.Array
+    joint_rot: jax.Array
+    qpos: jax.Array
+    qvel: jax.Array
+    ctrl: jax.Array
+    actuator_force: jax.Array
+    actuator_velocity: jax.Array
+    substep_qpos: jax.Array
+
+
+def bundled_arm_path(name: str = "arm4") -> Path:
+    """Path of an MJCF model shipped with mjcomm (``assets/NAME.xml``)."""
+    return Path(str(resources.files("mjcomm.assets").joinpath(f"{name}.xml")))
+
+
+def resolve_arm_path(arm: str) -> Path:
+    """A bundled arm's name (e.g. ``arm4``) or a path to an MJCF file."""
+    if "/" not in arm and not arm.endswith(".xml"):
+        path = bundled_arm_path(arm)
+        if not path.exists():
+            raise ArmError(f"no bundled arm named {arm!r}: use 'arm4' or a path to an MJCF file")
+        return path
+    return Path(arm)
+
+
+def check_model(m: mujoco.MjModel, where: str = "the arm") -> None:
+    """Raises ArmError if the model has no actuators or has constraints that break gradients."""
+    if m.nu == 0:
+        raise ArmError(f"{where} has no actuators: add a <motor> per joint degree of freedom")
+    contacts_off = bool(m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    colliding = np.flatnonzero((m.geom_contype != 0) | (m.geom_conaffinity != 0))
+    if not contacts_off and (colliding.size or m.npair):
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or str(i) for i in colliding]
+        raise ArmError(
+            f"{where} can make contacts (geoms {names[:4]}): contacts break gradients through "
+            "mjx.step; add <flag contact=\"disable\"/> to <option> or set contype=conaffinity=0"
+        )
+    limited = np.flatnonzero(m.jnt_limited)
+    if limited.size:
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, i) for i in limited]
+        raise ArmError(
+            f"{where} has joint limits on {names[:4]}: limits are constraints that break "
+            "gradients; remove range/limited from these joints"
+        )
+    if m.neq:
+        raise ArmError(f"{where} has {m.neq} equality constraint(s): remove them")
+    if m.ntendon and np.any(m.tendon_limited):
+        raise ArmError(f"{where} has tendon limits: remove them")
+    if np.any(m.dof_frictionloss > 0):
+        raise ArmError(f"{where} has joint frictionloss (a constraint): set frictionloss=0")
+    if not np.all(m.actuator_ctrllimited):
+        bad = np.flatnonzero(m.actuator_ctrllimited == 0)
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in bad]
+        raise ArmError(
+            f"{where} has actuators without ctrlrange ({names[:4]}): the policy bounds its "
+            "torques to ctrlrange, so give every actuator ctrlrange=\"lo hi\""
+        )
+
+
+def load_arm(arm: str | Path = "arm4") -> Arm:
+    """Loads an MJCF arm (a bundled name or a path), checks it and puts it on MJX (impl='jax').
+
+    Args:
+        arm: ``"arm4"`` (bundled) or a path to an MJCF file.
+
+    Returns:
+        An `Arm`.
+
+    Raises:
+        ArmError: missing or malformed file, no actuators, or constraints that break gradients.
+    """
+    path = resolve_arm_path(str(arm))
+    if not path.is_file():
+        raise ArmError(f"MJCF file not found: {str(path)!r}; pass 'arm4' or an existing .xml path")
+    try:
+        mj_model = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else "parse error"
+        raise ArmError(f"malformed MJCF {str(path)!r}: {first}") from None
+    check_model(mj_model, where=f"MJCF {str(path)!r}")
+    joint_bodies = sorted({int(b) for b in mj_model.jnt_bodyid})
+    model = mjx.put_model(mj_model, impl="jax")
+    return Arm(
+        path=str(path),
+        mj_model=mj_model,
+        model=model,
+        joint_body_ids=np.asarray(joint_bodies, dtype=np.int32),
+        ctrl_low=np.asarray(mj_model.actuator_ctrlrange[:, 0], dtype=np.float64),
+        ctrl_high=np.asarray(mj_model.actuator_ctrlrange[:, 1], dtype=np.float64),
+        timestep=float(mj_model.opt.timestep),
+    )
+
+
+def quat_to_rotvec(quat: jax.Array) -> jax.Array:
+    """Unit quaternions (..., 4) in MuJoCo's (w, x, y, z) order to rotation vectors (..., 3).
+
+    Smooth at the identity (where the naive formula divides by zero), angle in [0, pi].
+    """
+    sign = jnp.where(quat[..., :1] < 0, -1.0, 1.0)
+    q = quat * sign
+    w, v = q[..., 0], q[..., 1:]
+    s2 = jnp.sum(v * v, axis=-1)
+    small = s2 < 1e-12
+    s = jnp.sqrt(jnp.where(small, 1.0, s2))
+    scale = jnp.where(small, 2.0 / jnp.maximum(w, 1e-12), 2.0 * jnp.arctan2(s, w) / s)
+    return v * scale[..., None]
+
+
+Controller = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+"""controller(t, qpos, qvel) -> ctrl: t is the policy step index (int32 scalar), qpos (nq,),
+qvel (nv,), ctrl (nu,). Noise, intents and parameters live in the closure."""
+
+
+def rollout(
+    arm: Arm, controller: Controller, horizon: int, substeps: int, data0: mjx.Data | None = None
+) -> Trajectory:
+    """Rolls out a closed-loop torque controller from the rest pose (or ``data0``).
+
+    At each of ``horizon`` policy steps the controller reads the current qpos, qvel and returns a
+    command that is held for ``substeps`` calls of `mjx.step`.
+
+    Args:
+        arm: the arm.
+        controller: ``controller(t, qpos, qvel) -> ctrl`` (see `Controller`).
+        horizon: T, number of policy steps (static).
+        substeps: k, physics steps per policy step (static).
+        data0: starting state; the rest pose when None.
+
+    Returns:
+        A `Trajectory` for one episode (no batch axis; vmap for a batch).
+    """
+    m = arm.model
+    d0 = arm.init_data() if data0 is None else data0
+    body_ids = jnp.asarray(arm.joint_body_ids)
+
+    def physics_step(d, _):
+        d = mjx.step(m, d)
+        impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
+        return d, (d.actuator_force, impl.actuator_velocity, d.qpos)
+
+    def policy_step(d, t):
+        ctrl = controller(t, d.qpos, d.qvel)
+        d = d.replace(ctrl=ctrl)
+        d, (force, velocity, sub_qpos) = jax.lax.scan(physics_step, d, None, length=substeps)
+        # mjx.step leaves xpos/xquat at the pre-step pose; recompute kinematics of the new state.
+        d = mjx.kinematics(m, d)
+        out = (
+            d.xpos[body_ids],
+            quat_to_rotvec(d.xquat[body_ids]),
+            d.qpos,
+            d.qvel,
+            ctrl,
+            force,
+            velocity,
+            sub_qpos,
+        )
+        return d, out
+
+    _, outs = jax.lax.scan(policy_step, d0, jnp.arange(horizon, dtype=jnp.int32))
+    return Trajectory(*outs)
+
+
+def rollout_torques(
+    arm: Arm, torques: jax.Array, substeps: int, data0: mjx.Data | None = None
+) -> Trajectory:
+    """Rolls out an open-loop torque sequence ``torques`` (T, nu), each held for ``substeps``."""
+    torques = jnp.asarray(torques)
+    return rollout(arm, lambda t, qpos, qvel: torques[t], torques.shape[0], substeps, data0)
+
+
+def energy(traj: Trajectory, timestep: float, kind: str = "torque_sq") -> jax.Array:
+    """The energy Phi(tau) of a trajectory, from the simulator's actuator forces.
+
+    Args:
+        traj: a trajectory; extra leading (batch) axes are kept.
+        timestep: physics step in seconds.
+        kind: ``torque_sq`` (sum tau^2 dt, N^2 m^2 s) or ``work`` (sum |tau * omega| dt, J).
+
+    Returns:
+        Array of shape traj's leading axes (a scalar for one episode).
+    """
+    force = traj.actuator_force
+    if kind == "torque_sq":
+        per_step = force**2
+    elif kind == "work":
+        per_step = jnp.abs(force * traj.actuator_velocity)
+    else:
+        raise ValueError(f"unknown energy kind {kind!r}: use one of {ENERGY_KINDS}")
+    return jnp.sum(per_step, axis=(-3, -2, -1)) * timestep
+
+
+def energy_scale(arm: Arm, horizon: int, substeps: int, kind: str = "torque_sq") -> float:
+    """A natural unit of energy for the arm: full torque on every actuator for the whole episode.
+
+    For ``work`` the unit is full torque at 1 rad/s. Receivers read Phi divided by this and the
+    energy penalty weighs Phi divided by this, so lambda is dimensionless across arms.
+    """
+    tau_max = np.maximum(np.abs(arm.ctrl_low), np.abs(arm.ctrl_high))
+    duration = horizon * substeps * arm.timestep
+    if kind == "torque_sq":
+        return float(np.sum(tau_max**2) * duration)
+    if kind == "work":
+        return float(np.sum(tau_max) * duration)
+    raise ValueError(f"unknown energy kind {kind!r}: use one of {ENERGY_KINDS}")

@@ -1,0 +1,146 @@
+"""``mjcomm bench``: throughput, compile time and the vmap speed-up of population training.
+
+Figures printed:
+
+- compile: seconds to compile one population training step (forward + backward).
+- train steps/s: physics steps per second inside training, P * B * T * k per iteration divided
+  by the wall time of an iteration (forward rollout, backward through mjx.step, Adam).
+- forward steps/s: physics steps per second of the same P * B rollouts without gradients.
+- train / forward: the share of forward-only speed that training keeps.
+- vmap speed-up: P sequential single-pair iterations divided by one vmapped P-pair iteration.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+
+def _time_calls(fn, arg, n: int) -> float:
+    """Mean seconds per call of ``fn(arg)`` (state-threading), after one warm-up call."""
+    out = fn(arg)
+    jax.block_until_ready(out)
+    state = out[0] if isinstance(out, tuple) else arg
+    start = time.perf_counter()
+    for _ in range(n):
+        out = fn(state)
+        state = out[0] if isinstance(out, tuple) else state
+    jax.block_until_ready(out)
+    return (time.perf_counter() - start) / n
+
+
+def measure(
+    pairs: int,
+    batch: int,
+    horizon: int,
+    substeps: int,
+    iterations: int = 5,
+    arm_name: str = "arm4",
+    sequential: bool = True,
+) -> dict:
+    """Runs the measurements and returns the figures as a dict."""
+    from mjcomm import config as C
+    from mjcomm import game as G
+    from mjcomm import population as Pop
+    from mjcomm.arm import load_arm
+
+    arm = load_arm(arm_name)
+    cfg = C.from_dict(
+        dict(arm=arm_name, population_size=pairs, batch_size=batch, horizon=horizon,
+             substeps=substeps, log_every=1, iterations=1, n_intents=5, energy_weight=0.1)
+    )
+    game = G.make_game(arm, cfg)
+    trainer = Pop.make_trainer(game)
+    state = trainer.init(Pop.pair_keys(0, pairs))
+    step = trainer.step["protocol"]
+
+    t0 = time.perf_counter()
+    compiled = step.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    train_s = _time_calls(compiled, state, iterations)
+    steps_per_iter = pairs * batch * horizon * substeps
+
+    intents = jnp.zeros((pairs, batch), jnp.int32)
+    keys = jax.random.split(jax.random.PRNGKey(1), pairs)
+
+    @jax.jit
+    def forward(key_batch):
+        eps = jax.vmap(lambda s, i, k: G.generate(game, s, i, k))(
+            state.params.sender, intents, key_batch
+        )
+        return jnp.sum(eps.energy)
+
+    t0 = time.perf_counter()
+    forward_c = forward.lower(keys).compile()
+    forward_compile_s = time.perf_counter() - t0
+    forward_s = _time_calls(forward_c, keys, iterations)
+
+    result = {
+        "device": jax.devices()[0].device_kind,
+        "backend": jax.default_backend(),
+        "pairs": pairs,
+        "batch": batch,
+        "horizon": horizon,
+        "substeps": substeps,
+        "physics_steps_per_iteration": steps_per_iter,
+        "compile_s": compile_s,
+        "forward_compile_s": forward_compile_s,
+        "train_iteration_s": train_s,
+        "train_steps_per_s": steps_per_iter / train_s,
+        "forward_steps_per_s": steps_per_iter / forward_s,
+        "train_over_forward": forward_s / train_s,
+    }
+    if sequential and pairs > 1:
+        single_game = G.make_game(arm, cfg.replace(population_size=1))
+        single = Pop.make_trainer(single_game)
+        s_state = single.init(Pop.pair_keys(0, 1))
+        s_step = single.step["protocol"].lower(s_state).compile()
+        single_s = _time_calls(s_step, s_state, iterations)
+        result["single_pair_iteration_s"] = single_s
+        result["vmap_speedup"] = pairs * single_s / train_s
+    return result
+
+
+def format_table(r: dict) -> str:
+    rows = [
+        ("device", f"{r['device']} ({r['backend']})"),
+        ("population x batch x T x k",
+         f"{r['pairs']} x {r['batch']} x {r['horizon']} x {r['substeps']}"
+         f" = {r['physics_steps_per_iteration']} physics steps / iteration"),
+        ("compile (train step)", f"{r['compile_s']:.1f} s"),
+        ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
+        ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
+        ("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"),
+        ("train / forward", f"{r['train_over_forward']:.2f}"),
+    ]
+    if "vmap_speedup" in r:
+        rows.append(("single-pair iteration", f"{r['single_pair_iteration_s'] * 1e3:.1f} ms"))
+        rows.append(
+            ("vmap speed-up", f"{r['vmap_speedup']:.2f}x  (P sequential single-pair steps / "
+             "one vmapped population step)")
+        )
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def main(args) -> None:
+    from mjcomm.config import ConfigError
+
+    for name in ("pairs", "batch", "horizon", "substeps", "iterations"):
+        if getattr(args, name) <= 0:
+            raise ConfigError(f"--{name}={getattr(args, name)}: must be a positive integer")
+    result = measure(
+        args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm,
+        sequential=not args.skip_sequential,
+    )
+    print(format_table(result))
+    if args.out:
+        from mjcomm.checkpoint import atomic_write_json
+
+        atomic_write_json(Path(args.out), result)
+        print(f"figures written to {args.out}")
+    _ = json  # figures are JSON-serialisable

@@ -1,0 +1,218 @@
+"""The ``mjcomm`` command line: the only module that knows argv, prints for humans and exits.
+
+Subcommands: ``train``, ``quickstart``, ``bench``. Bad input ends with a one-line
+``mjcomm: error: ...`` on stderr and exit status 2, with nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import mjcomm  # noqa: F401  (sets XLA flags before JAX starts)
+
+EXIT_USAGE = 2
+
+
+def _enable_compilation_cache() -> None:
+    import jax
+
+    cache = os.environ.get("MJCOMM_JAX_CACHE") or str(Path.home() / ".cache" / "mjcomm" / "jax")
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def _fail(message: str) -> None:
+    print(f"mjcomm: error: {message}", file=sys.stderr)
+    sys.exit(EXIT_USAGE)
+
+
+def _config_help() -> str:
+    from mjcomm.config import config_reference
+
+    return "config keys (TOML file or --set key=value):\n  " + config_reference().replace(
+        "\n", "\n  "
+    )
+
+
+def train_run(config, out: Path, force: bool, quiet: bool = False) -> dict:
+    """Trains a population into ``out`` and returns its summary (see `mjcomm.run`)."""
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from mjcomm import arm as A
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import game as G
+    from mjcomm import intents as I
+    from mjcomm import population as Pop
+    from mjcomm import run as R
+
+    arm_path = A.resolve_arm_path(config.arm)
+    if "/" in config.arm or config.arm.endswith(".xml"):
+        config = config.replace(arm=str(arm_path.resolve()))
+    arm = A.load_arm(config.arm)  # validates before anything is written
+    game = G.make_game(arm, config)
+    out = R.prepare_out_dir(out, force)
+    R.write_record(out, config)
+    log = R.MetricsLog(out)
+    total = config.curriculum_iterations + config.iterations
+    bar = tqdm(total=total, desc="training", unit="it", disable=quiet, dynamic_ncols=True)
+    start = time.time()
+    last: dict = {}
+
+    def callback(phase, iteration, metrics):
+        last.update(R.metrics_record(phase, iteration, metrics))
+        log.write(last)
+        bar.update(config.log_every)
+        sp = metrics["accuracy"]
+        bar.set_postfix(phase=phase, sp=f"{np.nanmean(sp):.3f}", energy=f"{np.mean(metrics['energy']):.3g}")
+
+    try:
+        state = Pop.train(game, Pop.pair_keys(config.seed, config.population_size), callback)
+    finally:
+        bar.close()
+        log.close()
+    train_seconds = time.time() - start
+    R.save_population(out, config, state.params)
+    matrix = np.asarray(Pop.make_trainer(game).evaluate(state, jax.random.PRNGKey(config.seed + 1)))
+    summary = {
+        "sp_accuracy": np.diag(matrix).tolist(),
+        "accuracy_matrix": matrix.tolist(),
+        "majority_baseline": I.majority_baseline(game.probs),
+        "intent_probs": game.probs.tolist(),
+        "energy_per_intent": last.get("energy_per_intent"),
+        "energy_unit": game.energy_unit,
+        "eval_batch_size": config.eval_batch_size,
+        "train_seconds": train_seconds,
+        "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
+        "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch.",
+    }
+    ckpt.atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+def print_summary(summary: dict, out: Path) -> None:
+    base = summary["majority_baseline"]
+    print(f"\nrun written to {out}")
+    print(f"self-play accuracy per pair (majority baseline {base:.3f}):")
+    for i, acc in enumerate(summary["sp_accuracy"]):
+        print(f"  pair {i}: {acc:.3f}  ({acc - base:+.3f} over baseline)")
+    epi = summary["energy_per_intent"]
+    if epi:
+        n = len(epi[0])
+        print("mean energy per intent (intent 0 most frequent), per pair:")
+        print("          " + "".join(f"{f'intent {k}':>11}" for k in range(n)))
+        for i, row in enumerate(epi):
+            cells = "".join(f"{'-' if v is None else f'{v:.3g}':>11}" for v in row)
+            print(f"  pair {i}:{cells}")
+
+
+def cmd_train(args) -> None:
+    from mjcomm import config as C
+
+    config = C.load_config(args.config, args.set)
+    summary = train_run(config, Path(args.out), args.force, args.quiet)
+    print_summary(summary, Path(args.out))
+
+
+def cmd_quickstart(args) -> None:
+    from mjcomm import config as C
+
+    config = C.load_config(C.bundled_config_path("quick"), args.set)
+    out = Path(args.out)
+    print(f"mjcomm quickstart: training the bundled quick config into {out}")
+    summary = train_run(config, out, args.force, args.quiet)
+    print_summary(summary, out)
+
+
+def cmd_bench(args) -> None:
+    from mjcomm import bench
+
+    bench.main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mjcomm",
+        description="Zero-shot emergent communication grounded in physics (MuJoCo MJX).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser(
+        "train",
+        help="train a population of sender-receiver pairs",
+        description="Train P independent sender-receiver pairs of the embodied referential game "
+        "and write the run (config.json, metrics.jsonl, population.npz/json, summary.json) to "
+        "--out.",
+        epilog=_config_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", help="TOML config file (e.g. train/configs/quick.toml)")
+    p.add_argument("--out", required=True, help="run directory to create (must be new or empty)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (repeatable), e.g. --set n_intents=10")
+    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "quickstart",
+        help="train the bundled quick config and print a summary",
+        description="Train the bundled quick config (N=5 intents, Zipf + energy, a few pairs; a "
+        "few minutes on 2 CPU cores) and print self-play accuracy per pair beside the majority "
+        "baseline, and the energy per intent.",
+    )
+    p.add_argument("--out", default="runs/quickstart", help="run directory (default: %(default)s)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (repeatable)")
+    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_quickstart)
+
+    p = sub.add_parser(
+        "bench",
+        help="measure training throughput, compile time and vmap speed-up",
+        description="Training throughput in physics steps per second (forward + backward through "
+        "mjx.step) for a population x batch x horizon, the compile time, MJX forward-only "
+        "throughput of the same rollouts, and the ratio of one vmapped population step to P "
+        "sequential single-pair steps. Prints a table; --out also writes JSON.",
+    )
+    p.add_argument("--pairs", type=int, default=4, help="population size P (default: %(default)s)")
+    p.add_argument("--batch", type=int, default=128, help="episodes per pair (default: %(default)s)")
+    p.add_argument("--horizon", type=int, default=5, help="policy steps T (default: %(default)s)")
+    p.add_argument("--substeps", type=int, default=6, help="physics steps per policy step")
+    p.add_argument("--iterations", type=int, default=5,
+                   help="timed iterations per measurement (default: %(default)s)")
+    p.add_argument("--arm", default="arm4", help="bundled arm name or MJCF path")
+    p.add_argument("--skip-sequential", action="store_true",
+                   help="skip the P sequential single-pair measurement")
+    p.add_argument("--out", help="also write the figures as JSON to this file")
+    p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from mjcomm.arm import ArmError
+    from mjcomm.checkpoint import CheckpointError
+    from mjcomm.config import ConfigError
+    from mjcomm.run import RunDirError
+
+    _enable_compilation_cache()
+    try:
+        args.func(args)
+    except (ConfigError, ArmError, RunDirError, CheckpointError) as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        print("mjcomm: interrupted", file=sys.stderr)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

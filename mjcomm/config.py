@@ -1,0 +1,194 @@
+"""The run configuration: one typed dataclass, TOML files, ``key=value`` overrides, validation.
+
+Every field carries its help text in ``metadata["help"]``; `config_reference()` renders them
+for ``--help`` and the README.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mjcomm.arm import ENERGY_KINDS
+from mjcomm.intents import DISTRIBUTIONS
+
+RECEIVER_INPUTS = ("trajectory", "energy")
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message names the value and the fix."""
+
+
+def _f(default: Any, help: str) -> Any:
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass(frozen=True)
+class Config:
+    """Configuration of one population run (the embodied referential game)."""
+
+    seed: int = _f(0, "Run seed; pair i's seed is fold_in(PRNGKey(seed), i).")
+    arm: str = _f("arm4", "Bundled arm name ('arm4') or a path to an MJCF file.")
+    n_intents: int = _f(5, "N, the number of intents (>= 2).")
+    distribution: str = _f("zipf", "Intent distribution: 'zipf' or 'uniform'.")
+    zipf_exponent: float = _f(1.0, "Zipf exponent s: p_i proportional to 1/(i+1)^s.")
+    energy_weight: float = _f(
+        0.0, "lambda: loss = cross-entropy + lambda * Phi / Phi_unit (0: no energy penalty)."
+    )
+    energy_kind: str = _f(
+        "torque_sq", "Phi: 'torque_sq' (sum tau^2 dt) or 'work' (sum |tau omega| dt)."
+    )
+    receiver_input: str = _f(
+        "trajectory", "What receivers read: 'trajectory' (noisy joint states) or 'energy' (Phi)."
+    )
+    horizon: int = _f(5, "T, policy steps per episode.")
+    substeps: int = _f(6, "k, physics steps each policy command is held for.")
+    sigma_action: float = _f(0.3, "sigma_a, std of Gaussian action noise (pre-squash units).")
+    sigma_pos: float = _f(
+        0.6096, "sigma_p, std of noise on observed joint positions, metres (paper: 2 ft)."
+    )
+    sigma_rot: float = _f(0.4, "sigma_r, std of noise on observed joint rotations, radians.")
+    hidden_size: int = _f(128, "Width of the two hidden layers of every MLP.")
+    population_size: int = _f(10, "P, independently trained sender-receiver pairs.")
+    batch_size: int = _f(1024, "Intents (episodes) per pair per iteration.")
+    learning_rate: float = _f(1e-3, "Adam learning rate (sender and receiver).")
+    iterations: int = _f(2000, "Protocol-training iterations.")
+    curriculum_iterations: int = _f(
+        0, "Torque curriculum: iterations of pre-training senders to minimise energy (0: off)."
+    )
+    log_every: int = _f(50, "Log metrics every this many iterations (divides both phases).")
+    eval_batch_size: int = _f(4096, "Episodes per pair for end-of-run evaluation.")
+
+    def replace(self, **changes: Any) -> Config:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def config_reference() -> str:
+    """One line per field: name, type, default, help."""
+    lines = []
+    for f in dataclasses.fields(Config):
+        lines.append(f"{f.name} ({f.type}, default {f.default!r}): {f.metadata['help']}")
+    return "\n".join(lines)
+
+
+def _coerce(name: str, value: Any) -> Any:
+    kind = FIELDS[name].type
+    if kind == "bool":
+        if isinstance(value, bool):
+            return value
+    elif kind == "int":
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif kind == "float":
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    elif kind == "str":
+        if isinstance(value, str):
+            return value
+    raise ConfigError(f"config key {name!r} must be {kind}, got {value!r}")
+
+
+def from_dict(values: dict[str, Any], base: Config | None = None) -> Config:
+    """A validated Config from ``values`` laid over ``base`` (defaults when None)."""
+    changes = {}
+    for name, value in values.items():
+        if name not in FIELDS:
+            raise ConfigError(
+                f"unknown config key {name!r}: see `mjcomm train --help` for the valid keys"
+            )
+        changes[name] = _coerce(name, value)
+    cfg = (base or Config()).replace(**changes)
+    validate(cfg)
+    return cfg
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word is a string
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["n_intents=10", "distribution=uniform"]`` -> dict (values parsed as TOML, else str)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not key=value: write e.g. --set n_intents=10")
+        key, text = item.split("=", 1)
+        out[key.strip()] = _parse_value(text.strip())
+    return out
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {str(path)!r}")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+
+
+def bundled_config_path(name: str) -> Path:
+    """Path of a config shipped with mjcomm (``train/configs/NAME.toml``)."""
+    return Path(str(resources.files("mjcomm.configs").joinpath(f"{name}.toml")))
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Defaults, then the TOML file (if any), then ``key=value`` overrides; validated."""
+    values: dict[str, Any] = load_toml(path) if path is not None else {}
+    values.update(parse_overrides(overrides or []))
+    return from_dict(values)
+
+
+def validate(cfg: Config) -> None:
+    """Raises ConfigError naming the first bad value and its fix."""
+
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg)
+
+    need(cfg.n_intents >= 2, f"n_intents={cfg.n_intents}: need at least 2 intents")
+    need(
+        cfg.distribution in DISTRIBUTIONS,
+        f"distribution={cfg.distribution!r}: use one of {DISTRIBUTIONS}",
+    )
+    need(
+        cfg.energy_kind in ENERGY_KINDS,
+        f"energy_kind={cfg.energy_kind!r}: use one of {ENERGY_KINDS}",
+    )
+    need(
+        cfg.receiver_input in RECEIVER_INPUTS,
+        f"receiver_input={cfg.receiver_input!r}: use one of {RECEIVER_INPUTS}",
+    )
+    for name in ("horizon", "substeps", "hidden_size", "population_size", "batch_size",
+                 "iterations", "log_every", "eval_batch_size"):
+        value = getattr(cfg, name)
+        need(value > 0, f"{name}={value}: must be a positive integer")
+    for name in ("energy_weight", "sigma_action", "sigma_pos", "sigma_rot", "zipf_exponent"):
+        value = getattr(cfg, name)
+        need(value >= 0, f"{name}={value}: must be >= 0")
+    need(cfg.learning_rate > 0, f"learning_rate={cfg.learning_rate}: must be > 0")
+    need(
+        cfg.curriculum_iterations >= 0,
+        f"curriculum_iterations={cfg.curriculum_iterations}: must be >= 0 (0 turns it off)",
+    )
+    for name in ("iterations", "curriculum_iterations"):
+        value = getattr(cfg, name)
+        need(
+            value % cfg.log_every == 0,
+            f"{name}={value} is not a multiple of log_every={cfg.log_every}: "
+            "change one so that log_every divides it",
+        )

@@ -1,0 +1,182 @@
+"""A population of P independently trained sender-receiver pairs, trained at once.
+
+PureJaxRL's pattern: every per-pair array carries a leading (P,) axis and one pair's update is
+vmapped over it, so pairs never share parameters, gradients or optimiser state; each pair's key
+derives from the run seed. `make_train(game)` returns a pure ``train(keys)``; `train` is the same
+computation driven from the host in chunks of ``log_every`` iterations, with a callback for
+logging and progress.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from mjcomm import game as G
+
+PHASES = ("curriculum", "protocol")
+
+
+class PopulationState(NamedTuple):
+    """Training state; every leaf has a leading (P,) axis.
+
+    Attributes:
+        params: `PairParams` of every pair.
+        opt_state: Adam state of every pair for protocol training (sender and receiver).
+        curriculum_opt_state: Adam state of every sender for the torque curriculum.
+        key: (P, 2) uint32 PRNG key of every pair.
+    """
+
+    params: G.PairParams
+    opt_state: Any
+    curriculum_opt_state: Any
+    key: jax.Array
+
+
+class Trainer(NamedTuple):
+    """Jitted pieces of population training (see `make_trainer`).
+
+    init(keys (P, 2)) -> PopulationState.
+    step[phase](state) -> (state, metrics): ``log_every`` iterations of that phase; metrics are
+    those of the last iteration, each with a leading (P,) axis.
+    evaluate(state, key) -> (P, P) accuracy matrix of sender i with receiver j.
+    """
+
+    init: Callable[[jax.Array], PopulationState]
+    step: dict[str, Callable[[PopulationState], tuple[PopulationState, dict]]]
+    evaluate: Callable[[PopulationState, jax.Array], jax.Array]
+
+
+def pair_keys(seed: int, population_size: int) -> jax.Array:
+    """(P, 2) keys: pair i gets fold_in(PRNGKey(seed), i)."""
+    root = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(population_size))
+
+
+def _all_finite(tree: Any) -> jax.Array:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def make_trainer(game: G.Game) -> Trainer:
+    """Builds the jitted init, phase steps and evaluation for ``game``'s config."""
+    c = game.config
+    optimizer = optax.adam(c.learning_rate)
+
+    def init_pair(key):
+        key, sub = jax.random.split(key)
+        params = G.init_pair(game, sub)
+        return PopulationState(
+            params, optimizer.init(params), optimizer.init(params.sender), key
+        )
+
+    def protocol_iteration(state: PopulationState, _):
+        key, sub = jax.random.split(state.key)
+        (loss, metrics), grads = jax.value_and_grad(
+            lambda p: G.pair_loss(game, p, sub), has_aux=True
+        )(state.params)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = dict(metrics, loss=loss, finite=jnp.isfinite(loss) & _all_finite(grads))
+        return state._replace(params=params, opt_state=opt_state, key=key), metrics
+
+    def curriculum_iteration(state: PopulationState, _):
+        key, sub = jax.random.split(state.key)
+        (loss, metrics), grads = jax.value_and_grad(
+            lambda s: G.curriculum_loss(game, state.params._replace(sender=s), sub), has_aux=True
+        )(state.params.sender)
+        updates, opt_state = optimizer.update(grads, state.curriculum_opt_state)
+        sender = optax.apply_updates(state.params.sender, updates)
+        metrics = dict(metrics, loss=loss, finite=jnp.isfinite(loss) & _all_finite(grads))
+        new = state._replace(
+            params=state.params._replace(sender=sender), curriculum_opt_state=opt_state, key=key
+        )
+        return new, metrics
+
+    def chunk(iteration):
+        def run(state):
+            state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
+            return state, jax.tree_util.tree_map(lambda x: x[-1], metrics)
+
+        return jax.jit(jax.vmap(run))
+
+    @jax.jit
+    def evaluate(state: PopulationState, key: jax.Array) -> jax.Array:
+        return G.accuracy_matrix(
+            game, state.params.sender, state.params.receiver, key, c.eval_batch_size
+        )
+
+    return Trainer(
+        init=jax.jit(jax.vmap(init_pair)),
+        step={"curriculum": chunk(curriculum_iteration), "protocol": chunk(protocol_iteration)},
+        evaluate=evaluate,
+    )
+
+
+def phase_plan(game: G.Game) -> list[tuple[str, int]]:
+    """[(phase, number of chunks)] in order: the curriculum (if any), then protocol training."""
+    c = game.config
+    plan = []
+    if c.curriculum_iterations:
+        plan.append(("curriculum", c.curriculum_iterations // c.log_every))
+    plan.append(("protocol", c.iterations // c.log_every))
+    return plan
+
+
+Callback = Callable[[str, int, dict], None]
+"""callback(phase, iteration, metrics): called after every chunk; ``iteration`` counts all
+iterations done so far (curriculum included); metrics are host numpy arrays with a (P,) axis."""
+
+
+def train(
+    game: G.Game,
+    keys: jax.Array,
+    callback: Callback | None = None,
+    trainer: Trainer | None = None,
+) -> PopulationState:
+    """Trains a population from ``keys`` (P, 2): the curriculum (if configured), then the protocol.
+
+    Args:
+        game: the game (arm and config).
+        keys: (P, 2) per-pair keys, e.g. `pair_keys(config.seed, config.population_size)`.
+        callback: called after every ``log_every`` iterations (see `Callback`).
+        trainer: reuse compiled pieces from `make_trainer` (built when None).
+
+    Returns:
+        The final `PopulationState`.
+    """
+    trainer = trainer or make_trainer(game)
+    state = trainer.init(keys)
+    done = 0
+    for phase, n_chunks in phase_plan(game):
+        for _ in range(n_chunks):
+            state, metrics = trainer.step[phase](state)
+            done += game.config.log_every
+            if callback is not None:
+                callback(phase, done, jax.device_get(metrics))
+    return state
+
+
+def make_train(game: G.Game) -> Callable[[jax.Array], tuple[PopulationState, dict]]:
+    """A pure ``train(keys) -> (state, metrics)``, the whole run as one jittable function.
+
+    ``metrics[phase]`` stacks the per-chunk metrics: leading axes (chunks, P). Equivalent to
+    `train` (same keys, same numbers); use it to vmap or jit whole runs.
+    """
+    trainer = make_trainer(game)
+    plan = phase_plan(game)
+
+    def run(keys):
+        state = trainer.init(keys)
+        history = {}
+        for phase, n_chunks in plan:
+            state, history[phase] = jax.lax.scan(
+                lambda s, _, ph=phase: trainer.step[ph](s), state, None, length=n_chunks
+            )
+        return state, history
+
+    return run

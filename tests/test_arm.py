@@ -1,0 +1,141 @@
+"""The physics against plain C MuJoCo: trajectories, actuator forces, energy, model checks."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from mjcomm import arm as A
+
+T, K = 4, 6
+
+
+def c_reference(m: mujoco.MjModel, body_ids, torques: np.ndarray, substeps: int):
+    """Plain C MuJoCo rollout of a held torque sequence (float64)."""
+    d = mujoco.MjData(m)
+    out = {"joint_pos": [], "joint_rot": [], "qpos": [], "qvel": [], "force": [], "vel": []}
+    for tau in torques:
+        d.ctrl[:] = tau
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+            out["force"].append(d.actuator_force.copy())
+            out["vel"].append(d.actuator_velocity.copy())
+        mujoco.mj_kinematics(m, d)
+        out["joint_pos"].append(d.xpos[body_ids].copy())
+        rot = []
+        for b in body_ids:
+            v = np.zeros(3)
+            mujoco.mju_quat2Vel(v, d.xquat[b], 1.0)  # rotation vector of the body's orientation
+            rot.append(v)
+        out["joint_rot"].append(np.array(rot))
+        out["qpos"].append(d.qpos.copy())
+        out["qvel"].append(d.qvel.copy())
+    out = {k: np.array(v) for k, v in out.items()}
+    out["force"] = out["force"].reshape(len(torques), substeps, -1)
+    out["vel"] = out["vel"].reshape(len(torques), substeps, -1)
+    return out
+
+
+@pytest.fixture(scope="module")
+def torques(arm):
+    rng = np.random.default_rng(0)
+    return rng.uniform(arm.ctrl_low, arm.ctrl_high, size=(T, arm.nu)) * 0.8
+
+
+@pytest.fixture(scope="module")
+def mjx_traj(arm, torques):
+    return jax.device_get(jax.jit(lambda t: A.rollout_torques(arm, t, K))(jnp.asarray(torques)))
+
+
+def test_rollout_matches_c_mujoco(arm, torques, mjx_traj):
+    ref = c_reference(arm.mj_model, arm.joint_body_ids, torques, K)
+    assert_allclose(mjx_traj.qpos, ref["qpos"], atol=2e-4)
+    assert_allclose(mjx_traj.qvel, ref["qvel"], atol=2e-3)
+    assert_allclose(mjx_traj.joint_pos, ref["joint_pos"], atol=2e-4)
+    assert_allclose(mjx_traj.joint_rot, ref["joint_rot"], atol=5e-4)
+    assert_allclose(mjx_traj.actuator_force, ref["force"], rtol=1e-6, atol=1e-5)
+    assert_allclose(mjx_traj.actuator_velocity, ref["vel"], atol=2e-3)
+    assert mjx_traj.substep_qpos.shape == (T, K, arm.nq)
+    assert_allclose(mjx_traj.substep_qpos[:, -1], mjx_traj.qpos)
+    # the arm really moved: a test on a motionless arm would prove nothing
+    assert np.abs(ref["qpos"][-1]).max() > 0.1
+
+
+def test_energy_from_simulator_forces(arm, torques, mjx_traj):
+    ref = c_reference(arm.mj_model, arm.joint_body_ids, torques, K)
+    dt = arm.mj_model.opt.timestep
+    torque_sq = float(np.sum(ref["force"] ** 2) * dt)
+    work = float(np.sum(np.abs(ref["force"] * ref["vel"])) * dt)
+    assert_allclose(float(A.energy(mjx_traj, arm.timestep, "torque_sq")), torque_sq, rtol=1e-5)
+    assert_allclose(float(A.energy(mjx_traj, arm.timestep, "work")), work, rtol=2e-3)
+    assert float(A.energy_scale(arm, T, K)) >= torque_sq
+
+
+def test_stable_at_full_torque_bang_bang(arm):
+    """Full-range torques switching sign for 300 physics steps stay finite and bounded (C MuJoCo
+    with the same integrator, damping and armature that MJX uses)."""
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+    for t in range(300):
+        d.ctrl[:] = np.where(np.sin(t / (1 + t % 5) + np.arange(m.nu)) > 0, arm.ctrl_high, arm.ctrl_low)
+        mujoco.mj_step(m, d)
+        assert np.all(np.isfinite(d.qvel))
+    assert np.abs(d.qvel).max() < 50.0
+
+
+def test_quat_to_rotvec_matches_mujoco_and_is_smooth_at_identity():
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    ours = np.asarray(A.quat_to_rotvec(jnp.asarray(q)))
+    for qi, oi in zip(q, ours, strict=True):
+        v = np.zeros(3)
+        mujoco.mju_quat2Vel(v, qi if qi[0] >= 0 else -qi, 1.0)
+        assert_allclose(oi, v, atol=1e-5)
+    g = jax.grad(lambda w: jnp.sum(A.quat_to_rotvec(jnp.array([1.0, 0.0, 0.0, 0.0]) + w)))(
+        jnp.zeros(4)
+    )
+    assert np.all(np.isfinite(g))
+
+
+BASE = """<mujoco><option>{flag}</option><worldbody><body>
+<joint name="h" type="hinge" axis="1 0 0" {joint}/>
+<geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.03" {geom}/></body></worldbody>
+{act}</mujoco>"""
+
+
+@pytest.mark.parametrize(
+    "parts, message",
+    [
+        (dict(act=""), "no actuators"),
+        (dict(joint='range="-1 1"'), "joint limits"),
+        (dict(flag="", geom=""), "can make contacts"),
+        (dict(joint='frictionloss="0.1"'), "frictionloss"),
+        (dict(act='<actuator><motor joint="h"/></actuator>'), "without ctrlrange"),
+    ],
+)
+def test_model_checks_name_the_problem(tmp_path, parts, message):
+    values = dict(
+        flag='<flag contact="disable"/>',
+        joint="",
+        geom='contype="0" conaffinity="0"',
+        act='<actuator><motor joint="h" ctrlrange="-1 1"/></actuator>',
+    )
+    values.update(parts)
+    path = tmp_path / "arm.xml"
+    path.write_text(BASE.format(**values))
+    with pytest.raises(A.ArmError, match=message):
+        A.load_arm(str(path))
+
+
+def test_missing_and_malformed_mjcf(tmp_path):
+    with pytest.raises(A.ArmError, match="not found"):
+        A.load_arm(str(tmp_path / "nope.xml"))
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body>")
+    with pytest.raises(A.ArmError, match="malformed"):
+        A.load_arm(str(bad))
+    with pytest.raises(A.ArmError, match="no bundled arm"):
+        A.load_arm("arm7")
