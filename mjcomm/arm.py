@@ -106,9 +106,18 @@ class Trajectory(NamedTuple):
     substep_qpos: jax.Array
 
 
+def bundled_file(package: str, folder: str, filename: str) -> Path:
+    """A data file installed as ``mjcomm.<package>``, or found in the source tree's ``folder``
+    when mjcomm runs from a checkout on PYTHONPATH without being installed."""
+    try:
+        return Path(str(resources.files(f"mjcomm.{package}").joinpath(filename)))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[1] / folder / filename
+
+
 def bundled_arm_path(name: str = "arm4") -> Path:
     """Path of an MJCF model shipped with mjcomm (``assets/NAME.xml``)."""
-    return Path(str(resources.files("mjcomm.assets").joinpath(f"{name}.xml")))
+    return bundled_file("assets", "assets", f"{name}.xml")
 
 
 def resolve_arm_path(arm: str) -> Path:
@@ -131,7 +140,7 @@ def check_model(m: mujoco.MjModel, where: str = "the arm") -> None:
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or str(i) for i in colliding]
         raise ArmError(
             f"{where} can make contacts (geoms {names[:4]}): contacts break gradients through "
-            "mjx.step; add <flag contact=\"disable\"/> to <option> or set contype=conaffinity=0"
+            'mjx.step; add <flag contact="disable"/> to <option> or set contype=conaffinity=0'
         )
     limited = np.flatnonzero(m.jnt_limited)
     if limited.size:
@@ -151,7 +160,7 @@ def check_model(m: mujoco.MjModel, where: str = "the arm") -> None:
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in bad]
         raise ArmError(
             f"{where} has actuators without ctrlrange ({names[:4]}): the policy bounds its "
-            "torques to ctrlrange, so give every actuator ctrlrange=\"lo hi\""
+            'torques to ctrlrange, so give every actuator ctrlrange="lo hi"'
         )
 
 

@@ -12,7 +12,6 @@ Figures printed:
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -50,8 +49,17 @@ def measure(
 
     arm = load_arm(arm_name)
     cfg = C.from_dict(
-        dict(arm=arm_name, population_size=pairs, batch_size=batch, horizon=horizon,
-             substeps=substeps, log_every=1, iterations=1, n_intents=5, energy_weight=0.1)
+        dict(
+            arm=arm_name,
+            population_size=pairs,
+            batch_size=batch,
+            horizon=horizon,
+            substeps=substeps,
+            log_every=1,
+            iterations=1,
+            n_intents=5,
+            energy_weight=0.1,
+        )
     )
     game = G.make_game(arm, cfg)
     trainer = Pop.make_trainer(game)
@@ -108,9 +116,11 @@ def measure(
 def format_table(r: dict) -> str:
     rows = [
         ("device", f"{r['device']} ({r['backend']})"),
-        ("population x batch x T x k",
-         f"{r['pairs']} x {r['batch']} x {r['horizon']} x {r['substeps']}"
-         f" = {r['physics_steps_per_iteration']} physics steps / iteration"),
+        (
+            "population x batch x T x k",
+            f"{r['pairs']} x {r['batch']} x {r['horizon']} x {r['substeps']}"
+            f" = {r['physics_steps_per_iteration']} physics steps / iteration",
+        ),
         ("compile (train step)", f"{r['compile_s']:.1f} s"),
         ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
         ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
@@ -120,8 +130,11 @@ def format_table(r: dict) -> str:
     if "vmap_speedup" in r:
         rows.append(("single-pair iteration", f"{r['single_pair_iteration_s'] * 1e3:.1f} ms"))
         rows.append(
-            ("vmap speed-up", f"{r['vmap_speedup']:.2f}x  (P sequential single-pair steps / "
-             "one vmapped population step)")
+            (
+                "vmap speed-up",
+                f"{r['vmap_speedup']:.2f}x  (P sequential single-pair steps / "
+                "one vmapped population step)",
+            )
         )
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
@@ -134,7 +147,12 @@ def main(args) -> None:
         if getattr(args, name) <= 0:
             raise ConfigError(f"--{name}={getattr(args, name)}: must be a positive integer")
     result = measure(
-        args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm,
+        args.pairs,
+        args.batch,
+        args.horizon,
+        args.substeps,
+        args.iterations,
+        args.arm,
         sequential=not args.skip_sequential,
     )
     print(format_table(result))
@@ -143,4 +161,3 @@ def main(args) -> None:
 
         atomic_write_json(Path(args.out), result)
         print(f"figures written to {args.out}")
-    _ = json  # figures are JSON-serialisable

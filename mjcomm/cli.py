@@ -70,7 +70,9 @@ def train_run(config, out: Path, force: bool, quiet: bool = False) -> dict:
         log.write(last)
         bar.update(config.log_every)
         sp = metrics["accuracy"]
-        bar.set_postfix(phase=phase, sp=f"{np.nanmean(sp):.3f}", energy=f"{np.mean(metrics['energy']):.3g}")
+        bar.set_postfix(
+            phase=phase, sp=f"{np.nanmean(sp):.3f}", energy=f"{np.mean(metrics['energy']):.3g}"
+        )
 
     try:
         state = Pop.train(game, Pop.pair_keys(config.seed, config.population_size), callback)
@@ -154,8 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", help="TOML config file (e.g. train/configs/quick.toml)")
     p.add_argument("--out", required=True, help="run directory to create (must be new or empty)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key (repeatable), e.g. --set n_intents=10")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (repeatable), e.g. --set n_intents=10",
+    )
     p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
@@ -168,8 +175,13 @@ def build_parser() -> argparse.ArgumentParser:
         "baseline, and the energy per intent.",
     )
     p.add_argument("--out", default="runs/quickstart", help="run directory (default: %(default)s)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (repeatable)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_quickstart)
@@ -183,14 +195,23 @@ def build_parser() -> argparse.ArgumentParser:
         "sequential single-pair steps. Prints a table; --out also writes JSON.",
     )
     p.add_argument("--pairs", type=int, default=4, help="population size P (default: %(default)s)")
-    p.add_argument("--batch", type=int, default=128, help="episodes per pair (default: %(default)s)")
+    p.add_argument(
+        "--batch", type=int, default=128, help="episodes per pair (default: %(default)s)"
+    )
     p.add_argument("--horizon", type=int, default=5, help="policy steps T (default: %(default)s)")
     p.add_argument("--substeps", type=int, default=6, help="physics steps per policy step")
-    p.add_argument("--iterations", type=int, default=5,
-                   help="timed iterations per measurement (default: %(default)s)")
+    p.add_argument(
+        "--iterations",
+        type=int,
+        default=5,
+        help="timed iterations per measurement (default: %(default)s)",
+    )
     p.add_argument("--arm", default="arm4", help="bundled arm name or MJCF path")
-    p.add_argument("--skip-sequential", action="store_true",
-                   help="skip the P sequential single-pair measurement")
+    p.add_argument(
+        "--skip-sequential",
+        action="store_true",
+        help="skip the P sequential single-pair measurement",
+    )
     p.add_argument("--out", help="also write the figures as JSON to this file")
     p.set_defaults(func=cmd_bench)
     return parser

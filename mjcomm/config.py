@@ -9,11 +9,10 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mjcomm.arm import ENERGY_KINDS
+from mjcomm.arm import ENERGY_KINDS, bundled_file
 from mjcomm.intents import DISTRIBUTIONS
 
 RECEIVER_INPUTS = ("trajectory", "energy")
@@ -143,7 +142,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 def bundled_config_path(name: str) -> Path:
     """Path of a config shipped with mjcomm (``train/configs/NAME.toml``)."""
-    return Path(str(resources.files("mjcomm.configs").joinpath(f"{name}.toml")))
+    return bundled_file("configs", "train/configs", f"{name}.toml")
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
@@ -173,8 +172,16 @@ def validate(cfg: Config) -> None:
         cfg.receiver_input in RECEIVER_INPUTS,
         f"receiver_input={cfg.receiver_input!r}: use one of {RECEIVER_INPUTS}",
     )
-    for name in ("horizon", "substeps", "hidden_size", "population_size", "batch_size",
-                 "iterations", "log_every", "eval_batch_size"):
+    for name in (
+        "horizon",
+        "substeps",
+        "hidden_size",
+        "population_size",
+        "batch_size",
+        "iterations",
+        "log_every",
+        "eval_batch_size",
+    ):
         value = getattr(cfg, name)
         need(value > 0, f"{name}={value}: must be a positive integer")
     for name in ("energy_weight", "sigma_action", "sigma_pos", "sigma_rot", "zipf_exponent"):

@@ -88,9 +88,7 @@ def init_pair(game: Game, key: jax.Array) -> PairParams:
     return PairParams(sender, receiver)
 
 
-def generate(
-    game: Game, sender: agents.Params, intents: jax.Array, key: jax.Array
-) -> Episodes:
+def generate(game: Game, sender: agents.Params, intents: jax.Array, key: jax.Array) -> Episodes:
     """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``."""
     c, arm = game.config, game.arm
     noise = c.sigma_action * jax.random.normal(key, (intents.shape[0], c.horizon, arm.nu))

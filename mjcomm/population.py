@@ -70,9 +70,7 @@ def make_trainer(game: G.Game) -> Trainer:
     def init_pair(key):
         key, sub = jax.random.split(key)
         params = G.init_pair(game, sub)
-        return PopulationState(
-            params, optimizer.init(params), optimizer.init(params.sender), key
-        )
+        return PopulationState(params, optimizer.init(params), optimizer.init(params.sender), key)
 
     def protocol_iteration(state: PopulationState, _):
         key, sub = jax.random.split(state.key)

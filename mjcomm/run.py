@@ -47,7 +47,7 @@ def write_record(out: Path, config: C.Config) -> dict:
     record = {
         "config": config.to_dict(),
         "config_hash": ckpt.config_hash(config.to_dict()),
-        "pair_seeds": f"fold_in(PRNGKey({config.seed}), i) for i in 0..{config.population_size - 1}",
+        "pair_seeds": f"fold_in(PRNGKey({config.seed}), i), i = 0..{config.population_size - 1}",
         "provenance": ckpt.provenance(),
     }
     ckpt.atomic_write_json(Path(out) / "config.json", record)

@@ -3,9 +3,10 @@
 import os
 from pathlib import Path
 
-import mjcomm  # noqa: F401  (sets XLA flags before JAX starts)
 import jax
 import pytest
+
+import mjcomm  # noqa: F401  (sets XLA flags before JAX starts)
 
 CACHE = os.environ.get("MJCOMM_JAX_CACHE") or str(Path.home() / ".cache" / "mjcomm" / "jax")
 os.environ["MJCOMM_JAX_CACHE"] = CACHE  # subprocesses (CLI tests) share it

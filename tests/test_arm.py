@@ -79,7 +79,9 @@ def test_stable_at_full_torque_bang_bang(arm):
     m = arm.mj_model
     d = mujoco.MjData(m)
     for t in range(300):
-        d.ctrl[:] = np.where(np.sin(t / (1 + t % 5) + np.arange(m.nu)) > 0, arm.ctrl_high, arm.ctrl_low)
+        d.ctrl[:] = np.where(
+            np.sin(t / (1 + t % 5) + np.arange(m.nu)) > 0, arm.ctrl_high, arm.ctrl_low
+        )
         mujoco.mj_step(m, d)
         assert np.all(np.isfinite(d.qvel))
     assert np.abs(d.qvel).max() < 50.0

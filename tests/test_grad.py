@@ -37,7 +37,9 @@ def test_rollout_gradient_matches_central_differences(x64):
     for i in range(flat.size):
         e = np.zeros_like(flat)
         e[i] = h
-        fd.ravel()[i] = (f((flat + e).reshape(torques.shape)) - f((flat - e).reshape(torques.shape))) / (2 * h)
+        fd.ravel()[i] = (
+            f((flat + e).reshape(torques.shape)) - f((flat - e).reshape(torques.shape))
+        ) / (2 * h)
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-7)
 
 
@@ -45,14 +47,22 @@ def test_game_loss_gradient_matches_directional_differences(x64):
     """The whole pair loss (sender -> physics -> noisy view -> receiver -> CE + lambda energy),
     differentiated with respect to sender and receiver parameters."""
     cfg = C.from_dict(
-        dict(n_intents=3, horizon=2, substeps=2, batch_size=6, hidden_size=8,
-             population_size=1, energy_weight=0.3, iterations=1, log_every=1)
+        dict(
+            n_intents=3,
+            horizon=2,
+            substeps=2,
+            batch_size=6,
+            hidden_size=8,
+            population_size=1,
+            energy_weight=0.3,
+            iterations=1,
+            log_every=1,
+        )
     )
     arm = A.load_arm("arm4")
     game = G.make_game(arm, cfg)
     params = G.init_pair(game, jax.random.PRNGKey(0))
     # Make the sender's output layer non-trivial so the physics path matters.
-    params = jax.tree_util.tree_map(lambda x: x, params)
     params.sender["layers"][-1]["w"] = params.sender["layers"][-1]["w"] * 10
     key = jax.random.PRNGKey(3)
     loss = jax.jit(lambda p: G.pair_loss(game, p, key)[0])
@@ -60,13 +70,16 @@ def test_game_loss_gradient_matches_directional_differences(x64):
     sender_grad = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(grad.sender)])
     assert np.abs(sender_grad).max() > 1e-6  # gradient reaches the sender through the physics
     rng = np.random.default_rng(1)
+    h = 1e-6
     for _ in range(3):
         v = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=x.shape)), params)
-        h = 1e-6
         plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, v)
         minus = jax.tree_util.tree_map(lambda p, d: p - h * d, params, v)
         fd = (loss(plus) - loss(minus)) / (2 * h)
         analytic = sum(
-            jnp.vdot(g, d) for g, d in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(v), strict=True)
+            jnp.vdot(g, d)
+            for g, d in zip(
+                jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(v), strict=True
+            )
         )
         np.testing.assert_allclose(float(analytic), float(fd), rtol=1e-5)

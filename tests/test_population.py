@@ -1,0 +1,82 @@
+"""Population training on a tiny config: learning, finiteness, independence of pairs."""
+
+import jax
+import numpy as np
+import pytest
+
+from mjcomm import config as C
+from mjcomm import game as G
+from mjcomm import population as Pop
+from mjcomm.intents import majority_baseline
+
+from .conftest import REPO
+
+TINY = REPO / "tests" / "tiny.toml"
+
+
+@pytest.fixture(scope="module")
+def setup(arm):
+    cfg = C.load_config(TINY)
+    game = G.make_game(arm, cfg)
+    return cfg, game, Pop.make_trainer(game)
+
+
+@pytest.fixture(scope="module")
+def trained(setup):
+    cfg, game, trainer = setup
+    log = []
+    state = Pop.train(
+        game,
+        Pop.pair_keys(cfg.seed, cfg.population_size),
+        lambda ph, it, m: log.append((ph, it, m)),
+        trainer,
+    )
+    return state, log
+
+
+def test_training_lifts_self_play_above_majority(setup, trained):
+    cfg, game, trainer = setup
+    state, log = trained
+    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(123)))
+    assert matrix.shape == (cfg.population_size, cfg.population_size)
+    base = majority_baseline(game.probs)
+    sp = np.diag(matrix)
+    assert np.all(sp > base + 0.25), (sp, base)
+    # the logged training-batch accuracy climbed too
+    first, last = log[0][2]["accuracy"], log[-1][2]["accuracy"]
+    assert np.mean(last) > np.mean(first)
+    assert [it for _, it, _ in log] == list(range(25, 151, 25))
+
+
+def test_no_nan_in_parameters_or_gradients(trained):
+    state, log = trained
+    for leaf in jax.tree_util.tree_leaves(state.params):
+        assert np.all(np.isfinite(leaf))
+    assert all(np.all(m["finite"]) for _, _, m in log)
+
+
+def test_pairs_are_independent(setup, trained):
+    """Changing pair 1's key leaves pairs 0 and 2 bit-for-bit unchanged (and pair 1 changes)."""
+    cfg, game, trainer = setup
+    state, _ = trained
+    keys = np.array(Pop.pair_keys(cfg.seed, cfg.population_size))
+    keys[1] = np.asarray(jax.random.PRNGKey(999))
+    other = Pop.train(game, jax.numpy.asarray(keys), None, trainer)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(state.params),
+        jax.tree_util.tree_leaves(other.params),
+        strict=True,
+    ):
+        a, b = np.asarray(a), np.asarray(b)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[2], b[2])
+    w_a = np.asarray(state.params.sender["layers"][0]["w"][1])
+    w_b = np.asarray(other.params.sender["layers"][0]["w"][1])
+    assert not np.allclose(w_a, w_b)
+
+
+def test_pair_keys_derive_from_seed():
+    k = np.asarray(Pop.pair_keys(7, 3))
+    root = jax.random.PRNGKey(7)
+    for i in range(3):
+        np.testing.assert_array_equal(k[i], np.asarray(jax.random.fold_in(root, i)))
