@@ -68,11 +68,9 @@ def train_run(config, out: Path, force: bool, quiet: bool = False) -> dict:
     def callback(phase, iteration, metrics):
         last.update(R.metrics_record(phase, iteration, metrics))
         log.write(last)
+        sp, phi = np.nanmean(metrics["accuracy"]), np.mean(metrics["energy"])
+        bar.set_postfix(phase=phase, sp=f"{sp:.3f}", energy=f"{phi:.3g}", refresh=False)
         bar.update(config.log_every)
-        sp = metrics["accuracy"]
-        bar.set_postfix(
-            phase=phase, sp=f"{np.nanmean(sp):.3f}", energy=f"{np.mean(metrics['energy']):.3g}"
-        )
 
     try:
         state = Pop.train(game, Pop.pair_keys(config.seed, config.population_size), callback)
