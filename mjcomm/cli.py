@@ -130,6 +130,42 @@ def cmd_quickstart(args) -> None:
     print_summary(summary, out)
 
 
+def cmd_discrete(args) -> None:
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import discrete as D
+    from mjcomm import plots
+    from mjcomm.run import prepare_out_dir
+
+    cfg = D.DiscreteConfig(
+        task=args.task,
+        pairs=args.pairs,
+        seeds=args.seeds,
+        seed=args.seed,
+        energy_weight=args.energy_weight,
+        iterations=args.iterations,
+        learning_rate=args.learning_rate,
+        init_scale=args.init_scale,
+        anneal_from=args.anneal_from,
+    )
+    try:
+        D.validate(cfg)
+    except ValueError as e:
+        _fail(str(e))
+    out = prepare_out_dir(Path(args.out), args.force)
+    start = time.time()
+    result = D.run_experiment(cfg)
+    result["seconds"] = time.time() - start
+    result["provenance"] = ckpt.provenance()
+    ckpt.atomic_write_json(out / "discrete.json", result)
+    for condition in result["conditions"]:
+        plots.discrete_condition_figure(result, condition, out / f"discrete_{condition}.png")
+    print(D.format_result(result))
+    print(
+        f"written to {out}: discrete.json, discrete_zipf.png, discrete_zipf_energy.png "
+        f"({result['seconds']:.1f} s)"
+    )
+
+
 def cmd_bench(args) -> None:
     from mjcomm import bench
 
@@ -183,6 +219,58 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_quickstart)
+
+    from mjcomm.discrete import DiscreteConfig
+
+    d = DiscreteConfig()
+    p = sub.add_parser(
+        "discrete",
+        help="the discrete-channel domain (the paper's Task 1 and Task 2)",
+        description="Train pairs x seeds sender-receiver pairs of the discrete-channel game with "
+        "the exact expected loss, in two conditions (Zipf only; Zipf + energy), and write "
+        "discrete.json and the policy / confusion figures to --out. Seconds on a CPU.",
+    )
+    p.add_argument(
+        "--task",
+        type=int,
+        default=d.task,
+        help="1 (10 actions, Phi(a) = a + 1 for "
+        "a = 0..9) or 2 (17 actions with degenerate energies); default %(default)s",
+    )
+    p.add_argument("--out", required=True, help="output directory (must be new or empty)")
+    p.add_argument(
+        "--pairs", type=int, default=d.pairs, help="pairs per seed (default %(default)s)"
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=d.seeds,
+        help="independent populations; mean ± std over them (default %(default)s)",
+    )
+    p.add_argument("--seed", type=int, default=d.seed, help="root seed (default %(default)s)")
+    p.add_argument(
+        "--energy-weight",
+        type=float,
+        default=d.energy_weight,
+        help="lambda of the Zipf + energy condition (default %(default)s)",
+    )
+    p.add_argument("--iterations", type=int, default=d.iterations, help="Adam steps")
+    p.add_argument("--learning-rate", type=float, default=d.learning_rate, help="Adam step size")
+    p.add_argument(
+        "--init-scale",
+        type=float,
+        default=d.init_scale,
+        help="std of the initial logits (default %(default)s; 1.0 = plain random start)",
+    )
+    p.add_argument(
+        "--anneal-from",
+        type=float,
+        default=d.anneal_from,
+        help="energy curriculum: start lambda here and decay it geometrically over "
+        "the first half of training (default %(default)s: off)",
+    )
+    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    p.set_defaults(func=cmd_discrete)
 
     p = sub.add_parser(
         "bench",
