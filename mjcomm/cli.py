@@ -112,6 +112,88 @@ def print_summary(summary: dict, out: Path) -> None:
             print(f"  pair {i}:{cells}")
 
 
+def format_eval(ev: dict, title: str) -> str:
+    """A readable table of an evaluation, every accuracy beside the majority baseline."""
+    base = ev["majority_baseline"]
+    f3 = "{:.3f}".format
+    lines = [title, f"majority baseline {f3(base)} (always guess the most frequent intent)"]
+    lines.append("self-play per pair: " + " ".join(f3(x) for x in ev["sp"])
+                 + f"   mean {f3(ev['sp_mean'])}")
+    lines.append(f"cross-play (off-diagonal): mean {f3(ev['cp_mean'])} ± {f3(ev['cp_std'])} "
+                 f"(sem {f3(ev['cp_sem'])})   vs baseline {f3(base)}")
+    lines.append("accuracy matrix (row: sender i, column: receiver j):")
+    for row in ev["accuracy_matrix"]:
+        lines.append("  " + " ".join(f3(x) for x in row))
+    obs = ev["observer"]
+    lines.append(f"external observer ({len(obs['folds'])} folds, each actor tested once; "
+                 f"{obs['iterations']} iterations, {obs['batch_per_actor']} episodes per actor):")
+    for kind in ("trajectory", "energy"):
+        o = obs[kind]
+        lines.append(f"  input {kind:<10}: final {f3(o['final_mean'])} ± {f3(o['final_std'])}, "
+                     f"best {f3(o['best_mean'])} ± {f3(o['best_std'])}, fold 0 (80/20) "
+                     f"{f3(o['fold0_final'])}   vs baseline {f3(base)}")
+    cz = ev["causal"]
+    lines.append("causal check, messages shuffled across episodes (must fall to <= baseline "
+                 f"{f3(base)}):")
+    lines.append("  receivers: " + " ".join(f3(x) for x in cz["receivers_shuffled"]))
+    shuffled = cz["observer_shuffled"].items()
+    lines.append("  observer: " + ", ".join(f"{k} {f3(v)}" for k, v in shuffled))
+    en = ev["energy"]
+    lines.append("energy per intent, mean (std), intent 0 most frequent:")
+    for p, (m, sd) in enumerate(zip(en["mean"], en["std"], strict=True)):
+        cells = "  ".join(f"{a:.3g} ({b:.2g})" for a, b in zip(m, sd, strict=True))
+        lines.append(f"  pair {p}: {cells}")
+    lines.append("Spearman(frequency rank, energy rank) per pair: "
+                 + " ".join(f"{x:+.2f}" for x in en["spearman"])
+                 + f"   share with exactly inverse order {en['inverse_order_share']:.2f}"
+                 f"   Kendall tau across pairs {en['kendall_tau_mean']:+.2f}")
+    return "\n".join(lines)
+
+
+EVAL_KEYS = ("eval_batch_size", "observer_iterations", "observer_batch_size", "observer_folds")
+
+
+def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> dict:
+    import json
+
+    import jax
+
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import config as C
+    from mjcomm import game as G
+    from mjcomm import metrics as M
+    from mjcomm import run as R
+
+    run_dir = Path(run_dir)
+    target = run_dir / "eval.json"
+    game, params = R.load_population(run_dir)
+    changes = C.parse_overrides(overrides or [])
+    for key in changes:
+        if key not in EVAL_KEYS:
+            raise C.ConfigError(
+                f"eval --set {key}: only the evaluation keys {', '.join(EVAL_KEYS)} can be "
+                "changed after training"
+            )
+    if changes:
+        game = G.make_game(game.arm, C.from_dict(changes, base=game.config))
+    if target.exists() and not force:
+        raise R.RunDirError(f"{str(target)!r} exists: pass --force to evaluate again")
+    lines = []
+    if (run_dir / "metrics.jsonl").is_file():
+        lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    ev = M.evaluate_population(game, params, jax.random.PRNGKey(game.config.seed + 2), lines)
+    ev["eval_config"] = {k: getattr(game.config, k) for k in EVAL_KEYS}
+    ev["provenance"] = ckpt.provenance()
+    ckpt.atomic_write_json(target, ev)
+    return ev
+
+
+def cmd_eval(args) -> None:
+    ev = eval_run(Path(args.run_dir), args.force, args.set)
+    print(format_eval(ev, f"evaluation of {args.run_dir}"))
+    print(f"written to {Path(args.run_dir) / 'eval.json'}")
+
+
 def cmd_train(args) -> None:
     from mjcomm import config as C
 
@@ -128,6 +210,10 @@ def cmd_quickstart(args) -> None:
     print(f"mjcomm quickstart: training the bundled quick config into {out}")
     summary = train_run(config, out, args.force, args.quiet)
     print_summary(summary, out)
+    print("\nevaluating (SP, CP, external observer, energy diagnostics, causal check) ...")
+    ev = eval_run(out, force=True)
+    print(format_eval(ev, f"evaluation of {out}"))
+    print(f"written to {out / 'eval.json'}")
 
 
 def cmd_discrete(args) -> None:
@@ -219,6 +305,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_quickstart)
+
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a trained population (SP, CP, external observer, diagnostics)",
+        description="Evaluate a run directory under the standard protocol: self-play and the "
+        "cross-play matrix, the external observer (trajectory and energy input, folds of the "
+        "population), energy diagnostics and the causal check, each beside the majority "
+        "baseline. Writes DIR/eval.json.",
+    )
+    p.add_argument("run_dir", help="a directory written by mjcomm train")
+    p.add_argument("--force", action="store_true", help="overwrite an existing eval.json")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an evaluation key: " + ", ".join(EVAL_KEYS))
+    p.set_defaults(func=cmd_eval)
 
     from mjcomm.discrete import DiscreteConfig
 

@@ -61,6 +61,15 @@ class Config:
     )
     log_every: int = _f(50, "Log metrics every this many iterations (divides both phases).")
     eval_batch_size: int = _f(4096, "Episodes per pair for end-of-run evaluation.")
+    observer_iterations: int = _f(
+        0, "External observer: training iterations (0: the paper's 500 for N <= 5, else 1000)."
+    )
+    observer_batch_size: int = _f(
+        1024, "External observer: episodes each actor generates per iteration (paper: 1024)."
+    )
+    observer_folds: int = _f(
+        5, "External observer: folds of the population split (5: 80/20, each actor tested once)."
+    )
 
     def replace(self, **changes: Any) -> Config:
         return dataclasses.replace(self, **changes)
@@ -181,12 +190,21 @@ def validate(cfg: Config) -> None:
         "iterations",
         "log_every",
         "eval_batch_size",
+        "observer_batch_size",
     ):
         value = getattr(cfg, name)
         need(value > 0, f"{name}={value}: must be a positive integer")
     for name in ("energy_weight", "sigma_action", "sigma_pos", "sigma_rot", "zipf_exponent"):
         value = getattr(cfg, name)
         need(value >= 0, f"{name}={value}: must be >= 0")
+    need(
+        cfg.observer_iterations >= 0,
+        f"observer_iterations={cfg.observer_iterations}: must be >= 0 (0: the paper's default)",
+    )
+    need(
+        cfg.observer_folds >= 2,
+        f"observer_folds={cfg.observer_folds}: need at least 2 folds (5 is the paper's 80/20)",
+    )
     need(cfg.learning_rate > 0, f"learning_rate={cfg.learning_rate}: must be > 0")
     need(
         cfg.curriculum_iterations >= 0,

@@ -141,7 +141,8 @@ def load_population(run_dir: Path) -> tuple[G.Game, G.PairParams]:
         "receiver": jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), like.receiver),
     }
     tree, manifest = ckpt.load_pytree(Path(run_dir), "population", like_tree)
-    if manifest.get("config_hash") != ckpt.config_hash(config.to_dict()):
+    stored = json.loads((Path(run_dir) / "config.json").read_text())["config"]
+    if manifest.get("config_hash") != ckpt.config_hash(stored):
         raise ckpt.CheckpointError(
             f"{str(run_dir)!r}: population.npz was written by another config than config.json"
         )
