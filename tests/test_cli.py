@@ -104,3 +104,31 @@ def test_bundled_and_paper_configs_validate():
         C.load_config(path)
     quick = C.load_config(C.bundled_config_path("quick"))
     assert quick.n_intents == 5 and quick.distribution == "zipf" and quick.energy_weight > 0
+
+
+def test_eval_writes_every_documented_key(run_dir):
+    proc = mjcomm(
+        "eval", run_dir, "--set", "observer_iterations=20", "--set", "observer_batch_size=32",
+        "--set", "eval_batch_size=128",
+    )
+    assert "majority baseline" in proc.stdout and "external observer" in proc.stdout
+    ev = json.loads((run_dir / "eval.json").read_text())
+    for key in ("majority_baseline", "sp", "sp_mean", "cp_mean", "cp_std", "cp_sem",
+                "accuracy_matrix", "observer", "causal", "energy", "energy_over_training"):
+        assert key in ev
+    assert np.asarray(ev["accuracy_matrix"]).shape == (3, 3)
+    for kind in ("trajectory", "energy"):
+        assert len(ev["observer"][kind]["curve_mean"]) == 20
+        assert len(ev["observer"][kind]["final_per_fold"]) == 3  # 3 actors: 3 folds
+    assert len(ev["causal"]["receivers_shuffled"]) == 3
+    assert np.asarray(ev["energy"]["mean"]).shape == (3, 3)
+    again = mjcomm("eval", run_dir, check=False)
+    assert again.returncode == 2 and "--force" in again.stderr
+    bad = mjcomm("eval", run_dir, "--set", "n_intents=4", "--force", check=False)
+    assert bad.returncode == 2 and "only the evaluation keys" in bad.stderr
+
+
+def test_eval_on_a_directory_that_is_not_a_run(tmp_path):
+    proc = mjcomm("eval", tmp_path, check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("mjcomm: error:") and "not an mjcomm run" in proc.stderr

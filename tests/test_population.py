@@ -80,3 +80,16 @@ def test_pair_keys_derive_from_seed():
     root = jax.random.PRNGKey(7)
     for i in range(3):
         np.testing.assert_array_equal(k[i], np.asarray(jax.random.fold_in(root, i)))
+
+
+def test_identical_pairs_give_cross_play_equal_to_self_play(setup, trained):
+    """Every pair a copy of pair 0: each sender's episodes go to every receiver, so each row of
+    the accuracy matrix is constant and CP equals SP exactly."""
+    cfg, game, trainer = setup
+    state, _ = trained
+    clone = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x[:1], x.shape), state.params)
+    matrix = np.asarray(trainer.evaluate(state._replace(params=clone), jax.random.PRNGKey(5)))
+    for row in matrix:
+        np.testing.assert_array_equal(row, row[0])
+    off = matrix[~np.eye(len(matrix), dtype=bool)]
+    np.testing.assert_allclose(off.mean(), np.mean([matrix[i, i] for i in range(len(matrix))]))
