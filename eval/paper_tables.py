@@ -23,18 +23,30 @@ INPUTS = ("trajectory", "energy")
 
 # The paper's figures: PAPER[(N, curriculum)][train_input][observer_input]
 PAPER = {
-    (2, False): {"trajectory": {"trajectory": 0.75, "energy": 0.97},
-                 "energy": {"trajectory": 0.67, "energy": 0.997}},
-    (2, True): {"trajectory": {"trajectory": 0.66, "energy": 0.995},
-                "energy": {"trajectory": 0.67, "energy": 0.999}},
-    (5, False): {"trajectory": {"trajectory": 0.37, "energy": 0.76},
-                 "energy": {"trajectory": 0.44, "energy": 0.60}},
-    (5, True): {"trajectory": {"trajectory": 0.44, "energy": 0.70},
-                "energy": {"trajectory": 0.44, "energy": 0.70}},
-    (10, False): {"trajectory": {"trajectory": 0.30, "energy": 0.61},
-                  "energy": {"trajectory": 0.34, "energy": 0.55}},
-    (10, True): {"trajectory": {"trajectory": 0.56, "energy": 0.56},
-                 "energy": {"trajectory": 0.35, "energy": 0.56}},
+    (2, False): {
+        "trajectory": {"trajectory": 0.75, "energy": 0.97},
+        "energy": {"trajectory": 0.67, "energy": 0.997},
+    },
+    (2, True): {
+        "trajectory": {"trajectory": 0.66, "energy": 0.995},
+        "energy": {"trajectory": 0.67, "energy": 0.999},
+    },
+    (5, False): {
+        "trajectory": {"trajectory": 0.37, "energy": 0.76},
+        "energy": {"trajectory": 0.44, "energy": 0.60},
+    },
+    (5, True): {
+        "trajectory": {"trajectory": 0.44, "energy": 0.70},
+        "energy": {"trajectory": 0.44, "energy": 0.70},
+    },
+    (10, False): {
+        "trajectory": {"trajectory": 0.30, "energy": 0.61},
+        "energy": {"trajectory": 0.34, "energy": 0.55},
+    },
+    (10, True): {
+        "trajectory": {"trajectory": 0.56, "energy": 0.56},
+        "energy": {"trajectory": 0.35, "energy": 0.56},
+    },
 }
 
 
@@ -45,8 +57,10 @@ def collect(run_dirs: list[Path]) -> dict:
     for run in run_dirs:
         cfg_path, ev_path = run / "config.json", run / "eval.json"
         if not cfg_path.is_file() or not ev_path.is_file():
-            raise SystemExit(f"paper_tables: error: {run} lacks config.json or eval.json "
-                             "(run mjcomm train, then mjcomm eval)")
+            raise SystemExit(
+                f"paper_tables: error: {run} lacks config.json or eval.json "
+                "(run mjcomm train, then mjcomm eval)"
+            )
         cfg = json.loads(cfg_path.read_text())["config"]
         ev = json.loads(ev_path.read_text())
         key = (cfg["n_intents"], cfg["curriculum_iterations"] > 0)
@@ -54,8 +68,10 @@ def collect(run_dirs: list[Path]) -> dict:
         row = table["cells"].setdefault(cfg["receiver_input"], {})
         for obs in INPUTS:
             if obs in row:
-                raise SystemExit(f"paper_tables: error: two runs fill N={key[0]}, "
-                                 f"curriculum={key[1]}, train input {cfg['receiver_input']}")
+                raise SystemExit(
+                    f"paper_tables: error: two runs fill N={key[0]}, "
+                    f"curriculum={key[1]}, train input {cfg['receiver_input']}"
+                )
             o = ev["observer"][obs]
             row[obs] = (o["final_mean"], o["final_std"], str(run))
     return tables
@@ -65,8 +81,10 @@ def format_tables(tables: dict) -> str:
     out = []
     for (n, curr), table in sorted(tables.items()):
         paper = PAPER.get((n, curr))
-        out.append(f"N = {n}, {'torque curriculum' if curr else 'no curriculum'} "
-                   f"(majority baseline {table['baseline']:.3f})")
+        out.append(
+            f"N = {n}, {'torque curriculum' if curr else 'no curriculum'} "
+            f"(majority baseline {table['baseline']:.3f})"
+        )
         out.append(f"{'train input':<13}| {'observer: tau':<30}| {'observer: Phi':<30}")
         for train in INPUTS:
             cells = []
@@ -77,8 +95,10 @@ def format_tables(tables: dict) -> str:
                 cells.append(f"{ours} [{theirs}]")
             out.append(f"{train:<13}| {cells[0]:<30}| {cells[1]:<30}")
         out.append("")
-    out.append("mjcomm: observer final test accuracy, mean ± std over folds; [paper]: Bullard et "
-               "al., quoted.")
+    out.append(
+        "mjcomm: observer final test accuracy, mean ± std over folds; [paper]: Bullard et "
+        "al., quoted."
+    )
     return "\n".join(out)
 
 
@@ -90,8 +110,16 @@ def main(argv: list[str] | None = None) -> None:
     tables = collect(args.runs)
     print(format_tables(tables))
     if args.json:
-        data = [{"n_intents": n, "curriculum": c, "majority_baseline": t["baseline"],
-                 "cells": t["cells"], "paper": PAPER.get((n, c))} for (n, c), t in tables.items()]
+        data = [
+            {
+                "n_intents": n,
+                "curriculum": c,
+                "majority_baseline": t["baseline"],
+                "cells": t["cells"],
+                "paper": PAPER.get((n, c)),
+            }
+            for (n, c), t in tables.items()
+        ]
         args.json.write_text(json.dumps(data, indent=2) + "\n")
 
 

@@ -117,24 +117,32 @@ def format_eval(ev: dict, title: str) -> str:
     base = ev["majority_baseline"]
     f3 = "{:.3f}".format
     lines = [title, f"majority baseline {f3(base)} (always guess the most frequent intent)"]
-    lines.append("self-play per pair: " + " ".join(f3(x) for x in ev["sp"])
-                 + f"   mean {f3(ev['sp_mean'])}")
-    lines.append(f"cross-play (off-diagonal): mean {f3(ev['cp_mean'])} ± {f3(ev['cp_std'])} "
-                 f"(sem {f3(ev['cp_sem'])})   vs baseline {f3(base)}")
+    lines.append(
+        "self-play per pair: " + " ".join(f3(x) for x in ev["sp"]) + f"   mean {f3(ev['sp_mean'])}"
+    )
+    lines.append(
+        f"cross-play (off-diagonal): mean {f3(ev['cp_mean'])} ± {f3(ev['cp_std'])} "
+        f"(sem {f3(ev['cp_sem'])})   vs baseline {f3(base)}"
+    )
     lines.append("accuracy matrix (row: sender i, column: receiver j):")
     for row in ev["accuracy_matrix"]:
         lines.append("  " + " ".join(f3(x) for x in row))
     obs = ev["observer"]
-    lines.append(f"external observer ({len(obs['folds'])} folds, each actor tested once; "
-                 f"{obs['iterations']} iterations, {obs['batch_per_actor']} episodes per actor):")
+    lines.append(
+        f"external observer ({len(obs['folds'])} folds, each actor tested once; "
+        f"{obs['iterations']} iterations, {obs['batch_per_actor']} episodes per actor):"
+    )
     for kind in ("trajectory", "energy"):
         o = obs[kind]
-        lines.append(f"  input {kind:<10}: final {f3(o['final_mean'])} ± {f3(o['final_std'])}, "
-                     f"best {f3(o['best_mean'])} ± {f3(o['best_std'])}, fold 0 (80/20) "
-                     f"{f3(o['fold0_final'])}   vs baseline {f3(base)}")
+        lines.append(
+            f"  input {kind:<10}: final {f3(o['final_mean'])} ± {f3(o['final_std'])}, "
+            f"best {f3(o['best_mean'])} ± {f3(o['best_std'])}, fold 0 (80/20) "
+            f"{f3(o['fold0_final'])}   vs baseline {f3(base)}"
+        )
     cz = ev["causal"]
-    lines.append("causal check, messages shuffled across episodes (must fall to <= baseline "
-                 f"{f3(base)}):")
+    lines.append(
+        f"causal check, messages shuffled across episodes (must fall to <= baseline {f3(base)}):"
+    )
     lines.append("  receivers: " + " ".join(f3(x) for x in cz["receivers_shuffled"]))
     shuffled = cz["observer_shuffled"].items()
     lines.append("  observer: " + ", ".join(f"{k} {f3(v)}" for k, v in shuffled))
@@ -143,10 +151,12 @@ def format_eval(ev: dict, title: str) -> str:
     for p, (m, sd) in enumerate(zip(en["mean"], en["std"], strict=True)):
         cells = "  ".join(f"{a:.3g} ({b:.2g})" for a, b in zip(m, sd, strict=True))
         lines.append(f"  pair {p}: {cells}")
-    lines.append("Spearman(frequency rank, energy rank) per pair: "
-                 + " ".join(f"{x:+.2f}" for x in en["spearman"])
-                 + f"   share with exactly inverse order {en['inverse_order_share']:.2f}"
-                 f"   Kendall tau across pairs {en['kendall_tau_mean']:+.2f}")
+    lines.append(
+        "Spearman(frequency rank, energy rank) per pair: "
+        + " ".join(f"{x:+.2f}" for x in en["spearman"])
+        + f"   share with exactly inverse order {en['inverse_order_share']:.2f}"
+        f"   Kendall tau across pairs {en['kendall_tau_mean']:+.2f}"
+    )
     return "\n".join(lines)
 
 
@@ -316,8 +326,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", help="a directory written by mjcomm train")
     p.add_argument("--force", action="store_true", help="overwrite an existing eval.json")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override an evaluation key: " + ", ".join(EVAL_KEYS))
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an evaluation key: " + ", ".join(EVAL_KEYS),
+    )
     p.set_defaults(func=cmd_eval)
 
     from mjcomm.discrete import DiscreteConfig

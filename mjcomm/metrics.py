@@ -175,9 +175,7 @@ def observer_iterations(config) -> int:
     return 500 if config.n_intents <= 5 else 1000
 
 
-def make_episode_sampler(
-    game: G.Game, senders: agents.Params, batch: int, kind: str
-) -> SampleFn:
+def make_episode_sampler(game: G.Game, senders: agents.Params, batch: int, kind: str) -> SampleFn:
     """Fresh episodes of every actor from the intent distribution, observed as ``kind``."""
     n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
 
@@ -204,13 +202,22 @@ def external_observer(
     for f, (train, _) in enumerate(folds):
         mask[f, train] = True
     iters = observer_iterations(c)
-    out = {"folds": [{"train": tr, "test": te} for tr, te in folds], "iterations": iters,
-           "batch_per_actor": c.observer_batch_size}
+    out = {
+        "folds": [{"train": tr, "test": te} for tr, te in folds],
+        "iterations": iters,
+        "batch_per_actor": c.observer_batch_size,
+    }
     for kind in kinds:
         sample = make_episode_sampler(game, senders, c.observer_batch_size, kind)
         result, shuffled = train_observers(
-            sample, mask, c.n_intents, game.observation_size(kind), c.hidden_size, iters,
-            c.learning_rate, jax.random.fold_in(key, OBSERVER_INPUTS.index(kind)),
+            sample,
+            mask,
+            c.n_intents,
+            game.observation_size(kind),
+            c.hidden_size,
+            iters,
+            c.learning_rate,
+            jax.random.fold_in(key, OBSERVER_INPUTS.index(kind)),
             shuffled_eval=True,
         )
         out[kind] = result.summary()

@@ -108,13 +108,30 @@ def test_bundled_and_paper_configs_validate():
 
 def test_eval_writes_every_documented_key(run_dir):
     proc = mjcomm(
-        "eval", run_dir, "--set", "observer_iterations=20", "--set", "observer_batch_size=32",
-        "--set", "eval_batch_size=128",
+        "eval",
+        run_dir,
+        "--set",
+        "observer_iterations=20",
+        "--set",
+        "observer_batch_size=32",
+        "--set",
+        "eval_batch_size=128",
     )
     assert "majority baseline" in proc.stdout and "external observer" in proc.stdout
     ev = json.loads((run_dir / "eval.json").read_text())
-    for key in ("majority_baseline", "sp", "sp_mean", "cp_mean", "cp_std", "cp_sem",
-                "accuracy_matrix", "observer", "causal", "energy", "energy_over_training"):
+    for key in (
+        "majority_baseline",
+        "sp",
+        "sp_mean",
+        "cp_mean",
+        "cp_std",
+        "cp_sem",
+        "accuracy_matrix",
+        "observer",
+        "causal",
+        "energy",
+        "energy_over_training",
+    ):
         assert key in ev
     assert np.asarray(ev["accuracy_matrix"]).shape == (3, 3)
     for kind in ("trajectory", "energy"):

@@ -14,8 +14,10 @@ def fake_run(path, n, curriculum, receiver_input, tau, phi):
     path.mkdir()
     cfg = {"n_intents": n, "curriculum_iterations": curriculum, "receiver_input": receiver_input}
     (path / "config.json").write_text(json.dumps({"config": cfg}))
-    obs = {"trajectory": {"final_mean": tau, "final_std": 0.01},
-           "energy": {"final_mean": phi, "final_std": 0.02}}
+    obs = {
+        "trajectory": {"final_mean": tau, "final_std": 0.01},
+        "energy": {"final_mean": phi, "final_std": 0.02},
+    }
     (path / "eval.json").write_text(json.dumps({"majority_baseline": 0.438, "observer": obs}))
     return path
 
