@@ -1,10 +1,11 @@
 """mjcomm: zero-shot emergent communication grounded in physics (MuJoCo MJX).
 
-With jaxlib 0.10, importing mjcomm adds ``--xla_cpu_use_fusion_emitters=false`` to ``XLA_FLAGS``
-(unless the user set that flag). XLA:CPU's newer fusion emitters run MJX's many tiny fused kernels about a thousand times
-slower once a batch axis is vmapped in (measured: 12 ms instead of 4 us per arm per kinematics
-call); the flag restores the classic emitters. It only affects the CPU backend, and it must be set
-before JAX initialises a backend, so import mjcomm before running JAX code.
+With jaxlib 0.10, importing mjcomm adds ``--xla_cpu_use_fusion_emitters=false`` to
+``XLA_FLAGS`` (unless the user set that flag). XLA:CPU's newer fusion emitters run MJX's many
+tiny fused kernels about three thousand times slower once a batch axis is vmapped in (measured:
+12 ms instead of 4 us per arm per kinematics call); the flag restores the classic emitters. It
+only affects the CPU backend, and it must be set before JAX initialises a backend, so import
+mjcomm before running JAX code.
 """
 
 import os as _os
