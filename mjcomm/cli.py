@@ -263,7 +263,12 @@ def cmd_discrete(args) -> None:
 
 
 def cmd_bench(args) -> None:
+    import jax
+
     from mjcomm import bench
+
+    # Compile times are measured cold: the persistent compilation cache is off for the benchmark.
+    jax.config.update("jax_enable_compilation_cache", False)
 
     bench.main(args)
 

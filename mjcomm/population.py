@@ -162,8 +162,9 @@ def train(
 def make_train(game: G.Game) -> Callable[[jax.Array], tuple[PopulationState, dict]]:
     """A pure ``train(keys) -> (state, metrics)``, the whole run as one jittable function.
 
-    ``metrics[phase]`` stacks the per-chunk metrics: leading axes (chunks, P). Equivalent to
-    `train` (same keys, same numbers); use it to vmap or jit whole runs.
+    ``metrics[phase]`` stacks the per-chunk metrics: leading axes (chunks, P). It runs the same
+    chunk functions as `train`, in the same order, inside one `lax.scan` per phase; use it to
+    jit or vmap whole runs (e.g. over seeds).
     """
     trainer = make_trainer(game)
     plan = phase_plan(game)
