@@ -73,13 +73,15 @@ def train_run(config, out: Path, force: bool, quiet: bool = False) -> dict:
         bar.update(config.log_every)
 
     try:
-        state = Pop.train(game, Pop.pair_keys(config.seed, config.population_size), callback)
+        trainer = Pop.make_trainer(game)
+        keys = Pop.pair_keys(config.seed, config.population_size)
+        state = Pop.train(game, keys, callback, trainer)
     finally:
         bar.close()
         log.close()
     train_seconds = time.time() - start
     R.save_population(out, config, state.params)
-    matrix = np.asarray(Pop.make_trainer(game).evaluate(state, jax.random.PRNGKey(config.seed + 1)))
+    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(config.seed + 1)))
     summary = {
         "sp_accuracy": np.diag(matrix).tolist(),
         "accuracy_matrix": matrix.tolist(),
