@@ -275,6 +275,19 @@ def cmd_bench(args) -> None:
     bench.main(args)
 
 
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """--set, --force and --quiet, shared by the commands that train a population."""
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key (repeatable), e.g. --set n_intents=10",
+    )
+    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mjcomm",
@@ -293,15 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", help="TOML config file (e.g. train/configs/quick.toml)")
     p.add_argument("--out", required=True, help="run directory to create (must be new or empty)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key (repeatable), e.g. --set n_intents=10",
-    )
-    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_run_options(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -312,15 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
         "baseline, and the energy per intent.",
     )
     p.add_argument("--out", default="runs/quickstart", help="run directory (default: %(default)s)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config key (repeatable)",
-    )
-    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_run_options(p)
     p.set_defaults(func=cmd_quickstart)
 
     p = sub.add_parser(
