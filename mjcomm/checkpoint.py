@@ -24,6 +24,15 @@ import numpy as np
 FORMAT = "mjcomm-pytree-v1"
 
 
+def _file_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_MODE = _file_mode()  # mkstemp creates 0600 files; written files get the usual umask mode
+
+
 class CheckpointError(ValueError):
     """A missing, corrupted or mismatched stored pytree."""
 
@@ -52,6 +61,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, _MODE)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -66,31 +76,68 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Writes an .npz atomically (temporary file in the same directory, fsync, rename)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    try:
+        os.fchmod(fd, _MODE)
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _array_info(arrays: dict[str, np.ndarray]) -> dict:
+    return {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
+
+
+def _read_npz(npz: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError) as e:
+        raise CheckpointError(
+            f"{str(npz)!r} is corrupted ({type(e).__name__}): delete it and re-run"
+        ) from None
+
+
+def _restore(stored: dict[str, np.ndarray], like: Any, where: str) -> Any:
+    """``stored`` arrays in the structure of ``like``, every leaf's shape checked."""
+    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(like)
+    out = []
+    for path, leaf in leaves_with_path:
+        key = _path_str(path)
+        expected = np.shape(leaf)
+        if key not in stored:
+            raise CheckpointError(f"{where} lacks array {key!r}: it belongs to another config")
+        value = stored[key]
+        if value.shape != tuple(expected):
+            raise CheckpointError(
+                f"{where}: {key!r} has shape {value.shape}, the config expects {tuple(expected)}"
+            )
+        out.append(value.astype(np.dtype(leaf.dtype)))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
 def save_pytree(directory: Path, name: str, tree: Any, manifest: dict | None = None) -> None:
     """Writes ``directory/name.npz`` and ``directory/name.json`` atomically."""
     directory = Path(directory)
     arrays = flatten(tree)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{name}.", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, directory / f"{name}.npz")
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    info = {
-        "format": FORMAT,
-        "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
-    }
+    _write_npz(directory / f"{name}.npz", arrays)
+    info = {"format": FORMAT, "arrays": _array_info(arrays)}
     info.update(manifest or {})
     atomic_write_json(directory / f"{name}.json", info)
 
 
 def load_pytree(directory: Path, name: str, like: Any) -> tuple[Any, dict]:
-    """Reads ``name.npz`` into the structure of ``like``; checks every leaf's shape and dtype.
+    """Reads ``name.npz`` into the structure of ``like``; checks every leaf's shape.
 
-    Returns:
-        (tree, manifest).
+    ``like`` may hold arrays or `jax.ShapeDtypeStruct`s. Returns (tree, manifest).
     """
     directory = Path(directory)
     npz, js = directory / f"{name}.npz", directory / f"{name}.json"
@@ -98,27 +145,78 @@ def load_pytree(directory: Path, name: str, like: Any) -> tuple[Any, dict]:
         raise CheckpointError(f"{str(directory)!r} has no {name}.npz/{name}.json: not a run dir")
     try:
         manifest = json.loads(js.read_text())
-        with np.load(npz, allow_pickle=False) as data:
-            stored = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as e:
-        raise CheckpointError(f"{str(npz)!r} is corrupted ({type(e).__name__}): re-run") from None
+    except ValueError as e:
+        raise CheckpointError(f"{str(js)!r} is corrupted ({e}): delete it and re-run") from None
     if manifest.get("format") != FORMAT:
         raise CheckpointError(f"{str(js)!r} is not an mjcomm {FORMAT} manifest")
-    expected = flatten(like)
-    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(like)
-    out = []
-    for path, leaf in leaves_with_path:
-        key = _path_str(path)
-        if key not in stored:
-            raise CheckpointError(f"{str(npz)!r} lacks array {key!r}: it belongs to another config")
-        value = stored[key]
-        if value.shape != expected[key].shape:
-            raise CheckpointError(
-                f"{str(npz)!r}: {key!r} has shape {value.shape}, the config expects "
-                f"{expected[key].shape}"
-            )
-        out.append(value.astype(np.asarray(leaf).dtype))
-    return jax.tree_util.tree_unflatten(treedef, out), manifest
+    return _restore(_read_npz(npz), like, repr(str(npz))), manifest
+
+
+CHECKPOINT = "checkpoint.json"
+"""The manifest of a run's latest good checkpoint; it names its array file."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def save_checkpoint(directory: Path, iteration: int, tree: Any, manifest: dict) -> Path:
+    """Saves a training checkpoint so that a kill at any moment leaves a consistent one.
+
+    The arrays go to a new ``checkpoint-ITERATION.npz``; then ``checkpoint.json`` (its
+    manifest: iteration, the file's SHA-256, shapes, package versions and ``manifest``) replaces
+    the previous one atomically; only then are older array files removed. ``checkpoint.json``
+    therefore always names a complete array file.
+    """
+    directory = Path(directory)
+    arrays = flatten(tree)
+    npz = directory / f"checkpoint-{iteration:08d}.npz"
+    _write_npz(npz, arrays)
+    info = {
+        "format": FORMAT,
+        "iteration": int(iteration),
+        "file": npz.name,
+        "sha256": _sha256(npz),
+        "arrays": _array_info(arrays),
+        "versions": package_versions(),
+    }
+    info.update(manifest)
+    atomic_write_json(directory / CHECKPOINT, info)
+    for old in directory.glob("checkpoint-*.npz"):
+        if old.name != npz.name:
+            old.unlink(missing_ok=True)
+    return npz
+
+
+def load_checkpoint(directory: Path, like: Any) -> tuple[Any, dict] | None:
+    """The latest checkpoint in ``directory`` in the structure of ``like``; None if there is none.
+
+    Raises:
+        CheckpointError: the manifest or its array file is corrupted, missing or of another
+            shape than ``like``.
+    """
+    directory = Path(directory)
+    js = directory / CHECKPOINT
+    if not js.is_file():
+        return None
+    fix = f"delete {str(js)!r} to restart from iteration 0, or retrain with --force"
+    try:
+        manifest = json.loads(js.read_text())
+        npz = directory / manifest["file"]
+        sha = manifest["sha256"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{str(js)!r} is corrupted ({type(e).__name__}): {fix}") from None
+    if manifest.get("format") != FORMAT:
+        raise CheckpointError(f"{str(js)!r} is not an mjcomm {FORMAT} manifest: {fix}")
+    if not npz.is_file():
+        raise CheckpointError(f"checkpoint file {str(npz)!r} is missing: {fix}")
+    if _sha256(npz) != sha:
+        raise CheckpointError(f"checkpoint file {str(npz)!r} is corrupted (SHA-256 differs): {fix}")
+    return _restore(_read_npz(npz), like, repr(str(npz))), manifest
 
 
 def config_hash(config_dict: dict) -> str:

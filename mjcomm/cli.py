@@ -1,6 +1,7 @@
 """The ``mjcomm`` command line: the only module that knows argv, prints for humans and exits.
 
-Subcommands: ``train``, ``quickstart``, ``bench``. Bad input ends with a one-line
+Subcommands: ``train``, ``quickstart``, ``eval``, ``render``, ``report``, ``discrete``,
+``bench``. Bad input ends with a one-line
 ``mjcomm: error: ...`` on stderr and exit status 2, with nothing written.
 """
 
@@ -15,6 +16,7 @@ from pathlib import Path
 import mjcomm  # noqa: F401  (sets XLA flags before JAX starts)
 
 EXIT_USAGE = 2
+EXIT_DIVERGED = 3
 
 
 def _enable_compilation_cache() -> None:
@@ -37,65 +39,6 @@ def _config_help() -> str:
     return "config keys (TOML file or --set key=value):\n  " + config_reference().replace(
         "\n", "\n  "
     )
-
-
-def train_run(config, out: Path, force: bool, quiet: bool = False) -> dict:
-    """Trains a population into ``out`` and returns its summary (see `mjcomm.run`)."""
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from mjcomm import arm as A
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import game as G
-    from mjcomm import intents as I
-    from mjcomm import population as Pop
-    from mjcomm import run as R
-
-    arm_path = A.resolve_arm_path(config.arm)
-    if "/" in config.arm or config.arm.endswith(".xml"):
-        config = config.replace(arm=str(arm_path.resolve()))
-    arm = A.load_arm(config.arm)  # validates before anything is written
-    game = G.make_game(arm, config)
-    out = R.prepare_out_dir(out, force)
-    R.write_record(out, config)
-    log = R.MetricsLog(out)
-    total = config.curriculum_iterations + config.iterations
-    bar = tqdm(total=total, desc="training", unit="it", disable=quiet, dynamic_ncols=True)
-    start = time.time()
-    last: dict = {}
-
-    def callback(phase, iteration, metrics):
-        last.update(R.metrics_record(phase, iteration, metrics))
-        log.write(last)
-        sp, phi = np.nanmean(metrics["accuracy"]), np.mean(metrics["energy"])
-        bar.set_postfix(phase=phase, sp=f"{sp:.3f}", energy=f"{phi:.3g}", refresh=False)
-        bar.update(config.log_every)
-
-    try:
-        trainer = Pop.make_trainer(game)
-        keys = Pop.pair_keys(config.seed, config.population_size)
-        state = Pop.train(game, keys, callback, trainer)
-    finally:
-        bar.close()
-        log.close()
-    train_seconds = time.time() - start
-    R.save_population(out, config, state.params)
-    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(config.seed + 1)))
-    summary = {
-        "sp_accuracy": np.diag(matrix).tolist(),
-        "accuracy_matrix": matrix.tolist(),
-        "majority_baseline": I.majority_baseline(game.probs),
-        "intent_probs": game.probs.tolist(),
-        "energy_per_intent": last.get("energy_per_intent"),
-        "energy_unit": game.energy_unit,
-        "eval_batch_size": config.eval_batch_size,
-        "train_seconds": train_seconds,
-        "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
-        "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch.",
-    }
-    ckpt.atomic_write_json(out / "summary.json", summary)
-    return summary
 
 
 def print_summary(summary: dict, out: Path) -> None:
@@ -208,24 +151,128 @@ def cmd_eval(args) -> None:
 
 def cmd_train(args) -> None:
     from mjcomm import config as C
+    from mjcomm import run as R
 
-    config = C.load_config(args.config, args.set)
-    summary = train_run(config, Path(args.out), args.force, args.quiet)
-    print_summary(summary, Path(args.out))
+    if args.resume:
+        if args.out and Path(args.out) != Path(args.resume):
+            _fail(f"--resume {args.resume!r} and --out {args.out!r} differ: give only --resume DIR")
+        if args.force:
+            _fail("--resume and --force contradict: --resume continues DIR, --force restarts it")
+        if args.config or args.set:
+            _fail("--resume takes the config from DIR/config.json: drop --config/--set")
+        out = Path(args.resume)
+        summary = R.train_run(None, out, resume=True, progress=not args.quiet)
+    else:
+        if not args.out:
+            _fail("train needs --out DIR (a new run) or --resume DIR (continue one)")
+        out = Path(args.out)
+        config = C.load_config(args.config, args.set)
+        summary = R.train_run(config, out, force=args.force, progress=not args.quiet)
+    print_summary(summary, out)
 
 
 def cmd_quickstart(args) -> None:
     from mjcomm import config as C
+    from mjcomm import run as R
 
     config = C.load_config(C.bundled_config_path("quick"), args.set)
     out = Path(args.out)
     print(f"mjcomm quickstart: training the bundled quick config into {out}")
-    summary = train_run(config, out, args.force, args.quiet)
+    if args.resume and args.force:
+        _fail("--resume and --force contradict: --resume continues DIR, --force restarts it")
+    if args.resume and args.set:
+        _fail("--resume takes the config from DIR/config.json: drop --set")
+    summary = R.train_run(
+        None if args.resume else config,
+        out,
+        force=args.force,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
     print_summary(summary, out)
     print("\nevaluating (SP, CP, external observer, energy diagnostics, causal check) ...")
     ev = eval_run(out, force=True)
     print(format_eval(ev, f"evaluation of {out}"))
     print(f"written to {out / 'eval.json'}")
+
+
+def _index_list(text: str | None, limit: int, what: str) -> list[int] | None:
+    """'0,2,5' -> [0, 2, 5], each checked against ``limit``; None stays None."""
+    if text is None:
+        return None
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        _fail(f"--{what} {text!r}: give comma-separated indices, e.g. --{what} 0,1")
+    bad = [v for v in values if not 0 <= v < limit]
+    if bad or not values:
+        _fail(f"--{what} {text!r}: indices must be in 0..{limit - 1}")
+    return values
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        _fail(f"--size {text!r}: write WIDTHxHEIGHT, e.g. --size 320x240")
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        _fail(f"--size {text!r}: width and height must be even and at least 16")
+    return w, h
+
+
+def cmd_render(args) -> None:
+    import jax
+
+    from mjcomm import render
+    from mjcomm import run as R
+
+    run_dir = Path(args.run_dir)
+    game, params = R.load_population(run_dir)
+    c = game.config
+    pairs = _index_list(args.pairs, c.population_size, "pairs")
+    intents = _index_list(args.intents, c.n_intents, "intents")
+    width, height = _size(args.size)
+    out = Path(args.out) if args.out else run_dir / "render"
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
+        _fail(f"--out {str(out)!r} already holds files: choose a new directory or pass --force")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = render.render_population(
+        game,
+        params.sender,
+        pairs if pairs is not None else list(range(c.population_size)),
+        intents if intents is not None else list(range(c.n_intents)),
+        out,
+        key=jax.random.PRNGKey(args.seed if args.seed is not None else c.seed + 3),
+        width=width,
+        height=height,
+        camera=args.camera,
+        fps=args.fps,
+    )
+    print(
+        f"rendered {len(manifest['pairs'])} pairs x {len(manifest['intents'])} intents "
+        f"({manifest['frames']} frames each, {manifest['fps']:.0f} fps) into {out}: "
+        "pairP_intentI.mp4/.gif, grid.mp4/.gif, strip_pairP.png, render.json"
+    )
+
+
+def cmd_report(args) -> None:
+    from mjcomm import report
+
+    pairs = intents = None
+    if args.pairs or args.intents:
+        from mjcomm import run as R
+
+        c = R.read_config(Path(args.run_dir))
+        pairs = _index_list(args.pairs, c.population_size, "pairs")
+        intents = _index_list(args.intents, c.n_intents, "intents")
+    path = report.write_report(
+        Path(args.run_dir),
+        force=args.force,
+        clips=not args.no_clips,
+        pairs=pairs,
+        intents=intents,
+    )
+    print(f"report written to {path} (open it in a browser)")
 
 
 def cmd_discrete(args) -> None:
@@ -284,7 +331,11 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override a config key (repeatable), e.g. --set n_intents=10",
     )
-    p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="start over in a non-empty --out (removes the earlier run's files)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -305,7 +356,13 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--config", help="TOML config file (e.g. train/configs/quick.toml)")
-    p.add_argument("--out", required=True, help="run directory to create (must be new or empty)")
+    p.add_argument("--out", help="run directory to create (must be new or empty)")
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue the unfinished run in DIR from its latest checkpoint (same result as an "
+        "uninterrupted run on the same machine)",
+    )
     _add_run_options(p)
     p.set_defaults(func=cmd_train)
 
@@ -317,6 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
         "baseline, and the energy per intent.",
     )
     p.add_argument("--out", default="runs/quickstart", help="run directory (default: %(default)s)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue an interrupted quickstart in --out"
+    )
     _add_run_options(p)
     p.set_defaults(func=cmd_quickstart)
 
@@ -338,6 +398,40 @@ def build_parser() -> argparse.ArgumentParser:
         help="override an evaluation key: " + ", ".join(EVAL_KEYS),
     )
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser(
+        "render",
+        help="render gesture clips of a trained population (MP4, GIF, grid, snapshot strips)",
+        description="Roll out each chosen sender once per chosen intent on MJX and draw the "
+        "states the simulator produced with MuJoCo's offscreen renderer (headless: "
+        "MUJOCO_GL=egl or osmesa). Writes pairP_intentI.mp4/.gif, grid.mp4/.gif (pairs x "
+        "intents), strip_pairP.png (frames 1, 6, 12, 18, 24, 30 of 30) and render.json.",
+    )
+    p.add_argument("run_dir", help="a directory written by mjcomm train")
+    p.add_argument("--out", help="output directory (default: RUN_DIR/render; new or empty)")
+    p.add_argument("--pairs", help="comma-separated pair indices (default: all)")
+    p.add_argument("--intents", help="comma-separated intents (default: all)")
+    p.add_argument("--size", default="320x240", help="clip size WxH (default: %(default)s)")
+    p.add_argument("--camera", default="front", help="MJCF camera (default: %(default)s)")
+    p.add_argument("--fps", type=float, help="frame rate (default: real time, 1/timestep)")
+    p.add_argument("--seed", type=int, help="action-noise seed (default: the run's seed + 3)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser(
+        "report",
+        help="write a static HTML report of a run (results, plots, gesture clips)",
+        description="Write RUN_DIR/report/index.html: the config, the results beside the "
+        "majority baseline (and the paper's figure where the run matches a paper experiment), "
+        "learning curves, the cross-play heatmap, energy plots and gesture clips. Run mjcomm "
+        "eval first for CP, the observer and the energy distributions.",
+    )
+    p.add_argument("run_dir", help="a directory written by mjcomm train")
+    p.add_argument("--pairs", help="pairs to render (default: up to 10)")
+    p.add_argument("--intents", help="intents to render (default: up to 10)")
+    p.add_argument("--no-clips", action="store_true", help="leave out the gesture clips")
+    p.add_argument("--force", action="store_true", help="replace an existing report")
+    p.set_defaults(func=cmd_report)
 
     from mjcomm.discrete import DiscreteConfig
 
@@ -428,13 +522,17 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm.arm import ArmError
     from mjcomm.checkpoint import CheckpointError
     from mjcomm.config import ConfigError
-    from mjcomm.run import RunDirError
+    from mjcomm.render import RenderError
+    from mjcomm.run import RunDirError, TrainingDivergedError
 
     _enable_compilation_cache()
     try:
         args.func(args)
-    except (ConfigError, ArmError, RunDirError, CheckpointError) as e:
+    except (ConfigError, ArmError, RunDirError, CheckpointError, RenderError) as e:
         _fail(str(e))
+    except TrainingDivergedError as e:
+        print(f"mjcomm: error: {e}", file=sys.stderr)
+        sys.exit(EXIT_DIVERGED)
     except KeyboardInterrupt:
         print("mjcomm: interrupted", file=sys.stderr)
         sys.exit(130)

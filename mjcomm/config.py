@@ -7,6 +7,7 @@ for ``--help`` and the README.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +61,11 @@ class Config:
         0, "Torque curriculum: iterations of pre-training senders to minimise energy (0: off)."
     )
     log_every: int = _f(50, "Log metrics every this many iterations (divides both phases).")
+    checkpoint_every: int = _f(
+        500,
+        "Save a resumable checkpoint every this many iterations (a multiple of log_every; "
+        "0: only at the end). The last one is always saved.",
+    )
     eval_batch_size: int = _f(4096, "Episodes per pair for end-of-run evaluation.")
     observer_iterations: int = _f(
         0, "External observer: training iterations (0: the paper's 500 for N <= 5, else 1000)."
@@ -196,6 +202,7 @@ def validate(cfg: Config) -> None:
         need(value > 0, f"{name}={value}: must be a positive integer")
     for name in ("energy_weight", "sigma_action", "sigma_pos", "sigma_rot", "zipf_exponent"):
         value = getattr(cfg, name)
+        need(math.isfinite(value), f"{name}={value}: must be a finite number")
         need(value >= 0, f"{name}={value}: must be >= 0")
     need(
         cfg.observer_iterations >= 0,
@@ -205,10 +212,16 @@ def validate(cfg: Config) -> None:
         cfg.observer_folds >= 2,
         f"observer_folds={cfg.observer_folds}: need at least 2 folds (5 is the paper's 80/20)",
     )
+    need(math.isfinite(cfg.learning_rate), f"learning_rate={cfg.learning_rate}: must be finite")
     need(cfg.learning_rate > 0, f"learning_rate={cfg.learning_rate}: must be > 0")
     need(
         cfg.curriculum_iterations >= 0,
         f"curriculum_iterations={cfg.curriculum_iterations}: must be >= 0 (0 turns it off)",
+    )
+    need(
+        cfg.checkpoint_every >= 0 and cfg.checkpoint_every % cfg.log_every == 0,
+        f"checkpoint_every={cfg.checkpoint_every}: must be 0 or a positive multiple of "
+        f"log_every={cfg.log_every}",
     )
     for name in ("iterations", "curriculum_iterations"):
         value = getattr(cfg, name)

@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from mjcomm import game as G
@@ -42,7 +43,9 @@ class Trainer(NamedTuple):
 
     init(keys (P, 2)) -> PopulationState.
     step[phase](state) -> (state, metrics): ``log_every`` iterations of that phase; metrics are
-    those of the last iteration, each with a leading (P,) axis.
+    those of the last iteration, each with a leading (P,) axis, except ``finite`` (whether the
+    loss and every gradient were finite in every iteration of the chunk) and
+    ``first_nonfinite`` (offset in the chunk of the first iteration that was not).
     evaluate(state, key) -> (P, P) accuracy matrix of sender i with receiver j.
     """
 
@@ -98,7 +101,10 @@ def make_trainer(game: G.Game) -> Trainer:
     def chunk(iteration):
         def run(state):
             state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
-            return state, jax.tree_util.tree_map(lambda x: x[-1], metrics)
+            finite = metrics.pop("finite")  # (log_every,): every iteration of the chunk
+            last = jax.tree_util.tree_map(lambda x: x[-1], metrics)
+            # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
+            return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
 
         return jax.jit(jax.vmap(run))
 
@@ -129,33 +135,94 @@ Callback = Callable[[str, int, dict], None]
 """callback(phase, iteration, metrics): called after every chunk; ``iteration`` counts all
 iterations done so far (curriculum included); metrics are host numpy arrays with a (P,) axis."""
 
+CheckpointFn = Callable[[int, PopulationState], None]
+"""checkpoint_fn(iteration, state): called every ``checkpoint_every`` iterations and at the end,
+after the callback of that chunk, with the state after ``iteration`` iterations."""
+
+
+class NonFiniteError(RuntimeError):
+    """Training produced a non-finite loss or gradient.
+
+    Attributes:
+        iteration: 1-based index (curriculum included) of the first bad iteration.
+        phase: 'curriculum' or 'protocol'.
+        pairs: indices of the pairs that went non-finite in that chunk.
+    """
+
+    def __init__(self, iteration: int, phase: str, pairs: list[int]):
+        self.iteration, self.phase, self.pairs = iteration, phase, pairs
+        super().__init__(
+            f"non-finite loss or gradient at iteration {iteration} ({phase} phase) in pair(s) "
+            f"{pairs}"
+        )
+
+
+def total_iterations(game: G.Game) -> int:
+    """Curriculum plus protocol iterations."""
+    return game.config.curriculum_iterations + game.config.iterations
+
 
 def train(
     game: G.Game,
     keys: jax.Array,
     callback: Callback | None = None,
     trainer: Trainer | None = None,
+    *,
+    state: PopulationState | None = None,
+    start_iteration: int = 0,
+    checkpoint_fn: CheckpointFn | None = None,
+    checkpoint_every: int = 0,
 ) -> PopulationState:
     """Trains a population from ``keys`` (P, 2): the curriculum (if configured), then the protocol.
 
+    Resuming: pass the ``state`` saved after ``start_iteration`` iterations; the remaining chunks
+    run exactly as they would have in one uninterrupted call, so the result is bit-for-bit the
+    same on the same machine.
+
     Args:
         game: the game (arm and config).
-        keys: (P, 2) per-pair keys, e.g. `pair_keys(config.seed, config.population_size)`.
+        keys: (P, 2) per-pair keys, e.g. `pair_keys(config.seed, config.population_size)`;
+            unused when ``state`` is given.
         callback: called after every ``log_every`` iterations (see `Callback`).
         trainer: reuse compiled pieces from `make_trainer` (built when None).
+        state: a state to continue from (see `CheckpointFn`); None starts from ``keys``.
+        start_iteration: iterations already done by ``state`` (a multiple of ``log_every``).
+        checkpoint_fn: called every ``checkpoint_every`` iterations and after the last one.
+        checkpoint_every: iterations between checkpoints (0: only after the last iteration).
 
     Returns:
         The final `PopulationState`.
+
+    Raises:
+        NonFiniteError: a loss or gradient went non-finite; nothing after the last good chunk
+            reaches ``callback`` or ``checkpoint_fn``.
     """
+    c = game.config
+    if start_iteration % c.log_every or not 0 <= start_iteration <= total_iterations(game):
+        raise ValueError(f"start_iteration={start_iteration} is not a chunk boundary of this run")
     trainer = trainer or make_trainer(game)
-    state = trainer.init(keys)
+    if state is None:
+        state = trainer.init(keys)
     done = 0
     for phase, n_chunks in phase_plan(game):
         for _ in range(n_chunks):
+            if done < start_iteration:
+                done += c.log_every
+                continue
             state, metrics = trainer.step[phase](state)
-            done += game.config.log_every
+            metrics = jax.device_get(metrics)
+            if not np.all(metrics["finite"]):
+                bad = np.flatnonzero(~np.asarray(metrics["finite"]))
+                first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
+                raise NonFiniteError(first, phase, bad.tolist())
+            done += c.log_every
             if callback is not None:
-                callback(phase, done, jax.device_get(metrics))
+                callback(phase, done, metrics)
+            last = done == total_iterations(game)
+            if checkpoint_fn is not None and (
+                last or (checkpoint_every and done % checkpoint_every == 0)
+            ):
+                checkpoint_fn(done, state)
     return state
 
 

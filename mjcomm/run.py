@@ -6,13 +6,18 @@ Layout of ``DIR``:
 - ``metrics.jsonl``: one JSON object per logged iteration (see `metrics_record`).
 - ``population.npz`` + ``population.json``: the trained pairs' parameters, every array with a
   leading (P,) axis, keyed ``sender/layers/L/{w,b}`` and ``receiver/layers/L/{w,b}``.
+- ``checkpoint.json`` + ``checkpoint-ITERATION.npz``: the latest training checkpoint (every
+  leaf of `PopulationState`: parameters, both Adam states, PRNG keys), for ``--resume``.
 - ``summary.json``: the end-of-run evaluation (self-play per pair, majority baseline, energy).
+  Its presence marks a run as complete.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,18 +34,52 @@ class RunDirError(ValueError):
     """An output directory that cannot be used, or a directory that is not a run."""
 
 
-def prepare_out_dir(out: Path, force: bool = False) -> Path:
-    """Creates ``out``; refuses an existing non-empty directory unless ``force``."""
+RUN_FILES = (
+    "config.json",
+    "metrics.jsonl",
+    "population.npz",
+    "population.json",
+    "summary.json",
+    "eval.json",
+    ckpt.CHECKPOINT,
+    "checkpoint-*.npz",
+    ".*.tmp",
+    ".*.npz",
+)
+"""Files of a run that ``--force`` removes before a fresh start (other files are left alone)."""
+
+RUN_DIRS = ("report",)
+
+
+def prepare_out_dir(out: Path, force: bool = False, resume_hint: bool = False) -> Path:
+    """Creates ``out``; refuses an existing non-empty directory unless ``force``.
+
+    With ``force`` the files of an earlier run (`RUN_FILES`, `RUN_DIRS`) are removed first, so
+    nothing stale (an old eval.json or checkpoint) is mixed with the new run.
+    """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise RunDirError(f"--out {str(out)!r} is a file: choose a directory path")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise RunDirError(
-            f"--out {str(out)!r} already holds files: choose a new directory or pass --force "
-            "to overwrite"
-        )
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            hint = ", --resume to continue it," if resume_hint and is_run(out) else ""
+            raise RunDirError(
+                f"--out {str(out)!r} already holds files: choose a new directory{hint} or pass "
+                "--force to overwrite"
+            )
+        for pattern in RUN_FILES:
+            for f in out.glob(pattern):
+                if f.is_file():
+                    f.unlink()
+        for name in RUN_DIRS:
+            if (out / name).is_dir():
+                shutil.rmtree(out / name)
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def is_run(path: Path) -> bool:
+    return (Path(path) / "config.json").is_file()
 
 
 def write_record(out: Path, config: C.Config) -> dict:
@@ -89,11 +128,27 @@ def metrics_record(phase: str, iteration: int, metrics: dict) -> dict:
 
 
 class MetricsLog:
-    """Appends JSON lines to ``DIR/metrics.jsonl``, flushing each line."""
+    """Writes JSON lines to ``DIR/metrics.jsonl``, flushing each line.
 
-    def __init__(self, out: Path):
+    ``keep_through``: continue an existing log, keeping its records up to that iteration (the
+    checkpoint a run resumes from) and dropping any later or half-written lines.
+    """
+
+    def __init__(self, out: Path, keep_through: int | None = None):
         self.path = Path(out) / "metrics.jsonl"
-        self._fh = self.path.open("w")
+        self.kept: list[dict] = []
+        if keep_through is not None and self.path.is_file():
+            for line in self.path.read_text().splitlines():
+                try:
+                    record = json.loads(line)
+                except ValueError:
+                    break  # a line cut short by a kill: it and everything after are redone
+                if record.get("iteration", 0) > keep_through:
+                    break
+                self.kept.append(record)
+            body = "".join(json.dumps(r) + "\n" for r in self.kept)
+            ckpt.atomic_write_bytes(self.path, body.encode())
+        self._fh = self.path.open("a" if keep_through is not None else "w")
 
     def write(self, record: dict) -> None:
         self._fh.write(json.dumps(record) + "\n")
@@ -147,3 +202,165 @@ def load_population(run_dir: Path) -> tuple[G.Game, G.PairParams]:
             f"{str(run_dir)!r}: population.npz was written by another config than config.json"
         )
     return game, G.PairParams(tree["sender"], tree["receiver"])
+
+
+class TrainingDivergedError(RuntimeError):
+    """Training hit a non-finite loss or gradient; the run directory keeps its last checkpoint."""
+
+
+def _state_like(trainer, keys: jax.Array) -> Any:
+    return jax.eval_shape(trainer.init, keys)
+
+
+def train_run(
+    config: C.Config | None,
+    out: Path,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    progress: bool = True,
+    trainer: Any = None,
+) -> dict:
+    """Trains a population into the run directory ``out``; returns its summary.
+
+    Writes config.json first, then metrics.jsonl as it goes, a checkpoint every
+    ``checkpoint_every`` iterations and at the end, population.npz/json, and summary.json last.
+
+    Args:
+        config: the run's config; None with ``resume`` (it is read from ``out/config.json``).
+        out: the run directory: new or empty, or any with ``force`` (earlier run files are
+            removed), or an unfinished run with ``resume``.
+        resume: continue the run in ``out`` from its latest checkpoint (or from the start if it
+            has none); the result is bit-for-bit that of an uninterrupted run on the same
+            machine.
+        progress: show a tqdm progress bar.
+        trainer: compiled pieces from `mjcomm.population.make_trainer` (built when None).
+
+    Raises:
+        RunDirError, ConfigError, ArmError, CheckpointError: bad input; nothing is written.
+        TrainingDivergedError: non-finite loss or gradient; the last good checkpoint is kept.
+    """
+    from tqdm import tqdm
+
+    from mjcomm import arm as A
+    from mjcomm import intents as I
+    from mjcomm import population as Pop
+
+    out = Path(out)
+    start, state, manifest = 0, None, None
+    if resume:
+        if config is not None:
+            raise RunDirError("--resume takes the config from DIR/config.json: drop --config/--set")
+        if not is_run(out):
+            raise RunDirError(f"--resume {str(out)!r}: not an mjcomm run (no config.json)")
+        if (out / "summary.json").is_file():
+            raise RunDirError(
+                f"--resume {str(out)!r}: the run is complete (summary.json exists); "
+                "pass --force to train it again"
+            )
+        config = read_config(out)
+        stored = json.loads((out / "config.json").read_text())
+        for pattern in (".*.tmp", ".*.npz"):  # temporary files of a killed process
+            for f in out.glob(pattern):
+                f.unlink(missing_ok=True)
+    else:
+        arm_path = A.resolve_arm_path(config.arm)
+        if "/" in config.arm or config.arm.endswith(".xml"):
+            config = config.replace(arm=str(arm_path.resolve()))
+    game = G.make_game(load_arm(config.arm), config)  # validates before anything is written
+    trainer = trainer or Pop.make_trainer(game)
+    keys = Pop.pair_keys(config.seed, config.population_size)
+    chash = ckpt.config_hash(config.to_dict())
+    if resume:
+        if stored.get("config_hash") != chash:
+            raise ckpt.CheckpointError(
+                f"{str(out / 'config.json')!r}: config_hash does not match its config; "
+                "the record was edited: restore it or retrain with --force"
+            )
+        loaded = ckpt.load_checkpoint(out, _state_like(trainer, keys))
+        if loaded is not None:
+            state, manifest = loaded
+            if manifest.get("config_hash") != chash:
+                raise ckpt.CheckpointError(
+                    f"{str(out / ckpt.CHECKPOINT)!r} was written by another config than "
+                    "config.json: retrain with --force"
+                )
+            start = int(manifest["iteration"])
+            state = jax.tree_util.tree_map(jax.numpy.asarray, state)
+        record = dict(stored)
+        record.setdefault("resumed", []).append(
+            {"from_iteration": start, "time": time.time(), "provenance": ckpt.provenance()}
+        )
+        ckpt.atomic_write_json(out / "config.json", record)
+    else:
+        out = prepare_out_dir(out, force, resume_hint=True)
+        write_record(out, config)
+
+    log = MetricsLog(out, keep_through=start if resume else None)
+    last: dict = dict(log.kept[-1]) if log.kept else {}
+    total = Pop.total_iterations(game)
+    bar = tqdm(
+        total=total,
+        initial=start,
+        desc="training",
+        unit="it",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    t0 = time.time()
+
+    def callback(phase, iteration, metrics):
+        last.clear()
+        last.update(metrics_record(phase, iteration, metrics))
+        log.write(last)
+        sp, phi = np.nanmean(metrics["accuracy"]), np.mean(metrics["energy"])
+        bar.set_postfix(phase=phase, sp=f"{sp:.3f}", energy=f"{phi:.3g}", refresh=False)
+        bar.update(config.log_every)
+
+    def checkpoint_fn(iteration, st):
+        ckpt.save_checkpoint(out, iteration, st, {"config_hash": chash, "total": total})
+
+    try:
+        state = Pop.train(
+            game,
+            keys,
+            callback,
+            trainer,
+            state=state,
+            start_iteration=start,
+            checkpoint_fn=checkpoint_fn,
+            checkpoint_every=config.checkpoint_every,
+        )
+    except Pop.NonFiniteError as e:
+        kept = ckpt.load_checkpoint(out, _state_like(trainer, keys))
+        where = (
+            f"the last good checkpoint (iteration {kept[1]['iteration']}) is kept in {str(out)!r}"
+            if kept
+            else "no checkpoint was reached"
+        )
+        raise TrainingDivergedError(
+            f"training stopped: {e}; {where}; lower learning_rate or the noise and retrain "
+            "with --force"
+        ) from None
+    finally:
+        bar.close()
+        log.close()
+    train_seconds = time.time() - t0
+    save_population(out, config, state.params)
+    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(config.seed + 1)))
+    summary = {
+        "sp_accuracy": np.diag(matrix).tolist(),
+        "accuracy_matrix": matrix.tolist(),
+        "majority_baseline": I.majority_baseline(game.probs),
+        "intent_probs": game.probs.tolist(),
+        "energy_per_intent": last.get("energy_per_intent"),
+        "energy_unit": game.energy_unit,
+        "eval_batch_size": config.eval_batch_size,
+        "train_seconds": train_seconds,
+        "resumed_from_iteration": start if resume else None,
+        "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
+        "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch; "
+        "train_seconds counts this process only.",
+    }
+    ckpt.atomic_write_json(out / "summary.json", summary)
+    return summary

@@ -22,3 +22,43 @@ def arm():
     from mjcomm.arm import load_arm
 
     return load_arm("arm4")
+
+
+TINY = REPO / "tests" / "tiny.toml"
+
+
+def mjcomm_cli(*args, check=True, timeout=900):
+    """Runs ``python -m mjcomm ARGS`` as a user would; returns the CompletedProcess."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "mjcomm", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=dict(os.environ),
+        timeout=timeout,
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"mjcomm {args} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """An uninterrupted CLI run of tests/tiny.toml (150 iterations, checkpoints every 25)."""
+    out = tmp_path_factory.mktemp("runs") / "tiny"
+    mjcomm_cli("train", "--config", TINY, "--out", out, "--quiet")
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_setup(arm):
+    """(config, game, trainer) of tests/tiny.toml, compiled once per test session."""
+    from mjcomm import config as C
+    from mjcomm import game as G
+    from mjcomm import population as Pop
+
+    cfg = C.load_config(TINY)
+    game = G.make_game(arm, cfg)
+    return cfg, game, Pop.make_trainer(game)

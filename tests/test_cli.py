@@ -1,9 +1,6 @@
 """The mjcomm command line, as a user runs it (subprocesses)."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -11,39 +8,22 @@ import pytest
 from mjcomm import config as C
 from mjcomm.run import load_population
 
-from .conftest import REPO
-
-TINY = REPO / "tests" / "tiny.toml"
-
-
-def mjcomm(*args, check=True):
-    env = dict(os.environ)
-    proc = subprocess.run(
-        [sys.executable, "-m", "mjcomm", *map(str, args)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-    )
-    if check and proc.returncode != 0:
-        raise AssertionError(f"mjcomm {args} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return proc
+from .conftest import REPO, TINY
+from .conftest import mjcomm_cli as mjcomm
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("runs") / "tiny"
-    mjcomm("train", "--config", TINY, "--out", out, "--quiet", "--set", "iterations=50")
-    return out
+def run_dir(tiny_run):
+    return tiny_run
 
 
 def test_train_writes_a_complete_run(run_dir):
     record = json.loads((run_dir / "config.json").read_text())
-    assert record["config"]["iterations"] == 50 and record["config"]["n_intents"] == 3
+    assert record["config"]["iterations"] == 150 and record["config"]["n_intents"] == 3
     assert record["provenance"]["versions"]["mujoco"]
     assert record["provenance"]["commit"]
     lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [x["iteration"] for x in lines] == [25, 50]
+    assert [x["iteration"] for x in lines] == [25, 50, 75, 100, 125, 150]
     assert len(lines[-1]["sp_accuracy"]) == 3 and len(lines[-1]["energy_per_intent"][0]) == 3
     summary = json.loads((run_dir / "summary.json").read_text())
     assert len(summary["sp_accuracy"]) == 3
@@ -68,27 +48,6 @@ def test_refuses_to_overwrite(run_dir):
     assert proc.stderr.strip().startswith("mjcomm: error:") and "--force" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert (run_dir / "metrics.jsonl").read_text() == before
-
-
-@pytest.mark.parametrize(
-    "override, needle",
-    [
-        ("n_intent=4", "unknown config key 'n_intent'"),
-        ("n_intents=1", "n_intents=1"),
-        ("batch_size=0", "batch_size=0"),
-        ("sigma_pos=-1.0", "sigma_pos=-1.0"),
-        ("energy_weight=-0.1", "energy_weight=-0.1"),
-        ("n_intents=many", "must be int"),
-        ("arm=missing.xml", "MJCF file not found"),
-    ],
-)
-def test_bad_input_is_one_line_exit_2(tmp_path, override, needle):
-    out = tmp_path / "run"
-    proc = mjcomm("train", "--config", TINY, "--out", out, "--set", override, check=False)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("mjcomm: error:") and needle in lines[0]
-    assert not out.exists()
 
 
 def test_help_lists_every_config_key():

@@ -4,21 +4,13 @@ import jax
 import numpy as np
 import pytest
 
-from mjcomm import config as C
-from mjcomm import game as G
 from mjcomm import population as Pop
 from mjcomm.intents import majority_baseline
 
-from .conftest import REPO
-
-TINY = REPO / "tests" / "tiny.toml"
-
 
 @pytest.fixture(scope="module")
-def setup(arm):
-    cfg = C.load_config(TINY)
-    game = G.make_game(arm, cfg)
-    return cfg, game, Pop.make_trainer(game)
+def setup(tiny_setup):
+    return tiny_setup
 
 
 @pytest.fixture(scope="module")
