@@ -26,6 +26,8 @@
     <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
   </visual>
   <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.75 0.82 0.9" rgb2="0.97 0.97 0.97"
+             width="256" height="256"/>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.85 0.85 0.85" rgb2="0.75 0.75 0.75"
              width="256" height="256"/>
     <material name="floor" texture="grid" texrepeat="4 4"/>
@@ -40,8 +42,8 @@
   <worldbody>
     <light name="key" pos="1 -2 3" dir="-0.3 0.6 -1" diffuse="0.8 0.8 0.8"/>
     <light name="fill" pos="-1.5 -1 2.5" dir="0.5 0.3 -1" diffuse="0.3 0.3 0.3"/>
-    <camera name="front" pos="0 -3.2 0.9" xyaxes="1 0 0 0 0.2 1"/>
-    <camera name="side" pos="3.2 0 0.9" xyaxes="0 1 0 -0.2 0 1"/>
+    <camera name="front" pos="0 -3.5 1.7" xyaxes="1 0 0 0 0.03 1"/>
+    <camera name="side" pos="3.5 0 1.7" xyaxes="0 1 0 -0.03 0 1"/>
     <geom name="floor" type="plane" size="2 2 0.1" material="floor"/>
     <geom name="mount" type="box" pos="0 0 1.85" size="0.12 0.12 0.03" rgba="0.3 0.3 0.3 1"/>
     <body name="link1" pos="0 0 1.8">

@@ -24,13 +24,14 @@ import numpy as np
 FORMAT = "mjcomm-pytree-v1"
 
 
-def _file_mode() -> int:
+def file_mode() -> int:
+    """0o666 less the umask: the mode of a plainly created file (mkstemp makes 0600 ones)."""
     mask = os.umask(0)
     os.umask(mask)
     return 0o666 & ~mask
 
 
-_MODE = _file_mode()  # mkstemp creates 0600 files; written files get the usual umask mode
+_MODE = file_mode()
 
 
 class CheckpointError(ValueError):

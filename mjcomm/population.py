@@ -172,6 +172,7 @@ def train(
     start_iteration: int = 0,
     checkpoint_fn: CheckpointFn | None = None,
     checkpoint_every: int = 0,
+    eval_key: jax.Array | None = None,
 ) -> PopulationState:
     """Trains a population from ``keys`` (P, 2): the curriculum (if configured), then the protocol.
 
@@ -189,6 +190,10 @@ def train(
         start_iteration: iterations already done by ``state`` (a multiple of ``log_every``).
         checkpoint_fn: called every ``checkpoint_every`` iterations and after the last one.
         checkpoint_every: iterations between checkpoints (0: only after the last iteration).
+        eval_key: if given, after every protocol chunk the callback's metrics also hold
+            ``accuracy_matrix`` (P, P), every sender with every receiver on fresh episodes
+            (``trainer.evaluate`` with key fold_in(eval_key, iteration)): the SP and CP
+            learning curves.
 
     Returns:
         The final `PopulationState`.
@@ -216,6 +221,9 @@ def train(
                 first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
                 raise NonFiniteError(first, phase, bad.tolist())
             done += c.log_every
+            if eval_key is not None and phase == "protocol":
+                matrix = trainer.evaluate(state, jax.random.fold_in(eval_key, done))
+                metrics = dict(metrics, accuracy_matrix=np.asarray(matrix))
             if callback is not None:
                 callback(phase, done, metrics)
             last = done == total_iterations(game)

@@ -113,8 +113,20 @@ def metrics_record(phase: str, iteration: int, metrics: dict) -> dict:
     Keys: ``iteration`` (iterations done, curriculum included), ``phase``, ``sp_accuracy`` (P,)
     (self-play accuracy on that iteration's training batch; null during the curriculum),
     ``cross_entropy`` (P,) nats, ``loss`` (P,), ``energy`` (P,) mean Phi per episode,
-    ``energy_per_intent`` (P, N) mean Phi per intent, ``finite`` (P,).
+    ``energy_per_intent`` (P, N) mean Phi per intent, ``finite`` (P,); when the metrics hold
+    the fresh-episode ``accuracy_matrix`` (P, P) (protocol phase): ``sp_eval`` (P,) its
+    diagonal, ``cp_eval`` (P,) each sender's mean over the other receivers, and the matrix.
     """
+    extra = {}
+    if "accuracy_matrix" in metrics:
+        m = np.asarray(metrics["accuracy_matrix"], dtype=np.float64)
+        p = m.shape[0]
+        off = (m.sum(axis=1) - np.diag(m)) / max(p - 1, 1)
+        extra = {
+            "sp_eval": _json_value(np.diag(m)),
+            "cp_eval": _json_value(off),
+            "accuracy_matrix": _json_value(m),
+        }
     return {
         "iteration": int(iteration),
         "phase": phase,
@@ -124,6 +136,7 @@ def metrics_record(phase: str, iteration: int, metrics: dict) -> dict:
         "energy": _json_value(metrics["energy"]),
         "energy_per_intent": _json_value(metrics["energy_per_intent"]),
         "finite": _json_value(metrics["finite"]),
+        **extra,
     }
 
 
@@ -330,6 +343,7 @@ def train_run(
             start_iteration=start,
             checkpoint_fn=checkpoint_fn,
             checkpoint_every=config.checkpoint_every,
+            eval_key=jax.random.PRNGKey(config.seed + 1),
         )
     except Pop.NonFiniteError as e:
         kept = ckpt.load_checkpoint(out, _state_like(trainer, keys))

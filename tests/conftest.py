@@ -53,6 +53,22 @@ def tiny_run(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def tiny_evaluated(tiny_run):
+    """``tiny_run`` after ``mjcomm eval`` with a small observer; (run dir, the eval process)."""
+    proc = mjcomm_cli(
+        "eval",
+        tiny_run,
+        "--set",
+        "observer_iterations=20",
+        "--set",
+        "observer_batch_size=32",
+        "--set",
+        "eval_batch_size=128",
+    )
+    return tiny_run, proc
+
+
+@pytest.fixture(scope="session")
 def tiny_setup(arm):
     """(config, game, trainer) of tests/tiny.toml, compiled once per test session."""
     from mjcomm import config as C

@@ -65,17 +65,8 @@ def test_bundled_and_paper_configs_validate():
     assert quick.n_intents == 5 and quick.distribution == "zipf" and quick.energy_weight > 0
 
 
-def test_eval_writes_every_documented_key(run_dir):
-    proc = mjcomm(
-        "eval",
-        run_dir,
-        "--set",
-        "observer_iterations=20",
-        "--set",
-        "observer_batch_size=32",
-        "--set",
-        "eval_batch_size=128",
-    )
+def test_eval_writes_every_documented_key(tiny_evaluated):
+    run_dir, proc = tiny_evaluated
     assert "majority baseline" in proc.stdout and "external observer" in proc.stdout
     ev = json.loads((run_dir / "eval.json").read_text())
     for key in (

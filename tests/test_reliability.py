@@ -242,6 +242,11 @@ def test_bad_train_input_is_one_line_exit_2(tmp_path, capsys, args, needle):
         (["train", "--config", str(TINY), "--out", "{run}"], "--resume to continue it"),
         (["eval", "{empty}"], "not an mjcomm run"),
         (["eval", "{missing}"], "not an mjcomm run"),
+        (["render", "{empty}"], "not an mjcomm run"),
+        (["report", "{empty}"], "not an mjcomm run"),
+        (["render", "{run}", "--pairs", "7"], "--pairs '7': indices must be in 0..2"),
+        (["render", "{run}", "--size", "320x241"], "must be even"),
+        (["render", "{run}", "--camera", "top", "--out", "{empty}/r"], "the arm has cameras"),
     ],
 )
 def test_bad_run_directories_are_one_line_exit_2(tiny_run, tmp_path, capsys, args, needle):
