@@ -113,6 +113,96 @@ def measure(
     return result
 
 
+def _sharded_iteration_s(arm, cfg, n_devices: int, iterations: int) -> float:
+    from mjcomm import game as G
+    from mjcomm import population as Pop
+    from mjcomm import sharding as S
+
+    game = G.make_game(arm, cfg)
+    trainer = Pop.make_trainer(game)
+    mesh = S.population_mesh(n_devices)
+    state = S.reshard(trainer.init(S.shard(Pop.pair_keys(0, cfg.population_size), mesh)), mesh)
+    compiled = trainer.step["protocol"].lower(state).compile()
+    return _time_calls(compiled, state, iterations)
+
+
+def scaling(
+    pairs_per_device: int,
+    batch: int,
+    horizon: int,
+    substeps: int,
+    iterations: int = 5,
+    arm_name: str = "arm4",
+) -> dict:
+    """Weak and strong scaling of one training iteration over 1, 2, 4, ... visible devices.
+
+    Weak: ``pairs_per_device * d`` pairs on d devices (efficiency t_1 / t_d, ideal 1). Strong:
+    ``pairs_per_device * D`` pairs (D = all devices) on d devices (efficiency
+    t_1 / (d * t_d), ideal 1).
+    """
+    from mjcomm import config as C
+    from mjcomm.arm import load_arm
+
+    arm = load_arm(arm_name)
+    total = jax.device_count()
+    counts = [d for d in (1, 2, 4, 8, 16, 32, 64) if d <= total]
+    if counts[-1] != total:
+        counts.append(total)
+
+    def cfg(pairs):
+        return C.from_dict(
+            dict(
+                arm=arm_name,
+                population_size=pairs,
+                batch_size=batch,
+                horizon=horizon,
+                substeps=substeps,
+                log_every=1,
+                iterations=1,
+                n_intents=5,
+                energy_weight=0.1,
+            )
+        )
+
+    weak, strong = [], []
+    for d in counts:
+        t = _sharded_iteration_s(arm, cfg(pairs_per_device * d), d, iterations)
+        weak.append({"devices": d, "pairs": pairs_per_device * d, "iteration_s": t})
+        t = _sharded_iteration_s(arm, cfg(pairs_per_device * total), d, iterations)
+        strong.append({"devices": d, "pairs": pairs_per_device * total, "iteration_s": t})
+    for row in weak:
+        row["efficiency"] = weak[0]["iteration_s"] / row["iteration_s"]
+    for row in strong:
+        row["efficiency"] = strong[0]["iteration_s"] / (row["devices"] * row["iteration_s"])
+    return {
+        "device": jax.devices()[0].device_kind,
+        "backend": jax.default_backend(),
+        "device_count": total,
+        "pairs_per_device": pairs_per_device,
+        "batch": batch,
+        "horizon": horizon,
+        "substeps": substeps,
+        "weak": weak,
+        "strong": strong,
+    }
+
+
+def format_scaling(r: dict) -> str:
+    lines = [
+        f"scaling on {r['device_count']} x {r['device']} ({r['backend']}), batch {r['batch']}, "
+        f"T {r['horizon']}, k {r['substeps']}",
+        f"{'devices':>8} {'weak: pairs':>12} {'iteration':>11} {'efficiency':>11}   "
+        f"{'strong: pairs':>14} {'iteration':>11} {'efficiency':>11}",
+    ]
+    for w, s in zip(r["weak"], r["strong"], strict=True):
+        lines.append(
+            f"{w['devices']:>8} {w['pairs']:>12} {w['iteration_s'] * 1e3:>9.1f}ms "
+            f"{w['efficiency']:>11.2f}   {s['pairs']:>14} {s['iteration_s'] * 1e3:>9.1f}ms "
+            f"{s['efficiency']:>11.2f}"
+        )
+    return "\n".join(lines)
+
+
 def format_table(r: dict) -> str:
     rows = [
         ("device", f"{r['device']} ({r['backend']})"),
@@ -146,6 +236,17 @@ def main(args) -> None:
     for name in ("pairs", "batch", "horizon", "substeps", "iterations"):
         if getattr(args, name) <= 0:
             raise ConfigError(f"--{name}={getattr(args, name)}: must be a positive integer")
+    if args.scaling:
+        result = scaling(
+            args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm
+        )
+        print(format_scaling(result))
+        if args.out:
+            from mjcomm.checkpoint import atomic_write_json
+
+            atomic_write_json(Path(args.out), result)
+            print(f"figures written to {args.out}")
+        return
     result = measure(
         args.pairs,
         args.batch,

@@ -275,6 +275,30 @@ def cmd_report(args) -> None:
     print(f"report written to {path} (open it in a browser)")
 
 
+def cmd_reproduce(args) -> None:
+    import shlex
+
+    from mjcomm import reproduce as Rp
+
+    if args.resume and args.force:
+        _fail("--resume and --force contradict: --resume continues OUT, --force restarts it")
+    try:
+        result = Rp.reproduce(
+            Path(args.out),
+            only=args.only,
+            scale=args.scale,
+            overrides=args.set,
+            resume=args.resume,
+            force=args.force,
+            progress=not args.quiet,
+            command="mjcomm " + shlex.join(args.argv),
+        )
+    except Rp.ReproduceError as e:
+        _fail(str(e))
+    print(Rp.format_markdown(result))
+    print(f"written to {args.out}: tables.md, reproduce.json, index.html, runs/")
+
+
 def cmd_discrete(args) -> None:
     from mjcomm import checkpoint as ckpt
     from mjcomm import discrete as D
@@ -433,6 +457,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing report")
     p.set_defaults(func=cmd_report)
 
+    p = sub.add_parser(
+        "reproduce",
+        help="re-run the paper's experiments and put mjcomm's figures beside the paper's",
+        description="The paper's experiment set at paper scale: the four conditions' learning "
+        "curves (N = 10), the external-observer tables (N = 2, 5, 10, without and with the "
+        "torque curriculum) and the discrete tasks. Writes OUT/tables.md, reproduce.json, "
+        "index.html, learning_curves.png and one run directory per experiment.",
+    )
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--only",
+        nargs="+",
+        metavar="NAME",
+        help="curves, observer, n2, n5, n10, discrete or config names (default: all)",
+    )
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="multiply batch sizes and iteration counts by this (default 1: paper scale)",
+    )
+    p.add_argument("--resume", action="store_true", help="continue a reproduction in --out")
+    _add_run_options(p)
+    p.set_defaults(func=cmd_reproduce)
+
     from mjcomm.discrete import DiscreteConfig
 
     d = DiscreteConfig()
@@ -511,6 +560,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip the P sequential single-pair measurement",
     )
+    p.add_argument(
+        "--scaling",
+        action="store_true",
+        help="weak and strong scaling over 1, 2, 4, ... visible devices instead (--pairs is "
+        "then the pairs per device)",
+    )
     p.add_argument("--out", help="also write the figures as JSON to this file")
     p.set_defaults(func=cmd_bench)
     return parser
@@ -518,17 +573,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     from mjcomm.arm import ArmError
     from mjcomm.checkpoint import CheckpointError
     from mjcomm.config import ConfigError
     from mjcomm.render import RenderError
     from mjcomm.run import RunDirError, TrainingDivergedError
+    from mjcomm.sharding import ShardingError, initialize
 
     _enable_compilation_cache()
     try:
+        initialize()
         args.func(args)
-    except (ConfigError, ArmError, RunDirError, CheckpointError, RenderError) as e:
+    except (ConfigError, ArmError, RunDirError, CheckpointError, RenderError, ShardingError) as e:
         _fail(str(e))
     except TrainingDivergedError as e:
         print(f"mjcomm: error: {e}", file=sys.stderr)

@@ -61,6 +61,11 @@ class Config:
         0, "Torque curriculum: iterations of pre-training senders to minimise energy (0: off)."
     )
     log_every: int = _f(50, "Log metrics every this many iterations (divides both phases).")
+    devices: int = _f(
+        0,
+        "Devices to shard the population over (0: every visible device whose count divides "
+        "population_size). Results do not depend on it beyond float rounding.",
+    )
     checkpoint_every: int = _f(
         500,
         "Save a resumable checkpoint every this many iterations (a multiple of log_every; "
@@ -217,6 +222,12 @@ def validate(cfg: Config) -> None:
     need(
         cfg.curriculum_iterations >= 0,
         f"curriculum_iterations={cfg.curriculum_iterations}: must be >= 0 (0 turns it off)",
+    )
+    need(cfg.devices >= 0, f"devices={cfg.devices}: use 0 (all devices) or a positive count")
+    need(
+        cfg.population_size % cfg.devices == 0 if cfg.devices else True,
+        f"devices={cfg.devices} does not divide population_size={cfg.population_size}: "
+        "choose a count that divides it (or devices=0)",
     )
     need(
         cfg.checkpoint_every >= 0 and cfg.checkpoint_every % cfg.log_every == 0,

@@ -173,6 +173,7 @@ def train(
     checkpoint_fn: CheckpointFn | None = None,
     checkpoint_every: int = 0,
     eval_key: jax.Array | None = None,
+    mesh: Any = None,
 ) -> PopulationState:
     """Trains a population from ``keys`` (P, 2): the curriculum (if configured), then the protocol.
 
@@ -194,6 +195,8 @@ def train(
             ``accuracy_matrix`` (P, P), every sender with every receiver on fresh episodes
             (``trainer.evaluate`` with key fold_in(eval_key, iteration)): the SP and CP
             learning curves.
+        mesh: a `mjcomm.sharding.population_mesh`: the population axis is sharded over its
+            devices (None: JAX's default placement, one device).
 
     Returns:
         The final `PopulationState`.
@@ -205,9 +208,17 @@ def train(
     c = game.config
     if start_iteration % c.log_every or not 0 <= start_iteration <= total_iterations(game):
         raise ValueError(f"start_iteration={start_iteration} is not a chunk boundary of this run")
+    from mjcomm import sharding as S
+
     trainer = trainer or make_trainer(game)
     if state is None:
-        state = trainer.init(keys)
+        state = trainer.init(S.shard(keys, mesh) if mesh is not None else keys)
+        if mesh is not None:
+            # init leaves constant leaves (zero biases, counts) replicated; one layout for
+            # every leaf keeps the chunk step from compiling twice
+            state = S.reshard(state, mesh)
+    elif mesh is not None:
+        state = S.shard(state, mesh)
     done = 0
     for phase, n_chunks in phase_plan(game):
         for _ in range(n_chunks):
@@ -215,7 +226,7 @@ def train(
                 done += c.log_every
                 continue
             state, metrics = trainer.step[phase](state)
-            metrics = jax.device_get(metrics)
+            metrics = S.to_host(metrics)
             if not np.all(metrics["finite"]):
                 bad = np.flatnonzero(~np.asarray(metrics["finite"]))
                 first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
@@ -223,7 +234,7 @@ def train(
             done += c.log_every
             if eval_key is not None and phase == "protocol":
                 matrix = trainer.evaluate(state, jax.random.fold_in(eval_key, done))
-                metrics = dict(metrics, accuracy_matrix=np.asarray(matrix))
+                metrics = dict(metrics, accuracy_matrix=S.to_host(matrix))
             if callback is not None:
                 callback(phase, done, metrics)
             last = done == total_iterations(game)

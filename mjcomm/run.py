@@ -258,6 +258,7 @@ def train_run(
     from mjcomm import arm as A
     from mjcomm import intents as I
     from mjcomm import population as Pop
+    from mjcomm import sharding as S
 
     out = Path(out)
     start, state, manifest = 0, None, None
@@ -281,6 +282,9 @@ def train_run(
         if "/" in config.arm or config.arm.endswith(".xml"):
             config = config.replace(arm=str(arm_path.resolve()))
     game = G.make_game(load_arm(config.arm), config)  # validates before anything is written
+    n_devices = S.device_count(config.devices, config.population_size)
+    mesh = S.population_mesh(n_devices)
+    primary = S.is_primary()
     trainer = trainer or Pop.make_trainer(game)
     keys = Pop.pair_keys(config.seed, config.population_size)
     chash = ckpt.config_hash(config.to_dict())
@@ -304,12 +308,13 @@ def train_run(
         record.setdefault("resumed", []).append(
             {"from_iteration": start, "time": time.time(), "provenance": ckpt.provenance()}
         )
-        ckpt.atomic_write_json(out / "config.json", record)
-    else:
+        if primary:
+            ckpt.atomic_write_json(out / "config.json", record)
+    elif primary:
         out = prepare_out_dir(out, force, resume_hint=True)
         write_record(out, config)
 
-    log = MetricsLog(out, keep_through=start if resume else None)
+    log = MetricsLog(out, keep_through=start if resume else None) if primary else None
     last: dict = dict(log.kept[-1]) if log.kept else {}
     total = Pop.total_iterations(game)
     bar = tqdm(
@@ -325,13 +330,18 @@ def train_run(
     def callback(phase, iteration, metrics):
         last.clear()
         last.update(metrics_record(phase, iteration, metrics))
-        log.write(last)
-        sp, phi = np.nanmean(metrics["accuracy"]), np.mean(metrics["energy"])
-        bar.set_postfix(phase=phase, sp=f"{sp:.3f}", energy=f"{phi:.3g}", refresh=False)
+        if log is not None:
+            log.write(last)
+        acc = np.asarray(metrics["accuracy"], dtype=np.float64)  # NaN in the curriculum
+        sp = f"{np.mean(acc):.3f}" if np.all(np.isfinite(acc)) else "-"
+        phi = np.mean(metrics["energy"])
+        bar.set_postfix(phase=phase, sp=sp, energy=f"{phi:.3g}", refresh=False)
         bar.update(config.log_every)
 
     def checkpoint_fn(iteration, st):
-        ckpt.save_checkpoint(out, iteration, st, {"config_hash": chash, "total": total})
+        host = S.to_host(st)  # every process takes part in gathering a multi-host state
+        if primary:
+            ckpt.save_checkpoint(out, iteration, host, {"config_hash": chash, "total": total})
 
     try:
         state = Pop.train(
@@ -344,9 +354,10 @@ def train_run(
             checkpoint_fn=checkpoint_fn,
             checkpoint_every=config.checkpoint_every,
             eval_key=jax.random.PRNGKey(config.seed + 1),
+            mesh=mesh,
         )
     except Pop.NonFiniteError as e:
-        kept = ckpt.load_checkpoint(out, _state_like(trainer, keys))
+        kept = ckpt.load_checkpoint(out, _state_like(trainer, keys)) if primary else None
         where = (
             f"the last good checkpoint (iteration {kept[1]['iteration']}) is kept in {str(out)!r}"
             if kept
@@ -358,10 +369,11 @@ def train_run(
         ) from None
     finally:
         bar.close()
-        log.close()
+        if log is not None:
+            log.close()
     train_seconds = time.time() - t0
-    save_population(out, config, state.params)
-    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(config.seed + 1)))
+    params = S.to_host(state.params)
+    matrix = np.asarray(S.to_host(trainer.evaluate(state, jax.random.PRNGKey(config.seed + 1))))
     summary = {
         "sp_accuracy": np.diag(matrix).tolist(),
         "accuracy_matrix": matrix.tolist(),
@@ -371,10 +383,14 @@ def train_run(
         "energy_unit": game.energy_unit,
         "eval_batch_size": config.eval_batch_size,
         "train_seconds": train_seconds,
+        "devices": n_devices,
+        "processes": jax.process_count(),
         "resumed_from_iteration": start if resume else None,
         "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
         "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch; "
         "train_seconds counts this process only.",
     }
-    ckpt.atomic_write_json(out / "summary.json", summary)
+    if primary:
+        save_population(out, config, params)
+        ckpt.atomic_write_json(out / "summary.json", summary)
     return summary

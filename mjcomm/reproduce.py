@@ -1,0 +1,331 @@
+"""``mjcomm reproduce``: the paper's experiments, one command, mjcomm's figures beside the paper's.
+
+Experiments (names for ``--only``):
+
+- ``curves``: the four conditions' SP and CP learning curves at N = 10 (uniform, Zipf,
+  uniform + energy, Zipf + energy), configs ``paper_n10_{uniform,zipf,uniform_energy}`` and
+  ``paper_n10_traj_nocurr``.
+- ``observer``: the 2 x 2 external-observer tables for N = 2, 5, 10, without and with the
+  torque curriculum (``paper_n{2,5,10}_{traj,energy}_{nocurr,curr}``); ``n2``, ``n5``, ``n10``
+  select one N.
+- ``discrete``: the discrete domain's Task 1 and Task 2.
+- any single config name, e.g. ``paper_n5_traj_curr``.
+
+Every run lives in ``OUT/runs/NAME`` and is trained, then evaluated; a finished step is skipped
+and an interrupted run resumes from its checkpoint, so ``--resume`` continues a reproduction
+that was cut off. ``--scale S`` shrinks batch sizes and iteration counts by S (for a CPU); the
+population, horizon, noise and every other setting stay at the paper's values.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from mjcomm import checkpoint as ckpt
+from mjcomm import config as C
+from mjcomm import run as R
+
+CURVES = {
+    "paper_n10_uniform": "uniform",
+    "paper_n10_zipf": "Zipf",
+    "paper_n10_uniform_energy": "uniform + energy",
+    "paper_n10_traj_nocurr": "Zipf + energy",
+}
+OBSERVER = [
+    f"paper_n{n}_{inp}_{curr}"
+    for n in (2, 5, 10)
+    for inp in ("traj", "energy")
+    for curr in ("nocurr", "curr")
+]
+GROUPS = {
+    "curves": list(CURVES),
+    "observer": OBSERVER,
+    "n2": [x for x in OBSERVER if x.startswith("paper_n2_")],
+    "n5": [x for x in OBSERVER if x.startswith("paper_n5_")],
+    "n10": [x for x in OBSERVER if x.startswith("paper_n10_")],
+}
+ALL = ["curves", "observer", "discrete"]
+
+
+class ReproduceError(ValueError):
+    """A bad ``--only`` name or ``--scale``."""
+
+
+def select(only: list[str] | None) -> tuple[list[str], bool]:
+    """(config names in run order, whether the discrete tasks run) for ``--only`` names."""
+    names, discrete = [], False
+    for item in only or ALL:
+        if item == "discrete":
+            discrete = True
+        elif item in GROUPS:
+            names += GROUPS[item]
+        elif item in CURVES or item in OBSERVER:
+            names.append(item)
+        else:
+            raise ReproduceError(
+                f"--only {item!r}: use curves, observer, n2, n5, n10, discrete or a config "
+                "name such as paper_n5_traj_curr"
+            )
+    return list(dict.fromkeys(names)), discrete
+
+
+def scaled(config: C.Config, scale: float) -> C.Config:
+    """``config`` with batch sizes and iteration counts multiplied by ``scale`` (0 < s <= 1)."""
+    if not 0 < scale <= 1:
+        raise ReproduceError(f"--scale {scale}: must be in (0, 1] (1: the paper's scale)")
+    if scale == 1:
+        return config
+    log = max(1, round(config.log_every * scale))
+
+    def its(n):
+        return 0 if n == 0 else max(log, round(n * scale / log) * log)
+
+    observer = config.observer_iterations or (500 if config.n_intents <= 5 else 1000)
+    return config.replace(
+        batch_size=max(16, round(config.batch_size * scale)),
+        eval_batch_size=max(64, round(config.eval_batch_size * scale)),
+        observer_batch_size=max(16, round(config.observer_batch_size * scale)),
+        iterations=its(config.iterations),
+        curriculum_iterations=its(config.curriculum_iterations),
+        observer_iterations=max(1, round(observer * scale)),
+        log_every=log,
+        checkpoint_every=10 * log,
+    )
+
+
+def experiment_configs(names: list[str], scale: float, overrides: list[str]) -> dict:
+    out = {}
+    for name in names:
+        cfg = C.load_config(C.bundled_config_path(name))
+        cfg = scaled(cfg, scale)
+        if overrides:
+            cfg = C.from_dict(C.parse_overrides(overrides), base=cfg)
+        out[name] = cfg
+    return out
+
+
+def _run_one(name: str, cfg: C.Config, run_dir: Path, progress: bool) -> dict:
+    """Trains (or resumes) and evaluates one run; returns its timings."""
+    from mjcomm.cli import eval_run
+
+    timing = {}
+    t0 = time.time()
+    if not (run_dir / "summary.json").is_file():
+        resume = R.is_run(run_dir)
+        if resume and R.read_config(run_dir) != cfg:
+            raise R.RunDirError(
+                f"{str(run_dir)!r} holds a run of another config: use a new --out or --force"
+            )
+        R.train_run(None if resume else cfg, run_dir, resume=resume, progress=progress)
+        timing["train_s"] = time.time() - t0
+    t1 = time.time()
+    if not (run_dir / "eval.json").is_file():
+        eval_run(run_dir, force=False)
+        timing["eval_s"] = time.time() - t1
+    return timing
+
+
+def learning_curves_figure(out: Path, names: list[str]) -> str | None:
+    from mjcomm import plots
+
+    runs, baseline = {}, None
+    for name in names:
+        if name not in CURVES:
+            continue
+        run_dir = out / "runs" / name
+        lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+        runs[CURVES[name]] = lines
+    if not runs:
+        return None
+    plots.learning_curves(runs, baseline, out / "learning_curves.png")
+    return "learning_curves.png"
+
+
+def curves_table(out: Path, names: list[str]) -> list[dict]:
+    rows = []
+    for name in names:
+        if name not in CURVES:
+            continue
+        ev = json.loads((out / "runs" / name / "eval.json").read_text())
+        rows.append(
+            {
+                "condition": CURVES[name],
+                "config": name,
+                "sp_mean": ev["sp_mean"],
+                "cp_mean": ev["cp_mean"],
+                "cp_std": ev["cp_std"],
+                "majority_baseline": ev["majority_baseline"],
+            }
+        )
+    return rows
+
+
+def format_markdown(result: dict) -> str:
+    """The tables as Markdown, every mjcomm figure beside the paper's (quoted, labelled)."""
+    from mjcomm import paper
+
+    lines = [
+        "# mjcomm reproduction of Bullard et al.",
+        "",
+        f"Command: `{result['command']}`  ",
+        f"Scale: {result['scale']} (1 = the paper's: 10 pairs, batch 1024, 2000 iterations)  ",
+        f"Device: {', '.join(result['provenance']['devices'])}  ",
+        f"Commit: {result['provenance']['commit']}  ",
+        f"Wall time: {result['wall_s']:.0f} s, compiles included",
+        "",
+    ]
+    if result["curves"]:
+        lines += [
+            "## The four conditions, N = 10 (end of training, fresh episodes)",
+            "",
+            "The paper shows these as learning curves only (no numbers to quote); "
+            "see learning_curves.png.",
+            "",
+            "| condition | SP | CP (mean ± std over sender-receiver pairs) | majority baseline |",
+            "| --- | --- | --- | --- |",
+        ]
+        for r in result["curves"]:
+            lines.append(
+                f"| {r['condition']} | {r['sp_mean']:.3f} | {r['cp_mean']:.3f} ± "
+                f"{r['cp_std']:.3f} | {r['majority_baseline']:.3f} |"
+            )
+        lines.append("")
+    for t in result["observer_tables"]:
+        curr = "torque curriculum" if t["curriculum"] else "no curriculum"
+        lines += [
+            f"## External observer, N = {t['n_intents']}, {curr} "
+            f"(majority baseline {t['majority_baseline']:.3f})",
+            "",
+            "Rows: what receivers read in training; columns: what the observer reads. Each cell: "
+            "mjcomm's final observer accuracy (mean ± std over folds), then the paper's figure.",
+            "",
+            "| train input | observer: trajectory | observer: energy |",
+            "| --- | --- | --- |",
+        ]
+        for train in paper.INPUTS:
+            cells = []
+            for obs in paper.INPUTS:
+                cell = t["cells"].get(train, {}).get(obs)
+                ours = f"{cell[0]:.3f} ± {cell[1]:.3f}" if cell else "(not run)"
+                theirs = (t["paper"] or {}).get(train, {}).get(obs)
+                cells.append(f"{ours} (paper: {theirs if theirs is not None else '-'})")
+            lines.append(f"| {train} | {cells[0]} | {cells[1]} |")
+        lines.append("")
+    for task in result["discrete"]:
+        lines += [
+            f"## Discrete domain, Task {task['task']} (CP, mean ± std over seeds)",
+            "",
+            "| condition | mjcomm | paper |",
+            "| --- | --- | --- |",
+        ]
+        for cond, row in task["conditions"].items():
+            lines.append(f"| {cond} | {row['ours']} | {row['paper']} |")
+        lines.append("")
+    lines += [
+        "Paper figures are quoted from Bullard et al.; they come from the paper's own simulator "
+        "and arm, so they are a reference, not a target: no setting was tuned per cell.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def reproduce(
+    out: Path,
+    *,
+    only: list[str] | None = None,
+    scale: float = 1.0,
+    overrides: list[str] | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    command: str = "mjcomm reproduce",
+    log=print,
+) -> dict:
+    """Runs the selected experiments into ``out`` and writes tables, plots and a page."""
+    from mjcomm import discrete as D
+    from mjcomm import paper, plots
+
+    names, with_discrete = select(only)
+    configs = experiment_configs(names, scale, overrides or [])
+    out = Path(out)
+    if not resume:
+        if out.is_dir() and any(out.iterdir()):
+            if not force:
+                raise R.RunDirError(
+                    f"--out {str(out)!r} already holds files: pass --resume to continue that "
+                    "reproduction or --force to start over"
+                )
+            import shutil
+
+            shutil.rmtree(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    timings = {}
+    for k, (name, cfg) in enumerate(configs.items()):
+        log(f"[{k + 1}/{len(configs)}] {name}  (+{time.time() - start:.0f} s)")
+        timings[name] = _run_one(name, cfg, out / "runs" / name, progress)
+    discrete_rows = []
+    if with_discrete:
+        for task in (1, 2):
+            log(f"discrete task {task}  (+{time.time() - start:.0f} s)")
+            path = out / f"discrete_task{task}.json"
+            t0 = time.time()
+            if path.is_file():
+                res = json.loads(path.read_text())
+            else:
+                res = D.run_experiment(D.DiscreteConfig(task=task))
+                ckpt.atomic_write_json(path, res)
+                for cond in res["conditions"]:
+                    plots.discrete_condition_figure(
+                        res, cond, out / f"discrete_task{task}_{cond}.png"
+                    )
+            timings[f"discrete_task{task}"] = {"s": time.time() - t0}
+            theirs = D.PAPER[task]
+            rows = {}
+            for cond, c in res["conditions"].items():
+                p = theirs.get({"zipf": "cp_zipf", "zipf_energy": "cp_energy"}.get(cond, ""))
+                rows[cond] = {
+                    "ours": f"{c['cp_mean']:.3f} ± {c['cp_std_over_seeds']:.3f}",
+                    "paper": f"{p[0]} ± {p[1]}" if p else "-",
+                }
+            discrete_rows.append({"task": task, "conditions": rows})
+    observer_runs = [out / "runs" / n for n in names if n in OBSERVER]
+    tables = paper.tables_json(paper.collect(observer_runs)) if observer_runs else []
+    figure = learning_curves_figure(out, names)
+    result = {
+        "command": command,
+        "scale": scale,
+        "overrides": overrides or [],
+        "experiments": names + (["discrete"] if with_discrete else []),
+        "configs": {n: c.to_dict() for n, c in configs.items()},
+        "timings": timings,
+        "wall_s": time.time() - start,
+        "curves": curves_table(out, names),
+        "observer_tables": tables,
+        "discrete": discrete_rows,
+        "figures": [f for f in (figure,) if f],
+        "provenance": ckpt.provenance(),
+    }
+    ckpt.atomic_write_json(out / "reproduce.json", result)
+    markdown = format_markdown(result)
+    ckpt.atomic_write_bytes(out / "tables.md", markdown.encode())
+    ckpt.atomic_write_bytes(out / "index.html", _page(markdown, result).encode())
+    return result
+
+
+def _page(markdown: str, result: dict) -> str:
+    import html
+
+    figs = "".join(
+        f"<p><img src='{f}' style='max-width:100%' alt='{f}'></p>" for f in result["figures"]
+    )
+    runs = "".join(f"<li><a href='runs/{n}/eval.json'>{n}</a></li>" for n in result["configs"])
+    return (
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>mjcomm reproduce"
+        "</title></head><body style='font-family:system-ui,sans-serif;max-width:1100px;"
+        "margin:2em auto'><pre style='white-space:pre-wrap'>"
+        + html.escape(markdown)
+        + f"</pre>{figs}<h2>Runs</h2><ul>{runs}</ul></body></html>\n"
+    )
