@@ -112,8 +112,40 @@ def tables_json(tables: dict) -> list[dict]:
     ]
 
 
+NOT_EXPERIMENT_KEYS = frozenset(
+    {
+        "seed",
+        "log_every",
+        "checkpoint_every",
+        "devices",
+        "eval_batch_size",
+        "observer_iterations",
+        "observer_batch_size",
+        "observer_folds",
+    }
+)
+"""Config keys that do not change which experiment a run is (logging, evaluation, placement)."""
+
+
+def paper_experiment(config: dict) -> str | None:
+    """The name of the bundled paper config that ``config`` runs (keys outside
+    `NOT_EXPERIMENT_KEYS` equal), or None."""
+    from mjcomm import config as C
+
+    folder = C.bundled_config_path("quick").parent
+    for path in sorted(folder.glob("paper_*.toml")):
+        theirs = C.load_config(path).to_dict()
+        if all(config.get(k) == v for k, v in theirs.items() if k not in NOT_EXPERIMENT_KEYS):
+            return path.stem
+    return None
+
+
 def paper_cell(config: dict, observer_input: str) -> float | None:
-    """The paper's observer figure for a run of this config, if the paper has that cell."""
+    """The paper's observer figure for a run of this config, if the run is one of the paper's
+    observer experiments (see `paper_experiment`) and the paper has that cell."""
+    name = paper_experiment(config)
+    if name is None or name in ("paper_n10_uniform", "paper_n10_zipf", "paper_n10_uniform_energy"):
+        return None
     key = (config["n_intents"], config["curriculum_iterations"] > 0)
     table = PAPER.get(key)
     if table is None:

@@ -73,13 +73,11 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
 
 
 def test_same_seed_gives_identical_runs(tiny_setup, tiny_run, tmp_path):
-    """Two runs of one config and seed write identical metrics.jsonl, parameters, optimiser
-    states and keys (here in one process, against the CLI run of another process)."""
+    """A second run of one config and seed (here in the test process, the first was the CLI's
+    own process) writes an identical metrics.jsonl, parameters, optimiser states and keys."""
     cfg, _, trainer = tiny_setup
-    for name in ("a", "b"):
-        R.train_run(cfg, tmp_path / name, progress=False, trainer=trainer)
-    _assert_same_run(tmp_path / "a", tmp_path / "b")
-    _assert_same_run(tiny_run, tmp_path / "a")
+    R.train_run(cfg, tmp_path / "again", progress=False, trainer=trainer)
+    _assert_same_run(tiny_run, tmp_path / "again")
 
 
 def _unfinished_copy(tiny_run, dst):

@@ -71,3 +71,15 @@ def test_markdown_puts_every_cell_beside_the_paper():
     assert "| trajectory | (not run) (paper: 0.75) | (not run) (paper: -) |" in text
     assert "| Zipf | 0.900 | 0.200 ± 0.100 | 0.340 |" in text
     assert "| zipf | 0.2 ± 0.1 | 0.15 ± 0.12 |" in text
+
+
+def test_paper_figures_only_for_paper_experiments():
+    from mjcomm import paper
+
+    cfg = C.load_config(C.bundled_config_path("paper_n5_energy_curr")).to_dict()
+    assert paper.paper_experiment(cfg) == "paper_n5_energy_curr"
+    assert paper.paper_cell(cfg, "trajectory") == 0.44
+    assert paper.paper_cell(dict(cfg, seed=3, eval_batch_size=64), "energy") == 0.70
+    assert paper.paper_cell(dict(cfg, batch_size=128), "energy") is None  # not paper scale
+    quick = C.load_config(C.bundled_config_path("quick")).to_dict()
+    assert paper.paper_experiment(quick) is None
