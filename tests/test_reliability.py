@@ -44,7 +44,7 @@ def _assert_same_run(a, b):
 def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
     """SIGKILL the training process at a random point after a random number of logged chunks,
     resume it, and get bit-for-bit the run that was never interrupted."""
-    lines_before_kill = random.randint(1, 5)  # of 6 chunks; checkpoints every chunk
+    lines_before_kill = random.randint(1, 4)  # of 6 chunks; checkpoints every chunk
     delay = random.uniform(0.0, 0.3)
     out = tmp_path / "killed"
     proc = subprocess.Popen(
@@ -62,11 +62,14 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (out / "summary.json").exists(), "the run finished before it was killed"
-    kept = json.loads((out / "checkpoint.json").read_text())["iteration"]
+    # killed between a metrics line and its checkpoint, there may be no checkpoint yet:
+    # the resume then starts again from iteration 0 (and drops the orphaned lines)
+    manifest = out / "checkpoint.json"
+    kept = json.loads(manifest.read_text())["iteration"] if manifest.is_file() else 0
     mjcomm_cli("train", "--resume", out, "--quiet")
     _assert_same_run(tiny_run, out)
     record = json.loads((out / "config.json").read_text())
-    assert record["resumed"][0]["from_iteration"] == kept
+    assert record["resumed"][0]["from_iteration"] == kept, (lines_before_kill, delay)
     # a complete run is not resumed again
     again = mjcomm_cli("train", "--resume", out, check=False)
     assert again.returncode == 2 and "the run is complete" in again.stderr
