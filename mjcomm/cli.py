@@ -194,6 +194,11 @@ def cmd_quickstart(args) -> None:
     ev = eval_run(out, force=True)
     print(format_eval(ev, f"evaluation of {out}"))
     print(f"written to {out / 'eval.json'}")
+    from mjcomm import report
+
+    print("\nwriting the report (plots and gesture clips) ...")
+    path = report.write_report(out, force=True)
+    print(f"report written to {path.resolve()} (open it in a browser)")
 
 
 def _index_list(text: str | None, limit: int, what: str) -> list[int] | None:

@@ -176,3 +176,26 @@ def test_report_needs_a_finished_run(tmp_path, tiny_run, capsys):
     assert len(err) == 1 and "not finished" in err[0]
     assert not (run / "report").exists()
     assert sorted(Path(run).iterdir()) == [run / "config.json"]
+
+
+def test_quickstart_ends_with_the_report(tmp_path, monkeypatch, capsys):
+    """quickstart trains, evaluates, then writes the report and prints its path (the three
+    steps replaced by recorders: each is tested on its own above and in test_cli)."""
+    from mjcomm import report
+
+    calls = []
+    summary = {"majority_baseline": 0.4, "sp_accuracy": [0.9], "energy_per_intent": None}
+    monkeypatch.setattr(R, "train_run", lambda *a, **k: calls.append("train") or summary)
+    monkeypatch.setattr(cli, "eval_run", lambda *a, **k: calls.append("eval") or {})
+    monkeypatch.setattr(cli, "format_eval", lambda ev, title: "evaluation")
+
+    def fake_report(run_dir, force):
+        calls.append(("report", Path(run_dir), force))
+        return Path(run_dir) / "report" / "index.html"
+
+    monkeypatch.setattr(report, "write_report", fake_report)
+    cli.main(["quickstart", "--out", str(tmp_path / "qs"), "--quiet"])
+    assert calls == ["train", "eval", ("report", tmp_path / "qs", True)]
+    assert f"report written to {(tmp_path / 'qs' / 'report' / 'index.html').resolve()}" in (
+        capsys.readouterr().out
+    )
