@@ -32,23 +32,11 @@ def _time_calls(fn, arg, n: int) -> float:
     return (time.perf_counter() - start) / n
 
 
-def measure(
-    pairs: int,
-    batch: int,
-    horizon: int,
-    substeps: int,
-    iterations: int = 5,
-    arm_name: str = "arm4",
-    sequential: bool = True,
-) -> dict:
-    """Runs the measurements and returns the figures as a dict."""
+def bench_config(arm_name: str, pairs: int, batch: int, horizon: int, substeps: int):
+    """The config every benchmark times: N = 5 intents, lambda = 0.1, one-iteration chunks."""
     from mjcomm import config as C
-    from mjcomm import game as G
-    from mjcomm import population as Pop
-    from mjcomm.arm import load_arm
 
-    arm = load_arm(arm_name)
-    cfg = C.from_dict(
+    return C.from_dict(
         dict(
             arm=arm_name,
             population_size=pairs,
@@ -61,6 +49,24 @@ def measure(
             energy_weight=0.1,
         )
     )
+
+
+def measure(
+    pairs: int,
+    batch: int,
+    horizon: int,
+    substeps: int,
+    iterations: int = 5,
+    arm_name: str = "arm4",
+    sequential: bool = True,
+) -> dict:
+    """Runs the measurements and returns the figures as a dict."""
+    from mjcomm import game as G
+    from mjcomm import population as Pop
+    from mjcomm.arm import load_arm
+
+    arm = load_arm(arm_name)
+    cfg = bench_config(arm_name, pairs, batch, horizon, substeps)
     game = G.make_game(arm, cfg)
     trainer = Pop.make_trainer(game)
     state = trainer.init(Pop.pair_keys(0, pairs))
@@ -140,7 +146,6 @@ def scaling(
     ``pairs_per_device * D`` pairs (D = all devices) on d devices (efficiency
     t_1 / (d * t_d), ideal 1).
     """
-    from mjcomm import config as C
     from mjcomm.arm import load_arm
 
     arm = load_arm(arm_name)
@@ -150,19 +155,7 @@ def scaling(
         counts.append(total)
 
     def cfg(pairs):
-        return C.from_dict(
-            dict(
-                arm=arm_name,
-                population_size=pairs,
-                batch_size=batch,
-                horizon=horizon,
-                substeps=substeps,
-                log_every=1,
-                iterations=1,
-                n_intents=5,
-                energy_weight=0.1,
-            )
-        )
+        return bench_config(arm_name, pairs, batch, horizon, substeps)
 
     weak, strong = [], []
     for d in counts:

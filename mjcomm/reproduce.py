@@ -130,7 +130,7 @@ def _run_one(name: str, cfg: C.Config, run_dir: Path, progress: bool) -> dict:
 def learning_curves_figure(out: Path, names: list[str]) -> str | None:
     from mjcomm import plots
 
-    runs, baseline = {}, None
+    runs = {}
     for name in names:
         if name not in CURVES:
             continue
@@ -139,7 +139,8 @@ def learning_curves_figure(out: Path, names: list[str]) -> str | None:
         runs[CURVES[name]] = lines
     if not runs:
         return None
-    plots.learning_curves(runs, baseline, out / "learning_curves.png")
+    # no one baseline line: the conditions' intent distributions differ
+    plots.learning_curves(runs, None, out / "learning_curves.png")
     return "learning_curves.png"
 
 
