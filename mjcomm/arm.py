@@ -219,12 +219,23 @@ qvel (nv,), ctrl (nu,). Noise, intents and parameters live in the closure."""
 
 
 def rollout(
-    arm: Arm, controller: Controller, horizon: int, substeps: int, data0: mjx.Data | None = None
+    arm: Arm,
+    controller: Controller,
+    horizon: int,
+    substeps: int,
+    data0: mjx.Data | None = None,
+    remat: bool = True,
 ) -> Trajectory:
     """Rolls out a closed-loop torque controller from the rest pose (or ``data0``).
 
     At each of ``horizon`` policy steps the controller reads the current qpos, qvel and returns a
     command that is held for ``substeps`` calls of `mjx.step`.
+
+    The scans carry only (qpos, qvel): with no constraints, `mjx.step` of a time-invariant arm
+    depends on nothing else, so every step rebuilds its `mjx.Data` from ``data0``. With
+    ``remat`` each physics step is rematerialised (`jax.checkpoint`): reverse mode stores 2 nv
+    numbers per step instead of every intermediate of `mjx.step`, and recomputes the step's
+    forward pass in the backward pass. The values are the same either way.
 
     Args:
         arm: the arm.
@@ -232,6 +243,7 @@ def rollout(
         horizon: T, number of policy steps (static).
         substeps: k, physics steps per policy step (static).
         data0: starting state; the rest pose when None.
+        remat: rematerialise every physics step in reverse mode.
 
     Returns:
         A `Trajectory` for one episode (no batch axis; vmap for a batch).
@@ -240,30 +252,40 @@ def rollout(
     d0 = arm.init_data() if data0 is None else data0
     body_ids = jnp.asarray(arm.joint_body_ids)
 
-    def physics_step(d, _):
-        d = mjx.step(m, d)
+    def physics(qpos, qvel, ctrl):
+        d = mjx.step(m, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
         impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
-        return d, (d.actuator_force, impl.actuator_velocity, d.qpos)
+        return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
 
-    def policy_step(d, t):
-        ctrl = controller(t, d.qpos, d.qvel)
-        d = d.replace(ctrl=ctrl)
-        d, (force, velocity, sub_qpos) = jax.lax.scan(physics_step, d, None, length=substeps)
-        # mjx.step leaves xpos/xquat at the pre-step pose; recompute kinematics of the new state.
-        d = mjx.kinematics(m, d)
+    if remat:
+        physics = jax.checkpoint(physics)
+
+    def physics_step(carry, _):
+        qpos, qvel, ctrl = carry
+        qpos, qvel, force, velocity = physics(qpos, qvel, ctrl)
+        return (qpos, qvel, ctrl), (force, velocity, qpos)
+
+    def policy_step(carry, t):
+        qpos, qvel = carry
+        ctrl = controller(t, qpos, qvel)
+        (qpos, qvel, _), (force, velocity, sub_qpos) = jax.lax.scan(
+            physics_step, (qpos, qvel, ctrl), None, length=substeps
+        )
+        # world poses of the new state (mjx.step leaves xpos/xquat at the pre-step pose)
+        d = mjx.kinematics(m, d0.replace(qpos=qpos, qvel=qvel))
         out = (
             d.xpos[body_ids],
             quat_to_rotvec(d.xquat[body_ids]),
-            d.qpos,
-            d.qvel,
+            qpos,
+            qvel,
             ctrl,
             force,
             velocity,
             sub_qpos,
         )
-        return d, out
+        return (qpos, qvel), out
 
-    _, outs = jax.lax.scan(policy_step, d0, jnp.arange(horizon, dtype=jnp.int32))
+    _, outs = jax.lax.scan(policy_step, (d0.qpos, d0.qvel), jnp.arange(horizon, dtype=jnp.int32))
     return Trajectory(*outs)
 
 

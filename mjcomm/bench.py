@@ -32,7 +32,9 @@ def _time_calls(fn, arg, n: int) -> float:
     return (time.perf_counter() - start) / n
 
 
-def bench_config(arm_name: str, pairs: int, batch: int, horizon: int, substeps: int):
+def bench_config(
+    arm_name: str, pairs: int, batch: int, horizon: int, substeps: int, remat: bool = True
+):
     """The config every benchmark times: N = 5 intents, lambda = 0.1, one-iteration chunks."""
     from mjcomm import config as C
 
@@ -47,6 +49,7 @@ def bench_config(arm_name: str, pairs: int, batch: int, horizon: int, substeps: 
             iterations=1,
             n_intents=5,
             energy_weight=0.1,
+            remat=remat,
         )
     )
 
@@ -59,6 +62,7 @@ def measure(
     iterations: int = 5,
     arm_name: str = "arm4",
     sequential: bool = True,
+    remat: bool = True,
 ) -> dict:
     """Runs the measurements and returns the figures as a dict."""
     from mjcomm import game as G
@@ -66,11 +70,11 @@ def measure(
     from mjcomm.arm import load_arm
 
     arm = load_arm(arm_name)
-    cfg = bench_config(arm_name, pairs, batch, horizon, substeps)
+    cfg = bench_config(arm_name, pairs, batch, horizon, substeps, remat)
     game = G.make_game(arm, cfg)
     trainer = Pop.make_trainer(game)
-    state = trainer.init(Pop.pair_keys(0, pairs))
-    step = trainer.step["protocol"]
+    state = trainer.init(Pop.pair_keys(0, pairs), game.conditions())
+    step = trainer.step
 
     t0 = time.perf_counter()
     compiled = step.lower(state).compile()
@@ -100,6 +104,7 @@ def measure(
         "batch": batch,
         "horizon": horizon,
         "substeps": substeps,
+        "remat": remat,
         "physics_steps_per_iteration": steps_per_iter,
         "compile_s": compile_s,
         "forward_compile_s": forward_compile_s,
@@ -111,8 +116,8 @@ def measure(
     if sequential and pairs > 1:
         single_game = G.make_game(arm, cfg.replace(population_size=1))
         single = Pop.make_trainer(single_game)
-        s_state = single.init(Pop.pair_keys(0, 1))
-        s_step = single.step["protocol"].lower(s_state).compile()
+        s_state = single.init(Pop.pair_keys(0, 1), single_game.conditions())
+        s_step = single.step.lower(s_state).compile()
         single_s = _time_calls(s_step, s_state, iterations)
         result["single_pair_iteration_s"] = single_s
         result["vmap_speedup"] = pairs * single_s / train_s
@@ -127,8 +132,9 @@ def _sharded_iteration_s(arm, cfg, n_devices: int, iterations: int) -> float:
     game = G.make_game(arm, cfg)
     trainer = Pop.make_trainer(game)
     mesh = S.population_mesh(n_devices)
-    state = S.reshard(trainer.init(S.shard(Pop.pair_keys(0, cfg.population_size), mesh)), mesh)
-    compiled = trainer.step["protocol"].lower(state).compile()
+    keys, conds = S.shard((Pop.pair_keys(0, cfg.population_size), game.conditions()), mesh)
+    state = S.reshard(trainer.init(keys, conds), mesh)
+    compiled = trainer.step.lower(state).compile()
     return _time_calls(compiled, state, iterations)
 
 
@@ -204,6 +210,7 @@ def format_table(r: dict) -> str:
             f"{r['pairs']} x {r['batch']} x {r['horizon']} x {r['substeps']}"
             f" = {r['physics_steps_per_iteration']} physics steps / iteration",
         ),
+        ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
         ("compile (train step)", f"{r['compile_s']:.1f} s"),
         ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
         ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
@@ -248,6 +255,7 @@ def main(args) -> None:
         args.iterations,
         args.arm,
         sequential=not args.skip_sequential,
+        remat=not args.no_remat,
     )
     print(format_table(result))
     if args.out:

@@ -566,6 +566,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip the P sequential single-pair measurement",
     )
     p.add_argument(
+        "--no-remat",
+        action="store_true",
+        help="keep every intermediate of mjx.step for the backward pass instead of "
+        "rematerialising each physics step (config key remat)",
+    )
+    p.add_argument(
         "--scaling",
         action="store_true",
         help="weak and strong scaling over 1, 2, 4, ... visible devices instead (--pairs is "

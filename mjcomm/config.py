@@ -52,6 +52,11 @@ class Config:
         0.6096, "sigma_p, std of noise on observed joint positions, metres (paper: 2 ft)."
     )
     sigma_rot: float = _f(0.4, "sigma_r, std of noise on observed joint rotations, radians.")
+    remat: bool = _f(
+        True,
+        "Rematerialise every physics step in the backward pass (less memory and memory "
+        "traffic, one more forward step); the numbers are the same either way.",
+    )
     hidden_size: int = _f(128, "Width of the two hidden layers of every MLP.")
     population_size: int = _f(10, "P, independently trained sender-receiver pairs.")
     batch_size: int = _f(1024, "Intents (episodes) per pair per iteration.")

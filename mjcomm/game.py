@@ -23,37 +23,98 @@ from mjcomm.config import Config
 from mjcomm.intents import intent_probs, sample_intents
 
 
+class Condition(NamedTuple):
+    """One pair's experimental condition as traced data (a population stacks a (P,) axis).
+
+    Runs that differ only in these values share one compiled program and can train as one
+    population (see `mjcomm.grid`).
+
+    Attributes:
+        probs: (N_max,) intent probabilities; zero beyond the pair's own ``n_intents``.
+        n_intents: () int32, the pair's N (intents >= N do not exist for it).
+        energy_weight: () lambda of the energy penalty.
+        energy_input: () bool, the receiver reads Phi / Phi_unit instead of the trajectory.
+        curriculum_iterations: () int32 torque-curriculum iterations before protocol training.
+        iterations: () int32 protocol-training iterations.
+    """
+
+    probs: jax.Array
+    n_intents: jax.Array
+    energy_weight: jax.Array
+    energy_input: jax.Array
+    curriculum_iterations: jax.Array
+    iterations: jax.Array
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Game:
-    """Static description of a game: the arm and everything derived from the config.
+    """Static description of a game: the arm and the shapes every pair shares.
 
     Attributes:
         arm: the arm.
-        config: the run configuration.
-        probs: (N,) intent probabilities.
+        config: the run configuration (for a grid of runs: the first run's; only the fields
+            the runs share are read from it).
+        n_intents: N_max, the intent axis of every per-intent array (the run's N for one run).
+        receiver_size: D, a receiver's input size: T*J*6 if any receiver reads the trajectory,
+            else 1. Energy receivers of a mixed grid read Phi / Phi_unit padded with zeros.
         energy_unit: Phi_unit (see `mjcomm.arm.energy_scale`), in the units of Phi.
+        probs: (N,) intent probabilities of ``config`` (its own N).
     """
 
     arm: Arm
     config: Config
-    probs: np.ndarray
+    n_intents: int
+    receiver_size: int
     energy_unit: float
-
-    @property
-    def n_intents(self) -> int:
-        return self.config.n_intents
+    probs: np.ndarray
 
     def observation_size(self, kind: str) -> int:
-        """Size of a receiver's input: T*J*6 for 'trajectory', 1 for 'energy'."""
+        """Size of an observation of one kind: T*J*6 for 'trajectory', 1 for 'energy'."""
         if kind == "trajectory":
             return self.config.horizon * self.arm.n_joints * 6
         return 1
 
+    def condition(self, config: Config | None = None) -> Condition:
+        """The `Condition` of ``config`` (default: the game's own), padded to N_max."""
+        return make_condition(config or self.config, self.n_intents)
 
-def make_game(arm: Arm, config: Config) -> Game:
+    def conditions(self, n_pairs: int | None = None) -> Condition:
+        """The game's own condition broadcast to (P,) (P = population_size when None)."""
+        n = n_pairs or self.config.population_size
+        return stack_conditions([self.condition()] * n)
+
+
+def make_condition(config: Config, n_max: int) -> Condition:
+    probs = np.zeros(n_max)
+    probs[: config.n_intents] = intent_probs(
+        config.n_intents, config.distribution, config.zipf_exponent
+    )
+    return Condition(
+        probs=jnp.asarray(probs, dtype=jnp.float32),
+        n_intents=jnp.asarray(config.n_intents, jnp.int32),
+        energy_weight=jnp.asarray(config.energy_weight, jnp.float32),
+        energy_input=jnp.asarray(config.receiver_input == "energy"),
+        curriculum_iterations=jnp.asarray(config.curriculum_iterations, jnp.int32),
+        iterations=jnp.asarray(config.iterations, jnp.int32),
+    )
+
+
+def stack_conditions(conditions: list[Condition]) -> Condition:
+    """Stacks conditions along a new leading (P,) axis."""
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *conditions)
+
+
+def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> Game:
+    """The game of ``config``; with ``configs`` (a grid of runs), shapes fit all of them."""
+    configs = configs or [config]
+    n_max = max(c.n_intents for c in configs)
+    kinds = {c.receiver_input for c in configs}
+    size = config.horizon * arm.n_joints * 6 if "trajectory" in kinds else 1
     probs = intent_probs(config.n_intents, config.distribution, config.zipf_exponent)
     unit = energy_scale(arm, config.horizon, config.substeps, config.energy_kind)
-    return Game(arm=arm, config=config, probs=probs, energy_unit=unit)
+    return Game(
+        arm=arm, config=config, n_intents=n_max, receiver_size=size, energy_unit=unit, probs=probs
+    )
 
 
 class PairParams(NamedTuple):
@@ -77,15 +138,61 @@ class Episodes(NamedTuple):
     energy: jax.Array
 
 
-def init_pair(game: Game, key: jax.Array) -> PairParams:
-    c = game.config
+def init_pair(game: Game, key: jax.Array, config: Config | None = None) -> PairParams:
+    """A fresh pair for ``config`` (default: the game's), padded to the game's shapes.
+
+    The weights are drawn at the config's own shapes (N, its receiver input) and padded with
+    zeros (`pad_pair`), so a pair starts the same whether it trains alone or in a grid.
+    """
+    c = config or game.config
     ks, kr = jax.random.split(key)
     arm = game.arm
     sender = agents.sender_init(ks, arm.nq, arm.nv, arm.nu, c.n_intents, c.hidden_size)
     receiver = agents.receiver_init(
         kr, game.observation_size(c.receiver_input), c.n_intents, c.hidden_size
     )
-    return PairParams(sender, receiver)
+    return pad_pair(game, PairParams(sender, receiver), c)
+
+
+def _resize(x: jax.Array, axis: int, size: int) -> jax.Array:
+    """``x`` cut or zero-padded at the end of ``axis`` (negative) to ``size``."""
+    n = x.shape[axis]
+    if size <= n:
+        return jax.lax.slice_in_dim(x, 0, size, axis=x.ndim + axis)
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (0, size - n)
+    return jnp.pad(x, pad)
+
+
+def _reshape_pair(params: PairParams, n_sender_in: int, n_receiver_in: int, n_out: int):
+    params = jax.tree_util.tree_map(lambda x: x, params)  # a copy to edit
+    first = params.sender["layers"][0]
+    first["w"] = _resize(first["w"], -2, n_sender_in)
+    rfirst, rlast = params.receiver["layers"][0], params.receiver["layers"][-1]
+    rfirst["w"] = _resize(rfirst["w"], -2, n_receiver_in)
+    rlast["w"] = _resize(rlast["w"], -1, n_out)
+    rlast["b"] = _resize(rlast["b"], -1, n_out)
+    return params
+
+
+def pad_pair(game: Game, params: PairParams, config: Config) -> PairParams:
+    """``params`` (any leading axes) of ``config``'s own shapes zero-padded to the game's.
+
+    The sender's one-hot input and the receiver's logits grow to N_max, an energy receiver's
+    input to D. Padded weights meet only zero inputs or masked logits, so their gradients are
+    zero and Adam leaves them at zero.
+    """
+    arm = game.arm
+    n_in = agents.sender_input_size(arm.nq, arm.nv, game.n_intents)
+    return _reshape_pair(params, n_in, game.receiver_size, game.n_intents)
+
+
+def unpad_pair(game: Game, params: PairParams, config: Config) -> PairParams:
+    """Inverse of `pad_pair`: ``params`` (any leading axes) at ``config``'s own shapes."""
+    arm = game.arm
+    n_in = agents.sender_input_size(arm.nq, arm.nv, config.n_intents)
+    size = game.observation_size(config.receiver_input)
+    return _reshape_pair(params, n_in, size, config.n_intents)
 
 
 def generate(game: Game, sender: agents.Params, intents: jax.Array, key: jax.Array) -> Episodes:
@@ -95,13 +202,13 @@ def generate(game: Game, sender: agents.Params, intents: jax.Array, key: jax.Arr
     low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
 
     def one(intent, eps):
-        onehot = jax.nn.one_hot(intent, c.n_intents)
+        onehot = jax.nn.one_hot(intent, game.n_intents)
 
         def controller(t, qpos, qvel):
             progress = t.astype(qpos.dtype) / c.horizon
             return agents.sender_torque(sender, qpos, qvel, progress, onehot, eps[t], low, high)
 
-        traj = rollout(arm, controller, c.horizon, c.substeps)
+        traj = rollout(arm, controller, c.horizon, c.substeps, remat=c.remat)
         return traj, energy(traj, arm.timestep, c.energy_kind)
 
     traj, phi = jax.vmap(one)(intents, noise)
@@ -109,7 +216,7 @@ def generate(game: Game, sender: agents.Params, intents: jax.Array, key: jax.Arr
 
 
 def observe(game: Game, episodes: Episodes, key: jax.Array, kind: str) -> jax.Array:
-    """What a receiver or observer reads, (B, D).
+    """What an observer of one kind reads, (B, D).
 
     'trajectory': joint positions with N(0, sigma_p) noise and rotations with N(0, sigma_r)
     noise, flattened over (T, J, 6). 'energy': Phi / Phi_unit, shape (B, 1).
@@ -125,53 +232,71 @@ def observe(game: Game, episodes: Episodes, key: jax.Array, kind: str) -> jax.Ar
     return view.reshape(view.shape[0], -1)
 
 
+def receiver_view(
+    game: Game, episodes: Episodes, key: jax.Array, energy_input: jax.Array
+) -> jax.Array:
+    """What a receiver reads, (B, D = game.receiver_size): its trajectory view, or Phi / Phi_unit
+    (zero-padded to D) when ``energy_input``."""
+    phi = observe(game, episodes, key, "energy")
+    if game.receiver_size == 1:
+        return phi
+    view = observe(game, episodes, key, "trajectory")
+    padded = jnp.pad(phi, ((0, 0), (0, game.receiver_size - 1)))
+    return jnp.where(energy_input, padded, view)
+
+
+def mask_logits(logits: jax.Array, n_intents: jax.Array) -> jax.Array:
+    """Logits (..., N_max) with intents >= ``n_intents`` ruled out (set to -1e9)."""
+    valid = jnp.arange(logits.shape[-1]) < n_intents
+    return jnp.where(valid, logits, -1e9)
+
+
 def cross_entropy(logits: jax.Array, intents: jax.Array) -> jax.Array:
     """Per-episode cross-entropy (B,), nats."""
     return -jnp.take_along_axis(jax.nn.log_softmax(logits), intents[:, None], axis=-1)[:, 0]
 
 
 def energy_per_intent(game: Game, episodes: Episodes) -> jax.Array:
-    """Mean Phi per intent (N,); NaN for intents absent from the batch."""
+    """Mean Phi per intent (N_max,); NaN for intents absent from the batch."""
     n = game.n_intents
     total = jax.ops.segment_sum(episodes.energy, episodes.intents, num_segments=n)
     count = jax.ops.segment_sum(jnp.ones_like(episodes.energy), episodes.intents, num_segments=n)
     return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan)
 
 
-def pair_loss(game: Game, params: PairParams, key: jax.Array) -> tuple[jax.Array, dict]:
+def pair_loss(
+    game: Game,
+    params: PairParams,
+    condition: Condition,
+    key: jax.Array,
+    curriculum: jax.Array | bool = False,
+) -> tuple[jax.Array, dict]:
     """One iteration's loss for one pair on a fresh batch, and its metrics.
 
+    Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
+    mean(Phi) / Phi_unit. Torque curriculum (``curriculum`` true): intents uniform over the
+    pair's N, loss = mean(Phi) / Phi_unit (the receiver gets no gradient).
+
     Returns:
-        loss: mean cross-entropy + lambda * mean(Phi) / Phi_unit (scalar).
-        metrics: accuracy, cross_entropy, energy (mean Phi), energy_per_intent (N,).
+        loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
+        (mean Phi), energy_per_intent (N_max,).
     """
     c = game.config
     ki, ka, ko = jax.random.split(key, 3)
-    intents = sample_intents(ki, jnp.asarray(game.probs), c.batch_size)
+    uniform = (jnp.arange(game.n_intents) < condition.n_intents) / condition.n_intents
+    probs = jnp.where(curriculum, uniform, condition.probs)
+    intents = sample_intents(ki, probs, c.batch_size)
     episodes = generate(game, params.sender, intents, ka)
-    logits = agents.receiver_logits(params.receiver, observe(game, episodes, ko, c.receiver_input))
+    obs = receiver_view(game, episodes, ko, condition.energy_input)
+    logits = mask_logits(agents.receiver_logits(params.receiver, obs), condition.n_intents)
     ce = jnp.mean(cross_entropy(logits, intents))
-    loss = ce + c.energy_weight * jnp.mean(episodes.energy) / game.energy_unit
+    phi = jnp.mean(episodes.energy) / game.energy_unit
+    loss = jnp.where(curriculum, phi, ce + condition.energy_weight * phi)
     metrics = {
-        "accuracy": jnp.mean(jnp.argmax(logits, axis=-1) == intents),
-        "cross_entropy": ce,
-        "energy": jnp.mean(episodes.energy),
-        "energy_per_intent": energy_per_intent(game, episodes),
-    }
-    return loss, metrics
-
-
-def curriculum_loss(game: Game, params: PairParams, key: jax.Array) -> tuple[jax.Array, dict]:
-    """Torque curriculum: mean Phi / Phi_unit over uniformly drawn intents (receiver untouched)."""
-    c = game.config
-    ki, ka = jax.random.split(key)
-    uniform = jnp.full((c.n_intents,), 1.0 / c.n_intents)
-    intents = sample_intents(ki, uniform, c.batch_size)
-    episodes = generate(game, params.sender, intents, ka)
-    loss = jnp.mean(episodes.energy) / game.energy_unit
-    metrics = {
-        "accuracy": jnp.nan,
-        "cross_entropy": jnp.nan,
+        "accuracy": jnp.where(
+            curriculum, jnp.nan, jnp.mean(jnp.argmax(logits, axis=-1) == intents)
+        ),
+        "cross_entropy": jnp.where(curriculum, jnp.nan, ce),
         "energy": jnp.mean(episodes.energy),
         "energy_per_intent": energy_per_intent(game, episodes),
     }
@@ -184,22 +309,25 @@ def accuracy_matrix(
     receivers: agents.Params,
     key: jax.Array,
     batch_size: int,
+    condition: Condition | None = None,
 ) -> jax.Array:
     """Accuracy (P, P) of sender i decoded by receiver j on fresh intents from the distribution.
 
     The diagonal is self-play; off-diagonal entries are cross-play. Every sender's episodes
-    (with its own action and observation noise) are shown to every receiver.
+    (with its own action and observation noise) are shown to every receiver. All P pairs share
+    one ``condition`` (default: the game's own).
     """
-    c = game.config
+    cond = game.condition() if condition is None else condition
     n_pairs = jax.tree_util.tree_leaves(senders)[0].shape[0]
     keys = jax.random.split(key, n_pairs)
 
     def per_sender(sender, k):
         ki, ka, ko = jax.random.split(k, 3)
-        intents = sample_intents(ki, jnp.asarray(game.probs), batch_size)
+        intents = sample_intents(ki, cond.probs, batch_size)
         episodes = generate(game, sender, intents, ka)
-        obs = observe(game, episodes, ko, c.receiver_input)
+        obs = receiver_view(game, episodes, ko, cond.energy_input)
         logits = jax.vmap(agents.receiver_logits, in_axes=(0, None))(receivers, obs)
+        logits = mask_logits(logits, cond.n_intents)
         return jnp.mean(jnp.argmax(logits, axis=-1) == intents[None], axis=-1)
 
     return jax.vmap(per_sender)(senders, keys)

@@ -31,6 +31,10 @@ def majority_baseline(probs: np.ndarray) -> float:
 
 
 def sample_intents(key: jax.Array, probs: jax.Array, batch_size: int) -> jax.Array:
-    """Samples (batch_size,) int32 intents from ``probs``."""
-    logits = jnp.log(jnp.asarray(probs))
-    return jax.random.categorical(key, logits, shape=(batch_size,)).astype(jnp.int32)
+    """Samples (batch_size,) int32 intents from ``probs`` by inverting the CDF of one uniform
+    draw per intent, so trailing zero-probability intents (padding) leave the draws unchanged."""
+    probs = jnp.asarray(probs)
+    cdf = jnp.cumsum(probs)
+    u = jax.random.uniform(key, (batch_size,), dtype=cdf.dtype) * cdf[-1]
+    last = jnp.max(jnp.nonzero(probs > 0, size=probs.shape[0], fill_value=0)[0])
+    return jnp.minimum(jnp.searchsorted(cdf, u, side="right"), last).astype(jnp.int32)

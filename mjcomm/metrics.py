@@ -90,82 +90,108 @@ class ObserverResult(NamedTuple):
         }
 
 
-SampleFn = Callable[[jax.Array], tuple[jax.Array, jax.Array]]
-"""sample(key) -> (observations (A, B, D), intents (A, B)): fresh episodes of every actor."""
+SampleFn = Callable[[jax.Array], tuple[dict, jax.Array]]
+"""sample(key) -> ({kind: observations (A, B, D_kind)}, intents (A, B)): fresh episodes of every
+actor, seen by each observer kind."""
+
+
+def observer_params(
+    key: jax.Array, n_folds: int, input_size: int, n_intents: int, hidden: int, n_max: int = 0
+) -> agents.Params:
+    """F fresh observers (leading (F,) axis), logits padded with zeros to ``n_max`` (if larger)."""
+    params = jax.vmap(lambda k: agents.receiver_init(k, input_size, n_intents, hidden))(
+        jax.random.split(key, n_folds)
+    )
+    pad = max(n_max - n_intents, 0)
+    last = params["layers"][-1]
+    last["w"] = jnp.pad(last["w"], ((0, 0), (0, 0), (0, pad)))
+    last["b"] = jnp.pad(last["b"], ((0, 0), (0, pad)))
+    return params
 
 
 def train_observers(
     sample: SampleFn,
-    train_mask: np.ndarray,
-    n_intents: int,
-    input_size: int,
-    hidden: int,
+    train_mask: jax.Array,
+    params: dict,
+    n_intents: jax.Array,
     iterations: int,
     learning_rate: float,
     key: jax.Array,
-    shuffled_eval: bool = False,
-) -> tuple[ObserverResult, np.ndarray | None]:
-    """Trains one fresh observer per fold on shared fresh episodes.
+    stop: jax.Array | None = None,
+) -> tuple[dict, dict]:
+    """Trains one observer per fold and kind on shared fresh episodes (pure; jit or vmap it).
+
+    Iteration i draws its training and test episodes with fold_in(k, i) (k from ``key``), so
+    the first n iterations of a longer run are those of an n-iteration run.
 
     Args:
         sample: draws fresh episodes of all A actors (see `SampleFn`).
-        train_mask: (F, A) bool; fold f trains on actors with True and tests on the rest.
-        n_intents, input_size, hidden: observer shape.
-        iterations: training iterations; learning_rate: Adam.
+        train_mask: (F, A); fold f trains on actors with 1 and tests on the rest.
+        params: {kind: observers with a leading (F,) axis} (see `observer_params`).
+        n_intents: () the number of intents (logits beyond it are masked).
+        iterations: training iterations (static).
+        learning_rate: Adam.
         key: PRNG key.
-        shuffled_eval: also return the final test accuracy with messages shuffled.
+        stop: () observers stop learning after this many iterations (default: ``iterations``);
+            the curve stays flat after it.
 
     Returns:
-        (ObserverResult, shuffled accuracy (F,) or None).
+        ({kind: (iterations, F) test accuracy after each iteration}, {kind: (F,) final test
+        accuracy with the test messages shuffled across episodes}).
     """
     train_mask = jnp.asarray(train_mask, dtype=jnp.float32)
-    n_folds = train_mask.shape[0]
+    key, k_shuffle = jax.random.split(key)
     optimizer = optax.adam(learning_rate)
-    k_init, k_run = jax.random.split(key)
-    params = jax.vmap(lambda k: agents.receiver_init(k, input_size, n_intents, hidden))(
-        jax.random.split(k_init, n_folds)
-    )
-    opt_state = jax.vmap(optimizer.init)(params)
+    stop = iterations if stop is None else stop
+    opt_state = {k: jax.vmap(optimizer.init)(p) for k, p in params.items()}
+
+    def logits_of(p, obs):
+        return G.mask_logits(agents.receiver_logits(p, obs), n_intents)  # (A, B, N)
 
     def fold_loss(p, mask, obs, intents):
-        logits = agents.receiver_logits(p, obs)  # (A, B, N)
-        ce = G.cross_entropy(logits.reshape(-1, n_intents), intents.reshape(-1))
+        logits = logits_of(p, obs)
+        ce = G.cross_entropy(logits.reshape(-1, logits.shape[-1]), intents.reshape(-1))
         ce = ce.reshape(intents.shape).mean(axis=1)  # (A,)
         return jnp.sum(ce * mask) / jnp.sum(mask)
 
     def test_acc(p, mask, obs, intents):
-        correct = (jnp.argmax(agents.receiver_logits(p, obs), -1) == intents).mean(axis=1)
+        correct = (jnp.argmax(logits_of(p, obs), -1) == intents).mean(axis=1)
         test = 1.0 - mask
         return jnp.sum(correct * test) / jnp.sum(test)
 
-    def step(carry, k):
+    def step(carry, i):
         p, s = carry
-        k_train, k_test = jax.random.split(k)
+        k_train, k_test = jax.random.split(jax.random.fold_in(key, i))
         obs, intents = sample(k_train)
-        grads = jax.vmap(jax.grad(fold_loss), in_axes=(0, 0, None, None))(
-            p, train_mask, obs, intents
-        )
-        updates, s = jax.vmap(optimizer.update)(grads, s, p)
-        p = optax.apply_updates(p, updates)
         obs_t, intents_t = sample(k_test)
-        acc = jax.vmap(test_acc, in_axes=(0, 0, None, None))(p, train_mask, obs_t, intents_t)
-        return (p, s), acc
-
-    @jax.jit
-    def run(params, opt_state, k):
-        (p, _), curve = jax.lax.scan(step, (params, opt_state), jax.random.split(k, iterations))
-        shuffled = None
-        if shuffled_eval:
-            k_s, k_perm = jax.random.split(k)
-            obs, intents = sample(k_s)
-            perm = jax.random.permutation(k_perm, obs.shape[1])
-            shuffled = jax.vmap(test_acc, in_axes=(0, 0, None, None))(
-                p, train_mask, obs[:, perm], intents
+        new_p, new_s, acc = {}, {}, {}
+        for kind in p:
+            grads = jax.vmap(jax.grad(fold_loss), in_axes=(0, 0, None, None))(
+                p[kind], train_mask, obs[kind], intents
             )
-        return curve, shuffled
+            updates, s_k = jax.vmap(optimizer.update)(grads, s[kind], p[kind])
+            new_p[kind] = _where(i < stop, optax.apply_updates(p[kind], updates), p[kind])
+            new_s[kind] = _where(i < stop, s_k, s[kind])
+            acc[kind] = jax.vmap(test_acc, in_axes=(0, 0, None, None))(
+                new_p[kind], train_mask, obs_t[kind], intents_t
+            )
+        return (new_p, new_s), acc
 
-    curve, shuffled = run(params, opt_state, k_run)
-    return ObserverResult(np.asarray(curve)), None if shuffled is None else np.asarray(shuffled)
+    (p, _), curves = jax.lax.scan(step, (params, opt_state), jnp.arange(iterations))
+    k_s, k_perm = jax.random.split(k_shuffle)
+    obs, intents = sample(k_s)
+    perm = jax.random.permutation(k_perm, intents.shape[1])
+    shuffled = {
+        kind: jax.vmap(test_acc, in_axes=(0, 0, None, None))(
+            p[kind], train_mask, obs[kind][:, perm], intents
+        )
+        for kind in p
+    }
+    return curves, shuffled
+
+
+def _where(flag: jax.Array, new, old):
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
 
 
 def observer_iterations(config) -> int:
@@ -175,86 +201,164 @@ def observer_iterations(config) -> int:
     return 500 if config.n_intents <= 5 else 1000
 
 
-def make_episode_sampler(game: G.Game, senders: agents.Params, batch: int, kind: str) -> SampleFn:
-    """Fresh episodes of every actor from the intent distribution, observed as ``kind``."""
+def episode_sampler(
+    game: G.Game, senders: agents.Params, condition: G.Condition, batch: int, kinds
+) -> SampleFn:
+    """Fresh episodes of every actor from ``condition``'s intent distribution, seen as each of
+    ``kinds``; the kinds share the episodes."""
     n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
 
     def sample(key):
         def one(sender, k):
             ki, ka, ko = jax.random.split(k, 3)
-            intents = sample_intents(ki, jnp.asarray(game.probs), batch)
+            intents = sample_intents(ki, condition.probs, batch)
             episodes = G.generate(game, sender, intents, ka)
-            return G.observe(game, episodes, ko, kind), intents
+            return {kind: G.observe(game, episodes, ko, kind) for kind in kinds}, intents
 
         return jax.vmap(one)(senders, jax.random.split(key, n_actors))
 
     return sample
 
 
-def external_observer(
-    game: G.Game, senders: agents.Params, key: jax.Array, kinds=OBSERVER_INPUTS
-) -> dict:
-    """The external-observer evaluation for each observer input in ``kinds``."""
+def _per_run(tree, p_run: int):
+    """Leading (R * P_run,) axis -> (R, P_run)."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1, p_run) + x.shape[1:]), tree)
+
+
+def evaluate_runs(
+    game: G.Game,
+    params: G.PairParams,
+    conditions: G.Condition,
+    configs: list,
+    keys: jax.Array,
+) -> list[dict]:
+    """The full evaluation (what `mjcomm eval` writes to eval.json) of R runs at once.
+
+    Args:
+        game: the game every run shares (`mjcomm.game.make_game` with all ``configs``).
+        params: `PairParams` with a leading (R * P,) axis, padded to the game's shapes.
+        conditions: (R * P,) their conditions.
+        configs: the R runs' configs, in order.
+        keys: (R, 2) evaluation key of every run.
+
+    Returns:
+        One eval dict per run (see `evaluate_population`).
+    """
     c = game.config
-    n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
-    folds = observer_folds(n_actors, c.observer_folds, c.seed)
-    mask = np.zeros((len(folds), n_actors), dtype=bool)
-    for f, (train, _) in enumerate(folds):
-        mask[f, train] = True
-    iters = observer_iterations(c)
-    out = {
-        "folds": [{"train": tr, "test": te} for tr, te in folds],
-        "iterations": iters,
-        "batch_per_actor": c.observer_batch_size,
-    }
-    for kind in kinds:
-        sample = make_episode_sampler(game, senders, c.observer_batch_size, kind)
-        result, shuffled = train_observers(
-            sample,
-            mask,
-            c.n_intents,
-            game.observation_size(kind),
-            c.hidden_size,
-            iters,
-            c.learning_rate,
-            jax.random.fold_in(key, OBSERVER_INPUTS.index(kind)),
-            shuffled_eval=True,
+    p_run, n_runs = c.population_size, len(configs)
+    run_params, run_cond = _per_run((params, conditions), p_run)
+    run_cond = jax.tree_util.tree_map(lambda x: x[:, 0], run_cond)  # (R,): one per run
+    sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
+    k_cp, k_obs, k_init, k_shuf, k_phi = (sub[:, i] for i in range(5))
+    batch = c.eval_batch_size
+
+    matrices = jax.jit(
+        jax.vmap(lambda p, cnd, k: G.accuracy_matrix(game, p.sender, p.receiver, k, batch, cnd))
+    )(run_params, run_cond, k_cp)
+
+    # the external observer: every run's folds and both kinds, on shared episodes
+    folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
+    n_folds = len(folds[0])
+    if any(len(f) != n_folds for f in folds):
+        raise ValueError("the runs of one evaluation must share observer_folds")
+    mask = np.zeros((n_runs, n_folds, p_run), dtype=bool)
+    for r, run_folds in enumerate(folds):
+        for f, (train, _) in enumerate(run_folds):
+            mask[r, f, train] = True
+    iters = np.array([observer_iterations(cfg) for cfg in configs])
+    obs_batch = configs[0].observer_batch_size
+    kinds = OBSERVER_INPUTS
+    init = {
+        kind: _stack(
+            [
+                observer_params(
+                    jax.random.fold_in(k_init[r], i),
+                    n_folds,
+                    game.observation_size(kind),
+                    cfg.n_intents,
+                    c.hidden_size,
+                    game.n_intents,
+                )
+                for r, cfg in enumerate(configs)
+            ]
         )
-        out[kind] = result.summary()
-        out[kind]["shuffled_messages"] = float(np.mean(shuffled))
-    return out
+        for i, kind in enumerate(kinds)
+    }
+
+    def observe_run(senders, cnd, m, p, k, stop):
+        sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
+        return train_observers(
+            sample, m, p, cnd.n_intents, int(iters.max()), c.learning_rate, k, stop
+        )
+
+    curves, shuffled = jax.jit(jax.vmap(observe_run))(
+        run_params.sender, run_cond, jnp.asarray(mask), init, k_obs, jnp.asarray(iters)
+    )
+
+    def shuffled_sp(p, cnd, k):
+        def one(sender, receiver, k1):
+            ki, ka, ko, kp = jax.random.split(k1, 4)
+            intents = sample_intents(ki, cnd.probs, batch)
+            obs = G.receiver_view(game, G.generate(game, sender, intents, ka), ko, cnd.energy_input)
+            obs = obs[jax.random.permutation(kp, batch)]
+            logits = G.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
+            return jnp.mean(jnp.argmax(logits, -1) == intents)
+
+        return jax.vmap(one)(p.sender, p.receiver, jax.random.split(k, p_run))
+
+    receivers_shuffled = jax.jit(jax.vmap(shuffled_sp))(run_params, run_cond, k_shuf)
+
+    per_intent = max(64, batch // game.n_intents)
+    phi = jax.jit(jax.vmap(lambda s, k: _intent_energies(game, s, k, per_intent)))(
+        run_params.sender, k_phi
+    )
+
+    matrices, receivers_shuffled, phi = map(np.asarray, (matrices, receivers_shuffled, phi))
+    curves = {k: np.asarray(v) for k, v in curves.items()}
+    shuffled = {k: np.asarray(v) for k, v in shuffled.items()}
+    results = []
+    for r, cfg in enumerate(configs):
+        probs = np.asarray(run_cond.probs[r])[: cfg.n_intents]
+        observer = {
+            "folds": [{"train": tr, "test": te} for tr, te in folds[r]],
+            "iterations": int(iters[r]),
+            "batch_per_actor": obs_batch,
+        }
+        for kind in kinds:
+            observer[kind] = ObserverResult(curves[kind][r, : iters[r]]).summary()
+            observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind][r]))
+        results.append(
+            {
+                "majority_baseline": majority_baseline(probs),
+                "intent_probs": probs.tolist(),
+                "eval_batch_size": batch,
+                "accuracy_matrix": matrices[r].tolist(),
+                **cp_stats(matrices[r]),
+                "observer": observer,
+                "causal": {
+                    "receivers_shuffled": receivers_shuffled[r].tolist(),
+                    "observer_shuffled": {k: observer[k]["shuffled_messages"] for k in kinds},
+                },
+                "energy": energy_diagnostics(phi[r][:, : cfg.n_intents]),
+                "energy_episodes_per_intent": per_intent,
+            }
+        )
+    return results
 
 
-def shuffled_self_play(game: G.Game, params: G.PairParams, key: jax.Array, batch: int) -> list:
-    """Each receiver on its own sender's messages shuffled across episodes: (P,) accuracy."""
-    c = game.config
-
-    def one(sender, receiver, k):
-        ki, ka, ko, kp = jax.random.split(k, 4)
-        intents = sample_intents(ki, jnp.asarray(game.probs), batch)
-        obs = G.observe(game, G.generate(game, sender, intents, ka), ko, c.receiver_input)
-        obs = obs[jax.random.permutation(kp, batch)]
-        return jnp.mean(jnp.argmax(agents.receiver_logits(receiver, obs), -1) == intents)
-
-    n = jax.tree_util.tree_leaves(params.sender)[0].shape[0]
-    acc = jax.jit(jax.vmap(one))(params.sender, params.receiver, jax.random.split(key, n))
-    return np.asarray(acc).tolist()
+def _stack(trees: list):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
-def intent_energies(
-    game: G.Game, senders: agents.Params, key: jax.Array, per_intent: int
-) -> np.ndarray:
-    """Phi of ``per_intent`` fresh episodes of every intent for every sender: (P, N, M)."""
+def _intent_energies(game: G.Game, senders, key: jax.Array, per_intent: int) -> jax.Array:
+    """Phi of ``per_intent`` fresh episodes of every intent (N_max) for every sender: (P, N, M)."""
     n = game.n_intents
     intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), per_intent)
     n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
-
-    @jax.jit
-    def run(senders, keys):
-        return jax.vmap(lambda s, k: G.generate(game, s, intents, k).energy)(senders, keys)
-
-    phi = run(senders, jax.random.split(key, n_actors))
-    return np.asarray(phi).reshape(n_actors, n, per_intent)
+    phi = jax.vmap(lambda s, k: G.generate(game, s, intents, k).energy)(
+        senders, jax.random.split(key, n_actors)
+    )
+    return phi.reshape(n_actors, n, per_intent)
 
 
 def bhattacharyya(mu1, sd1, mu2, sd2) -> np.ndarray:
@@ -334,32 +438,14 @@ def energy_over_training(metrics_lines: list[dict]) -> dict:
 def evaluate_population(
     game: G.Game, params: G.PairParams, key: jax.Array, metrics_lines: list[dict] | None = None
 ) -> dict:
-    """The full evaluation of a trained population (what `mjcomm eval` writes to eval.json)."""
-    c = game.config
-    k_cp, k_obs, k_shuf, k_phi = jax.random.split(key, 4)
-    matrix = np.asarray(
-        jax.jit(lambda s, r, k: G.accuracy_matrix(game, s, r, k, c.eval_batch_size))(
-            params.sender, params.receiver, k_cp
-        )
-    )
-    base = majority_baseline(game.probs)
-    per_intent = max(64, c.eval_batch_size // c.n_intents)
-    out = {
-        "majority_baseline": base,
-        "intent_probs": game.probs.tolist(),
-        "eval_batch_size": c.eval_batch_size,
-        "accuracy_matrix": matrix.tolist(),
-        **cp_stats(matrix),
-        "observer": external_observer(game, params.sender, k_obs),
-        "causal": {
-            "receivers_shuffled": shuffled_self_play(game, params, k_shuf, c.eval_batch_size),
-        },
-        "energy": energy_diagnostics(intent_energies(game, params.sender, k_phi, per_intent)),
-        "energy_episodes_per_intent": per_intent,
-    }
-    out["causal"]["observer_shuffled"] = {
-        kind: out["observer"][kind]["shuffled_messages"] for kind in OBSERVER_INPUTS
-    }
+    """The full evaluation of one trained population (what `mjcomm eval` writes to eval.json).
+
+    Returns:
+        majority_baseline, intent_probs, accuracy_matrix (P, P) with `cp_stats`, observer (the
+        external observer per input kind), causal (shuffled-message checks), energy
+        (`energy_diagnostics`) and, given ``metrics_lines``, energy_over_training.
+    """
+    out = evaluate_runs(game, params, game.conditions(), [game.config], key[None])[0]
     if metrics_lines:
         out["energy_over_training"] = energy_over_training(metrics_lines)
     return out

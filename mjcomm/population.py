@@ -30,27 +30,34 @@ class PopulationState(NamedTuple):
         opt_state: Adam state of every pair for protocol training (sender and receiver).
         curriculum_opt_state: Adam state of every sender for the torque curriculum.
         key: (P, 2) uint32 PRNG key of every pair.
+        iteration: (P,) int32 iterations each pair has done (curriculum included).
+        condition: `mjcomm.game.Condition` of every pair (constant during training).
     """
 
     params: G.PairParams
     opt_state: Any
     curriculum_opt_state: Any
     key: jax.Array
+    iteration: jax.Array
+    condition: G.Condition
 
 
 class Trainer(NamedTuple):
     """Jitted pieces of population training (see `make_trainer`).
 
-    init(keys (P, 2)) -> PopulationState.
-    step[phase](state) -> (state, metrics): ``log_every`` iterations of that phase; metrics are
-    those of the last iteration, each with a leading (P,) axis, except ``finite`` (whether the
-    loss and every gradient were finite in every iteration of the chunk) and
-    ``first_nonfinite`` (offset in the chunk of the first iteration that was not).
-    evaluate(state, key) -> (P, P) accuracy matrix of sender i with receiver j.
+    init(keys (P, 2), conditions (P,)) -> PopulationState.
+    step(state) -> (state, metrics): ``log_every`` iterations. A pair trains its torque
+    curriculum for its first ``curriculum_iterations``, then the protocol, and is left as it is
+    once done. Metrics are those of the last iteration, each with a leading (P,) axis, plus
+    ``curriculum`` (P,) (the chunk was curriculum training), ``active`` (P,) (the pair trained
+    in the chunk), ``finite`` (loss and every gradient finite in every iteration of the chunk)
+    and ``first_nonfinite`` (offset in the chunk of the first iteration that was not).
+    evaluate(state, keys (R, 2)) -> (R, P_run, P_run) accuracy matrices of each run's sender i
+    with its receiver j, the pairs cut into R runs of ``population_size`` consecutive pairs.
     """
 
-    init: Callable[[jax.Array], PopulationState]
-    step: dict[str, Callable[[PopulationState], tuple[PopulationState, dict]]]
+    init: Callable[[jax.Array, G.Condition], PopulationState]
+    step: Callable[[PopulationState], tuple[PopulationState, dict]]
     evaluate: Callable[[PopulationState, jax.Array], jax.Array]
 
 
@@ -65,75 +72,100 @@ def _all_finite(tree: Any) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def make_trainer(game: G.Game) -> Trainer:
-    """Builds the jitted init, phase steps and evaluation for ``game``'s config."""
+def _select(flag: jax.Array, new: Any, old: Any) -> Any:
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
+
+
+def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
+    """Builds the jitted init, chunk step and evaluation for ``game``.
+
+    ``init_params(key, condition) -> PairParams`` draws one pair (default: `G.init_pair` with
+    the game's config); `mjcomm.grid` passes one that draws each run at its own shapes.
+    """
     c = game.config
     optimizer = optax.adam(c.learning_rate)
+    init_params = init_params or (lambda key, condition: G.init_pair(game, key))
 
-    def init_pair(key):
+    def init_pair(key, condition):
         key, sub = jax.random.split(key)
-        params = G.init_pair(game, sub)
-        return PopulationState(params, optimizer.init(params), optimizer.init(params.sender), key)
-
-    def protocol_iteration(state: PopulationState, _):
-        key, sub = jax.random.split(state.key)
-        (loss, metrics), grads = jax.value_and_grad(
-            lambda p: G.pair_loss(game, p, sub), has_aux=True
-        )(state.params)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        metrics = dict(metrics, loss=loss, finite=jnp.isfinite(loss) & _all_finite(grads))
-        return state._replace(params=params, opt_state=opt_state, key=key), metrics
-
-    def curriculum_iteration(state: PopulationState, _):
-        key, sub = jax.random.split(state.key)
-        (loss, metrics), grads = jax.value_and_grad(
-            lambda s: G.curriculum_loss(game, state.params._replace(sender=s), sub), has_aux=True
-        )(state.params.sender)
-        updates, opt_state = optimizer.update(grads, state.curriculum_opt_state)
-        sender = optax.apply_updates(state.params.sender, updates)
-        metrics = dict(metrics, loss=loss, finite=jnp.isfinite(loss) & _all_finite(grads))
-        new = state._replace(
-            params=state.params._replace(sender=sender), curriculum_opt_state=opt_state, key=key
+        params = init_params(sub, condition)
+        return PopulationState(
+            params,
+            optimizer.init(params),
+            optimizer.init(params.sender),
+            key,
+            jnp.zeros((), jnp.int32),
+            condition,
         )
+
+    def iteration(state: PopulationState, _):
+        cond = state.condition
+        curriculum = state.iteration < cond.curriculum_iterations
+        active = state.iteration < cond.curriculum_iterations + cond.iterations
+        key, sub = jax.random.split(state.key)
+        (loss, metrics), grads = jax.value_and_grad(
+            lambda p: G.pair_loss(game, p, cond, sub, curriculum), has_aux=True
+        )(state.params)
+        # protocol: Adam on sender and receiver
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        protocol = state._replace(
+            params=optax.apply_updates(state.params, updates), opt_state=opt_state
+        )
+        # curriculum: its own Adam on the sender only
+        updates, c_state = optimizer.update(grads.sender, state.curriculum_opt_state)
+        sender = optax.apply_updates(state.params.sender, updates)
+        warmup = state._replace(
+            params=state.params._replace(sender=sender), curriculum_opt_state=c_state
+        )
+        new = _select(curriculum, warmup, protocol)
+        new = new._replace(key=key, iteration=state.iteration + 1)
+        new = _select(active, new, state)
+        finite = ~active | (jnp.isfinite(loss) & _all_finite(grads))
+        metrics = dict(metrics, loss=loss, finite=finite, curriculum=curriculum, active=active)
         return new, metrics
 
-    def chunk(iteration):
-        def run(state):
-            state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
-            finite = metrics.pop("finite")  # (log_every,): every iteration of the chunk
-            last = jax.tree_util.tree_map(lambda x: x[-1], metrics)
-            # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
-            return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
+    def chunk(state):
+        state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
+        finite = metrics.pop("finite")  # (log_every,): every iteration of the chunk
+        last = jax.tree_util.tree_map(lambda x: x[-1], metrics)
+        # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
+        return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
 
-        return jax.jit(jax.vmap(run))
+    p_run = c.population_size
 
     @jax.jit
-    def evaluate(state: PopulationState, key: jax.Array) -> jax.Array:
-        return G.accuracy_matrix(
-            game, state.params.sender, state.params.receiver, key, c.eval_batch_size
+    def evaluate(state: PopulationState, keys: jax.Array) -> jax.Array:
+        params, cond = jax.tree_util.tree_map(
+            lambda x: x.reshape((-1, p_run) + x.shape[1:]), (state.params, state.condition)
         )
+
+        def one(p, cnd, key):
+            cnd = jax.tree_util.tree_map(lambda x: x[0], cnd)  # a run's pairs share it
+            return G.accuracy_matrix(game, p.sender, p.receiver, key, c.eval_batch_size, cnd)
+
+        return jax.vmap(one)(params, cond, keys)
 
     return Trainer(
         init=jax.jit(jax.vmap(init_pair)),
-        step={"curriculum": chunk(curriculum_iteration), "protocol": chunk(protocol_iteration)},
+        step=jax.jit(jax.vmap(chunk)),
         evaluate=evaluate,
     )
 
 
-def phase_plan(game: G.Game) -> list[tuple[str, int]]:
-    """[(phase, number of chunks)] in order: the curriculum (if any), then protocol training."""
-    c = game.config
-    plan = []
-    if c.curriculum_iterations:
-        plan.append(("curriculum", c.curriculum_iterations // c.log_every))
-    plan.append(("protocol", c.iterations // c.log_every))
-    return plan
+def total_iterations(game: G.Game) -> int:
+    """Curriculum plus protocol iterations of the game's config."""
+    return game.config.curriculum_iterations + game.config.iterations
 
 
-Callback = Callable[[str, int, dict], None]
-"""callback(phase, iteration, metrics): called after every chunk; ``iteration`` counts all
-iterations done so far (curriculum included); metrics are host numpy arrays with a (P,) axis."""
+def run_lengths(conditions: G.Condition) -> np.ndarray:
+    """(P,) total iterations (curriculum plus protocol) of every pair."""
+    return np.asarray(conditions.curriculum_iterations) + np.asarray(conditions.iterations)
+
+
+Callback = Callable[[int, dict], None]
+"""callback(iteration, metrics): called after every chunk; ``iteration`` counts the chunks'
+iterations done so far (curriculum included); metrics are host numpy arrays with a (P,) axis
+(see `Trainer`), plus ``accuracy_matrix`` (R, P_run, P_run) when evaluation keys are given."""
 
 CheckpointFn = Callable[[int, PopulationState], None]
 """checkpoint_fn(iteration, state): called every ``checkpoint_every`` iterations and at the end,
@@ -157,44 +189,42 @@ class NonFiniteError(RuntimeError):
         )
 
 
-def total_iterations(game: G.Game) -> int:
-    """Curriculum plus protocol iterations."""
-    return game.config.curriculum_iterations + game.config.iterations
-
-
 def train(
     game: G.Game,
     keys: jax.Array,
     callback: Callback | None = None,
     trainer: Trainer | None = None,
     *,
+    conditions: G.Condition | None = None,
     state: PopulationState | None = None,
     start_iteration: int = 0,
     checkpoint_fn: CheckpointFn | None = None,
     checkpoint_every: int = 0,
-    eval_key: jax.Array | None = None,
+    eval_keys: jax.Array | None = None,
     mesh: Any = None,
 ) -> PopulationState:
-    """Trains a population from ``keys`` (P, 2): the curriculum (if configured), then the protocol.
+    """Trains a population from ``keys`` (P, 2): each pair its curriculum (if any), then the
+    protocol, until every pair is done.
 
     Resuming: pass the ``state`` saved after ``start_iteration`` iterations; the remaining chunks
     run exactly as they would have in one uninterrupted call, so the result is bit-for-bit the
     same on the same machine.
 
     Args:
-        game: the game (arm and config).
+        game: the game (arm and shared shapes).
         keys: (P, 2) per-pair keys, e.g. `pair_keys(config.seed, config.population_size)`;
             unused when ``state`` is given.
         callback: called after every ``log_every`` iterations (see `Callback`).
         trainer: reuse compiled pieces from `make_trainer` (built when None).
+        conditions: (P,) `mjcomm.game.Condition` of every pair (default: the game's own).
         state: a state to continue from (see `CheckpointFn`); None starts from ``keys``.
         start_iteration: iterations already done by ``state`` (a multiple of ``log_every``).
         checkpoint_fn: called every ``checkpoint_every`` iterations and after the last one.
         checkpoint_every: iterations between checkpoints (0: only after the last iteration).
-        eval_key: if given, after every protocol chunk the callback's metrics also hold
-            ``accuracy_matrix`` (P, P), every sender with every receiver on fresh episodes
-            (``trainer.evaluate`` with key fold_in(eval_key, iteration)): the SP and CP
-            learning curves.
+        eval_keys: (R, 2), one per run of ``population_size`` consecutive pairs; if given, after
+            every chunk in which some pair trained its protocol, the callback's metrics also
+            hold ``accuracy_matrix`` (R, P_run, P_run): each run's senders with its receivers
+            on fresh episodes (key fold_in(eval_keys[r], iteration)), the SP and CP curves.
         mesh: a `mjcomm.sharding.population_mesh`: the population axis is sharded over its
             devices (None: JAX's default placement, one device).
 
@@ -206,62 +236,64 @@ def train(
             reaches ``callback`` or ``checkpoint_fn``.
     """
     c = game.config
-    if start_iteration % c.log_every or not 0 <= start_iteration <= total_iterations(game):
-        raise ValueError(f"start_iteration={start_iteration} is not a chunk boundary of this run")
     from mjcomm import sharding as S
 
+    if state is None:
+        conditions = game.conditions(keys.shape[0]) if conditions is None else conditions
+    else:
+        conditions = state.condition
+    total = int(np.max(run_lengths(conditions)))
+    if start_iteration % c.log_every or not 0 <= start_iteration <= total:
+        raise ValueError(f"start_iteration={start_iteration} is not a chunk boundary of this run")
     trainer = trainer or make_trainer(game)
     if state is None:
-        state = trainer.init(S.shard(keys, mesh) if mesh is not None else keys)
+        if mesh is not None:
+            keys, conditions = S.shard((keys, conditions), mesh)
+        state = trainer.init(keys, conditions)
         if mesh is not None:
             # init leaves constant leaves (zero biases, counts) replicated; one layout for
             # every leaf keeps the chunk step from compiling twice
             state = S.reshard(state, mesh)
     elif mesh is not None:
         state = S.shard(state, mesh)
-    done = 0
-    for phase, n_chunks in phase_plan(game):
-        for _ in range(n_chunks):
-            if done < start_iteration:
-                done += c.log_every
-                continue
-            state, metrics = trainer.step[phase](state)
-            metrics = S.to_host(metrics)
-            if not np.all(metrics["finite"]):
-                bad = np.flatnonzero(~np.asarray(metrics["finite"]))
-                first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
-                raise NonFiniteError(first, phase, bad.tolist())
-            done += c.log_every
-            if eval_key is not None and phase == "protocol":
-                matrix = trainer.evaluate(state, jax.random.fold_in(eval_key, done))
-                metrics = dict(metrics, accuracy_matrix=S.to_host(matrix))
-            if callback is not None:
-                callback(phase, done, metrics)
-            last = done == total_iterations(game)
-            if checkpoint_fn is not None and (
-                last or (checkpoint_every and done % checkpoint_every == 0)
-            ):
-                checkpoint_fn(done, state)
+    fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
+    for done in range(start_iteration, total, c.log_every):
+        state, metrics = trainer.step(state)
+        metrics = S.to_host(metrics)
+        if not np.all(metrics["finite"]):
+            bad = np.flatnonzero(~np.asarray(metrics["finite"]))
+            first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
+            phase = "curriculum" if metrics["curriculum"][bad[0]] else "protocol"
+            raise NonFiniteError(first, phase, bad.tolist())
+        done += c.log_every
+        protocol = np.asarray(metrics["active"]) & ~np.asarray(metrics["curriculum"])
+        if eval_keys is not None and np.any(protocol):
+            matrix = trainer.evaluate(state, fold(eval_keys, done))
+            metrics = dict(metrics, accuracy_matrix=S.to_host(matrix))
+        if callback is not None:
+            callback(done, metrics)
+        if checkpoint_fn is not None and (
+            done == total or (checkpoint_every and done % checkpoint_every == 0)
+        ):
+            checkpoint_fn(done, state)
     return state
 
 
-def make_train(game: G.Game) -> Callable[[jax.Array], tuple[PopulationState, dict]]:
+def make_train(
+    game: G.Game, conditions: G.Condition | None = None
+) -> Callable[[jax.Array], tuple[PopulationState, dict]]:
     """A pure ``train(keys) -> (state, metrics)``, the whole run as one jittable function.
 
-    ``metrics[phase]`` stacks the per-chunk metrics: leading axes (chunks, P). It runs the same
-    chunk functions as `train`, in the same order, inside one `lax.scan` per phase; use it to
-    jit or vmap whole runs (e.g. over seeds).
+    ``metrics`` stacks the per-chunk metrics: leading axes (chunks, P). It runs the same chunk
+    function as `train`, in the same order, inside one `lax.scan`; use it to jit or vmap whole
+    runs (e.g. over seeds).
     """
     trainer = make_trainer(game)
-    plan = phase_plan(game)
 
     def run(keys):
-        state = trainer.init(keys)
-        history = {}
-        for phase, n_chunks in plan:
-            state, history[phase] = jax.lax.scan(
-                lambda s, _, ph=phase: trainer.step[ph](s), state, None, length=n_chunks
-            )
-        return state, history
+        cond = game.conditions(keys.shape[0]) if conditions is None else conditions
+        n_chunks = -(-int(np.max(run_lengths(cond))) // game.config.log_every)
+        state = trainer.init(keys, cond)
+        return jax.lax.scan(lambda s, _: trainer.step(s), state, None, length=n_chunks)
 
     return run

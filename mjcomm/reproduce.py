@@ -11,9 +11,11 @@ Experiments (names for ``--only``):
 - ``discrete``: the discrete domain's Task 1 and Task 2.
 - any single config name, e.g. ``paper_n5_traj_curr``.
 
-Every run lives in ``OUT/runs/NAME`` and is trained, then evaluated; a finished step is skipped
-and an interrupted run resumes from its checkpoint, so ``--resume`` continues a reproduction
-that was cut off. ``--scale S`` shrinks batch sizes and iteration counts by S (for a CPU); the
+The selected runs train as one population (`mjcomm.grid`: one compile, one large batch) and
+are evaluated together. Every run gets its ordinary run directory ``OUT/runs/NAME``; the
+grid's checkpoint lives in ``OUT/grids/``. A finished step is skipped and an interrupted grid
+resumes from its checkpoint, so ``--resume`` continues a reproduction that was cut off.
+``--scale S`` shrinks batch sizes and iteration counts by S (for a CPU); the
 population, horizon, noise and every other setting stay at the paper's values.
 """
 
@@ -106,23 +108,55 @@ def experiment_configs(names: list[str], scale: float, overrides: list[str]) -> 
     return out
 
 
-def _run_one(name: str, cfg: C.Config, run_dir: Path, progress: bool) -> dict:
-    """Trains (or resumes) and evaluates one run; returns its timings."""
-    from mjcomm.cli import eval_run
+def grid_groups(configs: dict[str, C.Config]) -> list[dict[str, C.Config]]:
+    """The runs cut into grids: runs that differ only in `mjcomm.grid.CONDITION_FIELDS` share
+    one (all the paper's experiments do, at any ``--scale``)."""
+    from mjcomm import grid as Gr
 
-    timing = {}
-    t0 = time.time()
-    if not (run_dir / "summary.json").is_file():
-        resume = R.is_run(run_dir)
-        if resume and R.read_config(run_dir) != cfg:
+    groups: dict[str, dict[str, C.Config]] = {}
+    for name, cfg in configs.items():
+        shared = {k: v for k, v in cfg.to_dict().items() if k not in Gr.CONDITION_FIELDS}
+        groups.setdefault(json.dumps(shared, sort_keys=True), {})[name] = cfg
+    return list(groups.values())
+
+
+def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> dict:
+    """Trains (or resumes) the unfinished runs of one grid together, then evaluates every run
+    without an eval.json together; returns the timings."""
+    import hashlib
+
+    from mjcomm import grid as Gr
+
+    dirs = {n: out / "runs" / n for n in configs}
+    for name, cfg in configs.items():
+        if R.is_run(dirs[name]) and R.read_config(dirs[name]) != cfg:
             raise R.RunDirError(
-                f"{str(run_dir)!r} holds a run of another config: use a new --out or --force"
+                f"{str(dirs[name])!r} holds a run of another config: use a new --out or --force"
             )
-        R.train_run(None if resume else cfg, run_dir, resume=resume, progress=progress)
+    timing: dict = {"runs": list(configs)}
+    todo = {n: c for n, c in configs.items() if not (dirs[n] / "summary.json").is_file()}
+    grid = None
+    if todo:
+        gid = hashlib.sha256(",".join(todo).encode()).hexdigest()[:12]
+        log(
+            f"training {len(todo)} runs as one population of {len(todo)} x "
+            f"{next(iter(todo.values())).population_size} pairs"
+        )
+        t0 = time.time()
+        grid = Gr.train_grid(
+            todo,
+            dirs,
+            out / "grids" / gid,
+            progress=progress,
+            checkpoint_every=next(iter(todo.values())).checkpoint_every,
+        )
         timing["train_s"] = time.time() - t0
-    t1 = time.time()
-    if not (run_dir / "eval.json").is_file():
-        eval_run(run_dir, force=False)
+    pending = {n: c for n, c in configs.items() if not (dirs[n] / "eval.json").is_file()}
+    if pending:
+        log(f"evaluating {len(pending)} runs at once")
+        t1 = time.time()
+        reuse = grid if grid is not None and grid.names == list(pending) else None
+        Gr.evaluate_grid(pending, dirs, reuse)
         timing["eval_s"] = time.time() - t1
     return timing
 
@@ -264,9 +298,9 @@ def reproduce(
     (out / "runs").mkdir(parents=True, exist_ok=True)
     start = time.time()
     timings = {}
-    for k, (name, cfg) in enumerate(configs.items()):
-        log(f"[{k + 1}/{len(configs)}] {name}  (+{time.time() - start:.0f} s)")
-        timings[name] = _run_one(name, cfg, out / "runs" / name, progress)
+    for k, group in enumerate(grid_groups(configs)):
+        log(f"[grid {k + 1}] {', '.join(group)}  (+{time.time() - start:.0f} s)")
+        timings[f"grid{k + 1}"] = _run_grid(group, out, progress, log)
     discrete_rows = []
     if with_discrete:
         for task in (1, 2):

@@ -140,6 +140,24 @@ def metrics_record(phase: str, iteration: int, metrics: dict) -> dict:
     }
 
 
+def run_metrics(metrics: dict, run: int, p_run: int, n_intents: int) -> tuple[str, dict] | None:
+    """One run's share of a chunk's population metrics: (phase, metrics with (P_run,) axes and
+    energy_per_intent cut to the run's N), or None if the run had finished before the chunk.
+
+    Runs are consecutive blocks of ``p_run`` pairs; ``accuracy_matrix`` (R, P_run, P_run) is
+    kept (as the run's own (P_run, P_run)) only for a protocol chunk.
+    """
+    rows = slice(run * p_run, (run + 1) * p_run)
+    if not np.any(np.asarray(metrics["active"])[rows]):
+        return None
+    phase = "curriculum" if np.asarray(metrics["curriculum"])[rows][0] else "protocol"
+    out = {k: np.asarray(v)[rows] for k, v in metrics.items() if k != "accuracy_matrix"}
+    out["energy_per_intent"] = out["energy_per_intent"][:, :n_intents]
+    if phase == "protocol" and "accuracy_matrix" in metrics:
+        out["accuracy_matrix"] = np.asarray(metrics["accuracy_matrix"])[run]
+    return phase, out
+
+
 class MetricsLog:
     """Writes JSON lines to ``DIR/metrics.jsonl``, flushing each line.
 
@@ -221,8 +239,9 @@ class TrainingDivergedError(RuntimeError):
     """Training hit a non-finite loss or gradient; the run directory keeps its last checkpoint."""
 
 
-def _state_like(trainer, keys: jax.Array) -> Any:
-    return jax.eval_shape(trainer.init, keys)
+def state_like(trainer: Any, keys: jax.Array, conditions: G.Condition) -> Any:
+    """Shapes and dtypes of ``trainer``'s state (a template for `checkpoint.load_checkpoint`)."""
+    return jax.eval_shape(trainer.init, keys, conditions)
 
 
 def train_run(
@@ -294,7 +313,7 @@ def train_run(
                 f"{str(out / 'config.json')!r}: config_hash does not match its config; "
                 "the record was edited: restore it or retrain with --force"
             )
-        loaded = ckpt.load_checkpoint(out, _state_like(trainer, keys))
+        loaded = ckpt.load_checkpoint(out, state_like(trainer, keys, game.conditions()))
         if loaded is not None:
             state, manifest = loaded
             if manifest.get("config_hash") != chash:
@@ -327,7 +346,10 @@ def train_run(
     )
     t0 = time.time()
 
-    def callback(phase, iteration, metrics):
+    def callback(iteration, population_metrics):
+        phase, metrics = run_metrics(
+            population_metrics, 0, config.population_size, config.n_intents
+        )
         last.clear()
         last.update(metrics_record(phase, iteration, metrics))
         if log is not None:
@@ -353,11 +375,15 @@ def train_run(
             start_iteration=start,
             checkpoint_fn=checkpoint_fn,
             checkpoint_every=config.checkpoint_every,
-            eval_key=jax.random.PRNGKey(config.seed + 1),
+            eval_keys=jax.random.PRNGKey(config.seed + 1)[None],
             mesh=mesh,
         )
     except Pop.NonFiniteError as e:
-        kept = ckpt.load_checkpoint(out, _state_like(trainer, keys)) if primary else None
+        kept = (
+            ckpt.load_checkpoint(out, state_like(trainer, keys, game.conditions()))
+            if primary
+            else None
+        )
         where = (
             f"the last good checkpoint (iteration {kept[1]['iteration']}) is kept in {str(out)!r}"
             if kept
@@ -373,7 +399,8 @@ def train_run(
             log.close()
     train_seconds = time.time() - t0
     params = S.to_host(state.params)
-    matrix = np.asarray(S.to_host(trainer.evaluate(state, jax.random.PRNGKey(config.seed + 1))))
+    eval_keys = jax.random.PRNGKey(config.seed + 1)[None]
+    matrix = np.asarray(S.to_host(trainer.evaluate(state, eval_keys)))[0]
     summary = {
         "sp_accuracy": np.diag(matrix).tolist(),
         "accuracy_matrix": matrix.tolist(),

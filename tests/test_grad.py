@@ -65,8 +65,9 @@ def test_game_loss_gradient_matches_directional_differences(x64):
     # Make the sender's output layer non-trivial so the physics path matters.
     params.sender["layers"][-1]["w"] = params.sender["layers"][-1]["w"] * 10
     key = jax.random.PRNGKey(3)
-    loss = jax.jit(lambda p: G.pair_loss(game, p, key)[0])
-    grad = jax.jit(jax.grad(lambda p: G.pair_loss(game, p, key)[0]))(params)
+    cond = game.condition()
+    loss = jax.jit(lambda p: G.pair_loss(game, p, cond, key)[0])
+    grad = jax.jit(jax.grad(lambda p: G.pair_loss(game, p, cond, key)[0]))(params)
     sender_grad = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(grad.sender)])
     assert np.abs(sender_grad).max() > 1e-6  # gradient reaches the sender through the physics
     rng = np.random.default_rng(1)

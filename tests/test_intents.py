@@ -28,6 +28,16 @@ def test_sampling_frequencies():
     assert np.all(np.abs(freq - p) < 5 * np.sqrt(p * (1 - p) / x.size))
 
 
+def test_sampling_ignores_trailing_zero_padding():
+    """A run padded to a grid's N_max draws the same intents as the run alone."""
+    key = jax.random.PRNGKey(3)
+    p = intent_probs(3, "zipf")
+    alone = np.asarray(sample_intents(key, p, 4096))
+    padded = np.asarray(sample_intents(key, np.concatenate([p, np.zeros(7)]), 4096))
+    np.testing.assert_array_equal(alone, padded)
+    assert alone.max() == 2 and alone.min() == 0
+
+
 def test_bad_distribution():
     with pytest.raises(ValueError, match="at least 2"):
         intent_probs(1)

@@ -37,7 +37,8 @@ def test_folds_are_disjoint_and_cover_every_actor_once(n_actors, n_folds):
 def test_observer_reaches_bayes_accuracy_on_synthetic_energies():
     """Two intents (p = 2/3, 1/3) whose energies are N(0, 1) and N(2, 1): the observer, trained
     on some actors and tested on others of the same law, reaches the Bayes accuracy; with the
-    messages shuffled it falls to at most the majority baseline."""
+    messages shuffled it falls to at most the majority baseline. Its logits are padded to 4
+    intents (as in a grid), which must change nothing."""
     probs = jnp.asarray([2 / 3, 1 / 3])
     means = jnp.asarray([0.0, 2.0])
     n_actors, batch = 5, 512
@@ -46,13 +47,16 @@ def test_observer_reaches_bayes_accuracy_on_synthetic_energies():
         ki, kx = jax.random.split(key)
         intents = jax.random.categorical(ki, jnp.log(probs), shape=(n_actors, batch))
         x = means[intents] + jax.random.normal(kx, intents.shape)
-        return x[..., None], intents
+        return {"energy": x[..., None]}, intents
 
     mask = np.ones((2, n_actors), dtype=bool)
     mask[0, 0] = mask[1, 4] = False
-    result, shuffled = M.train_observers(
-        sample, mask, 2, 1, 16, 400, 1e-2, jax.random.PRNGKey(0), shuffled_eval=True
+    params = {"energy": M.observer_params(jax.random.PRNGKey(1), 2, 1, 2, 16, n_max=4)}
+    curves, shuffled = jax.jit(lambda p, k: M.train_observers(sample, mask, p, 2, 400, 1e-2, k))(
+        params, jax.random.PRNGKey(0)
     )
+    result = M.ObserverResult(np.asarray(curves["energy"]))
+    shuffled = np.asarray(shuffled["energy"])
     grid = np.linspace(-8, 10, 200001)
     pdf = lambda mu: np.exp(-0.5 * (grid - mu) ** 2) / np.sqrt(2 * np.pi)  # noqa: E731
     bayes = np.trapezoid(np.maximum(2 / 3 * pdf(0.0), 1 / 3 * pdf(2.0)), grid)

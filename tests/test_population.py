@@ -20,7 +20,7 @@ def trained(setup):
     state = Pop.train(
         game,
         Pop.pair_keys(cfg.seed, cfg.population_size),
-        lambda ph, it, m: log.append((ph, it, m)),
+        lambda it, m: log.append((it, m)),
         trainer,
     )
     return state, log
@@ -29,22 +29,22 @@ def trained(setup):
 def test_training_lifts_self_play_above_majority(setup, trained):
     cfg, game, trainer = setup
     state, log = trained
-    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(123)))
+    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(123)[None]))[0]
     assert matrix.shape == (cfg.population_size, cfg.population_size)
     base = majority_baseline(game.probs)
     sp = np.diag(matrix)
     assert np.all(sp > base + 0.25), (sp, base)
     # the logged training-batch accuracy climbed too
-    first, last = log[0][2]["accuracy"], log[-1][2]["accuracy"]
+    first, last = log[0][1]["accuracy"], log[-1][1]["accuracy"]
     assert np.mean(last) > np.mean(first)
-    assert [it for _, it, _ in log] == list(range(25, 151, 25))
+    assert [it for it, _ in log] == list(range(25, 151, 25))
 
 
 def test_no_nan_in_parameters_or_gradients(trained):
     state, log = trained
     for leaf in jax.tree_util.tree_leaves(state.params):
         assert np.all(np.isfinite(leaf))
-    assert all(np.all(m["finite"]) for _, _, m in log)
+    assert all(np.all(m["finite"]) for _, m in log)
 
 
 def test_pairs_are_independent(setup, trained):
@@ -80,7 +80,9 @@ def test_identical_pairs_give_cross_play_equal_to_self_play(setup, trained):
     cfg, game, trainer = setup
     state, _ = trained
     clone = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x[:1], x.shape), state.params)
-    matrix = np.asarray(trainer.evaluate(state._replace(params=clone), jax.random.PRNGKey(5)))
+    matrix = np.asarray(
+        trainer.evaluate(state._replace(params=clone), jax.random.PRNGKey(5)[None])
+    )[0]
     for row in matrix:
         np.testing.assert_array_equal(row, row[0])
     off = matrix[~np.eye(len(matrix), dtype=bool)]

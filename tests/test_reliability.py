@@ -114,10 +114,10 @@ def test_corrupted_and_mismatched_checkpoints_are_refused(tiny_run, tmp_path):
 
 
 def _poisoned(trainer, at_call, pair):
-    """A trainer whose protocol step puts NaN into one pair's receiver before its ``at_call``-th
-    chunk (1-based): the first iteration of that chunk has a non-finite loss."""
+    """A trainer whose step puts NaN into one pair's receiver before its ``at_call``-th chunk
+    (1-based): the first iteration of that chunk has a non-finite loss."""
     calls = {"n": 0}
-    step = trainer.step["protocol"]
+    step = trainer.step
 
     def poisoned_step(state):
         calls["n"] += 1
@@ -126,7 +126,7 @@ def _poisoned(trainer, at_call, pair):
             state = state._replace(params=state.params._replace(receiver=recv))
         return step(state)
 
-    return trainer._replace(step=dict(trainer.step, protocol=poisoned_step))
+    return trainer._replace(step=poisoned_step)
 
 
 def test_nan_guard_names_iteration_and_pair(tiny_setup):
@@ -136,7 +136,7 @@ def test_nan_guard_names_iteration_and_pair(tiny_setup):
         Pop.train(
             game,
             Pop.pair_keys(cfg.seed, cfg.population_size),
-            lambda ph, it, m: seen.append(it),
+            lambda it, m: seen.append(it),
             _poisoned(trainer, at_call=3, pair=1),
             checkpoint_fn=lambda it, st: seen.append(("ckpt", it)),
             checkpoint_every=25,
@@ -149,8 +149,8 @@ def test_nan_guard_names_iteration_and_pair(tiny_setup):
 def test_nan_stops_the_cli_and_keeps_the_last_good_checkpoint(
     tiny_setup, tmp_path, monkeypatch, capsys
 ):
-    _, _, trainer = tiny_setup
-    monkeypatch.setattr(Pop, "make_trainer", lambda game: _poisoned(trainer, 4, 2))
+    _, game, trainer = tiny_setup
+    monkeypatch.setattr(Pop, "make_trainer", lambda g: _poisoned(trainer, 4, 2))
     out = tmp_path / "nan"
     with pytest.raises(SystemExit) as info:
         cli.main(["train", "--config", str(TINY), "--out", str(out), "--quiet"])
@@ -162,7 +162,9 @@ def test_nan_stops_the_cli_and_keeps_the_last_good_checkpoint(
     manifest = json.loads((out / "checkpoint.json").read_text())
     assert manifest["iteration"] == 75
     assert not (out / "population.npz").exists() and not (out / "summary.json").exists()
-    state, _ = ckpt.load_checkpoint(out, jax.eval_shape(trainer.init, Pop.pair_keys(0, 3)))
+    state, _ = ckpt.load_checkpoint(
+        out, R.state_like(trainer, Pop.pair_keys(0, 3), game.conditions())
+    )
     assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(state))
     lines = (out / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["iteration"] for x in lines] == [25, 50, 75]

@@ -38,9 +38,9 @@ def stop_after_three(state):
     calls["n"] += 1
     if calls["n"] == 4:
         raise Stop  # as if the process died after the checkpoint at iteration 75
-    return trainer.step["protocol"](state)
+    return trainer.step(state)
 
-broken = trainer._replace(step=dict(trainer.step, protocol=stop_after_three))
+broken = trainer._replace(step=stop_after_three)
 try:
     R.train_run(cfg, out / "resumed", progress=False, trainer=broken)
 except Stop:

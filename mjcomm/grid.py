@@ -1,0 +1,289 @@
+"""A grid of runs trained and evaluated as one population: one compile, one big GPU batch.
+
+Runs that share the arm, the episode shape, the networks and the optimiser, and differ only in
+their condition (N, intent distribution, lambda, what receivers read, curriculum and iteration
+counts, seed), become consecutive blocks of ``population_size`` pairs of one population. Each
+pair carries its `mjcomm.game.Condition` as traced data; parameters are padded to the largest N
+and receiver input with zeros that get zero gradients, and every random draw is independent of
+the padding, so a run trained in a grid matches the same run trained alone to float rounding.
+
+On disk the grid keeps its resumable checkpoint in ``GRID_DIR``; each run gets an ordinary run
+directory (config.json, metrics.jsonl, population, summary.json, then eval.json) that `mjcomm
+eval`, `render` and `report` read like any other.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjcomm import checkpoint as ckpt
+from mjcomm import config as C
+from mjcomm import game as G
+from mjcomm import population as Pop
+from mjcomm import run as R
+from mjcomm.arm import load_arm
+
+CONDITION_FIELDS = frozenset(
+    {
+        "seed",
+        "n_intents",
+        "distribution",
+        "zipf_exponent",
+        "energy_weight",
+        "receiver_input",
+        "curriculum_iterations",
+        "iterations",
+        "observer_iterations",
+        "checkpoint_every",
+    }
+)
+"""Config fields the runs of a grid may differ in; every other field must agree."""
+
+
+class GridError(ValueError):
+    """Runs that cannot share a grid; the message names the field."""
+
+
+def check_grid(configs: dict[str, C.Config]) -> None:
+    """Raises GridError unless the runs differ only in `CONDITION_FIELDS`."""
+    names = list(configs)
+    first = configs[names[0]].to_dict()
+    for name in names[1:]:
+        other = configs[name].to_dict()
+        for key, value in first.items():
+            if key not in CONDITION_FIELDS and other[key] != value:
+                raise GridError(
+                    f"run {name!r} has {key}={other[key]!r} but {names[0]!r} has {value!r}: "
+                    "runs of one grid differ only in " + ", ".join(sorted(CONDITION_FIELDS))
+                )
+
+
+class Grid:
+    """The population of a grid of runs (see the module docstring).
+
+    Attributes:
+        names, configs: the runs, in order; run r holds pairs r*P ... (r+1)*P - 1.
+        game: the shared game (shapes fit every run).
+        conditions: (R * P,) `Condition` of every pair.
+        keys: (R * P, 2) each pair's key, fold_in(PRNGKey(run seed), i).
+        eval_keys: (R, 2) PRNGKey(run seed + 1), the runs' training-time evaluation keys.
+        trainer: the jitted `mjcomm.population.Trainer`.
+    """
+
+    def __init__(self, configs: dict[str, C.Config]):
+        check_grid(configs)
+        self.names = list(configs)
+        self.configs = [configs[n] for n in self.names]
+        first = self.configs[0]
+        self.p_run = first.population_size
+        self.game = G.make_game(load_arm(first.arm), first, self.configs)
+        self.conditions = G.stack_conditions(
+            [self.game.condition(cfg) for cfg in self.configs for _ in range(self.p_run)]
+        )
+        self.keys = jnp.concatenate([Pop.pair_keys(cfg.seed, self.p_run) for cfg in self.configs])
+        self.eval_keys = jnp.stack([jax.random.PRNGKey(cfg.seed + 1) for cfg in self.configs])
+        # each run's pairs are drawn at the run's own shapes, then padded
+        shapes = sorted({(cfg.n_intents, cfg.receiver_input) for cfg in self.configs})
+        by_shape = {
+            s: next(c for c in self.configs if (c.n_intents, c.receiver_input) == s) for s in shapes
+        }
+        branches = [(lambda key, cfg=by_shape[s]: G.init_pair(self.game, key, cfg)) for s in shapes]
+
+        def init_params(key, cond):
+            match = jnp.stack(
+                [
+                    (cond.n_intents == n) & (cond.energy_input == (kind == "energy"))
+                    for n, kind in shapes
+                ]
+            )
+            return jax.lax.switch(jnp.argmax(match), branches, key)
+
+        self.trainer = Pop.make_trainer(self.game, init_params)
+
+    @property
+    def total_iterations(self) -> int:
+        return int(np.max(Pop.run_lengths(self.conditions)))
+
+    def run_params(self, params: G.PairParams, r: int) -> G.PairParams:
+        """Run r's pairs (P,), at the run's own shapes."""
+        rows = slice(r * self.p_run, (r + 1) * self.p_run)
+        mine = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], params)
+        return G.unpad_pair(self.game, mine, self.configs[r])
+
+    def state_like(self):
+        return R.state_like(self.trainer, self.keys, self.conditions)
+
+
+def _record(grid: Grid) -> dict:
+    return {
+        "runs": grid.names,
+        "configs": {n: c.to_dict() for n, c in zip(grid.names, grid.configs, strict=True)},
+        "provenance": ckpt.provenance(),
+    }
+
+
+def train_grid(
+    configs: dict[str, C.Config],
+    run_dirs: dict[str, Path],
+    grid_dir: Path,
+    *,
+    progress: bool = True,
+    checkpoint_every: int = 500,
+) -> Grid:
+    """Trains a grid of runs (or resumes it from ``grid_dir``'s checkpoint).
+
+    Writes each run's config.json and metrics.jsonl as training goes, and its population and
+    summary.json at the end; the grid's checkpoint lives in ``grid_dir``. Run directories must
+    be new or hold an unfinished run of the same config.
+
+    Returns:
+        The `Grid` (its ``final_params`` attribute holds the trained, padded parameters).
+    """
+    from tqdm import tqdm
+
+    from mjcomm import intents as I
+    from mjcomm import sharding as S
+
+    grid = Grid(configs)
+    grid_dir = Path(grid_dir)
+    grid_dir.mkdir(parents=True, exist_ok=True)
+    record = _record(grid)
+    chash = ckpt.config_hash(record["configs"])
+    start, state = 0, None
+    loaded = ckpt.load_checkpoint(grid_dir, grid.state_like())
+    if loaded is not None:
+        state, manifest = loaded
+        if manifest.get("config_hash") != chash:
+            raise R.RunDirError(
+                f"{str(grid_dir)!r} holds the checkpoint of another grid: use a new --out or "
+                "--force"
+            )
+        start = int(manifest["iteration"])
+        state = jax.tree_util.tree_map(jnp.asarray, state)
+    else:
+        ckpt.atomic_write_json(grid_dir / "grid.json", record)
+    logs = {}
+    for name, cfg in zip(grid.names, grid.configs, strict=True):
+        out = Path(run_dirs[name])
+        if start == 0:
+            out = R.prepare_out_dir(out, force=R.is_run(out) and R.read_config(out) == cfg)
+            R.write_record(out, cfg)
+        logs[name] = R.MetricsLog(out, keep_through=start if start else None)
+
+    n_devices = S.device_count(grid.configs[0].devices, len(grid.names) * grid.p_run)
+    mesh = S.population_mesh(n_devices)
+    total = grid.total_iterations
+    bar = tqdm(
+        total=total,
+        initial=start,
+        desc="training grid",
+        unit="it",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    last = {}
+
+    def callback(iteration, metrics):
+        for r, (name, cfg) in enumerate(zip(grid.names, grid.configs, strict=True)):
+            split = R.run_metrics(metrics, r, grid.p_run, cfg.n_intents)
+            if split is not None:
+                last[name] = R.metrics_record(split[0], iteration, split[1])
+                logs[name].write(last[name])
+        bar.update(grid.configs[0].log_every)
+
+    def checkpoint_fn(iteration, st):
+        ckpt.save_checkpoint(
+            grid_dir, iteration, S.to_host(st), {"config_hash": chash, "total": total}
+        )
+
+    t0 = time.time()
+    try:
+        state = Pop.train(
+            grid.game,
+            grid.keys,
+            callback,
+            grid.trainer,
+            conditions=grid.conditions,
+            state=state,
+            start_iteration=start,
+            checkpoint_fn=checkpoint_fn,
+            checkpoint_every=checkpoint_every,
+            eval_keys=grid.eval_keys,
+            mesh=mesh,
+        )
+    except Pop.NonFiniteError as e:
+        raise R.TrainingDivergedError(
+            f"grid training stopped: {e}; the last good checkpoint is kept in {str(grid_dir)!r}"
+        ) from None
+    finally:
+        bar.close()
+        for log in logs.values():
+            log.close()
+    train_seconds = time.time() - t0
+    matrices = np.asarray(S.to_host(grid.trainer.evaluate(state, grid.eval_keys)))
+    params = S.to_host(state.params)
+    for r, (name, cfg) in enumerate(zip(grid.names, grid.configs, strict=True)):
+        out = Path(run_dirs[name])
+        if not last.get(name):
+            lines = (out / "metrics.jsonl").read_text().splitlines()
+            last[name] = json.loads(lines[-1]) if lines else {}
+        R.save_population(out, cfg, grid.run_params(params, r))
+        probs = np.asarray(grid.conditions.probs[r * grid.p_run])[: cfg.n_intents]
+        summary = {
+            "sp_accuracy": np.diag(matrices[r]).tolist(),
+            "accuracy_matrix": matrices[r].tolist(),
+            "majority_baseline": I.majority_baseline(probs),
+            "intent_probs": probs.tolist(),
+            "energy_per_intent": last[name].get("energy_per_intent"),
+            "energy_unit": grid.game.energy_unit,
+            "eval_batch_size": cfg.eval_batch_size,
+            "train_seconds": train_seconds,
+            "devices": n_devices,
+            "processes": jax.process_count(),
+            "resumed_from_iteration": start or None,
+            "grid": {"runs": grid.names, "index": r},
+            "notes": "trained in a grid of runs (one population, see mjcomm.grid); "
+            "train_seconds is the whole grid's; sp_accuracy and accuracy_matrix come from "
+            "fresh episodes (eval_batch_size per sender, eval key PRNGKey(seed + 1)).",
+        }
+        ckpt.atomic_write_json(out / "summary.json", summary)
+    grid.final_params = params
+    return grid
+
+
+def evaluate_grid(
+    configs: dict[str, C.Config], run_dirs: dict[str, Path], grid: Grid | None = None
+) -> list[dict]:
+    """Evaluates every run of a trained grid at once and writes each run's eval.json.
+
+    The same evaluation as `mjcomm eval` (`mjcomm.metrics.evaluate_runs`), with run r's key
+    PRNGKey(seed + 2).
+    """
+    from mjcomm import metrics as M
+    from mjcomm.cli import EVAL_KEYS
+
+    grid = grid or Grid(configs)
+    params = getattr(grid, "final_params", None)
+    if params is None:
+        padded = []
+        for name, cfg in zip(grid.names, grid.configs, strict=True):
+            _, p = R.load_population(run_dirs[name])
+            padded.append(G.pad_pair(grid.game, p, cfg))
+        params = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *padded)
+    keys = jnp.stack([jax.random.PRNGKey(cfg.seed + 2) for cfg in grid.configs])
+    results = M.evaluate_runs(grid.game, params, grid.conditions, grid.configs, keys)
+    for name, cfg, ev in zip(grid.names, grid.configs, results, strict=True):
+        out = Path(run_dirs[name])
+        lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines() if x]
+        ev["energy_over_training"] = M.energy_over_training(lines)
+        ev["eval_config"] = {k: getattr(cfg, k) for k in EVAL_KEYS}
+        ev["provenance"] = ckpt.provenance()
+        ev["grid"] = {"runs": grid.names}
+        ckpt.atomic_write_json(out / "eval.json", ev)
+    return results
