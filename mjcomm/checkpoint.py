@@ -236,7 +236,13 @@ def package_versions() -> dict[str, str]:
 
 
 def git_commit() -> str:
-    """The commit of the mjcomm source tree, with ``+dirty`` for local changes; else 'unknown'."""
+    """The commit of the mjcomm source tree, with ``+dirty`` for local changes; else 'unknown'.
+
+    ``MJCOMM_COMMIT``, when set, is recorded instead: for a copy of the tree whose git
+    metadata is missing or stale (e.g. files synced to a remote machine).
+    """
+    if os.environ.get("MJCOMM_COMMIT"):
+        return os.environ["MJCOMM_COMMIT"]
     src = Path(__file__).resolve().parent
     try:
         rev = subprocess.run(
