@@ -105,15 +105,9 @@ def format_eval(ev: dict, title: str) -> str:
     return "\n".join(lines)
 
 
-EVAL_KEYS = ("eval_batch_size", "observer_iterations", "observer_batch_size", "observer_folds")
-
-
 def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> dict:
-    import json
-
     import jax
 
-    from mjcomm import checkpoint as ckpt
     from mjcomm import config as C
     from mjcomm import game as G
     from mjcomm import metrics as M
@@ -124,22 +118,18 @@ def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> 
     game, params = R.load_population(run_dir)
     changes = C.parse_overrides(overrides or [])
     for key in changes:
-        if key not in EVAL_KEYS:
+        if key not in C.EVAL_KEYS:
             raise C.ConfigError(
-                f"eval --set {key}: only the evaluation keys {', '.join(EVAL_KEYS)} can be "
+                f"eval --set {key}: only the evaluation keys {', '.join(C.EVAL_KEYS)} can be "
                 "changed after training"
             )
     if changes:
         game = G.make_game(game.arm, C.from_dict(changes, base=game.config))
     if target.exists() and not force:
         raise R.RunDirError(f"{str(target)!r} exists: pass --force to evaluate again")
-    lines = []
-    if (run_dir / "metrics.jsonl").is_file():
-        lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    lines = R.read_metrics(run_dir)
     ev = M.evaluate_population(game, params, jax.random.PRNGKey(game.config.seed + 2), lines)
-    ev["eval_config"] = {k: getattr(game.config, k) for k in EVAL_KEYS}
-    ev["provenance"] = ckpt.provenance()
-    ckpt.atomic_write_json(target, ev)
+    R.write_eval(run_dir, ev, game.config)
     return ev
 
 
@@ -369,6 +359,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from mjcomm import config as C
+
     parser = argparse.ArgumentParser(
         prog="mjcomm",
         description="Zero-shot emergent communication grounded in physics (MuJoCo MJX).",
@@ -424,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override an evaluation key: " + ", ".join(EVAL_KEYS),
+        help="override an evaluation key: " + ", ".join(C.EVAL_KEYS),
     )
     p.set_defaults(func=cmd_eval)
 

@@ -96,6 +96,9 @@ class Config:
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
+EVAL_KEYS = ("eval_batch_size", "observer_iterations", "observer_batch_size", "observer_folds")
+"""Config keys that only the evaluation reads (``mjcomm eval --set`` may change them)."""
+
 
 def config_reference() -> str:
     """One line per field: name, type, default, help."""

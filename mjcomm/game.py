@@ -99,9 +99,24 @@ def make_condition(config: Config, n_max: int) -> Condition:
     )
 
 
+def stack_trees(trees: list):
+    """Pytrees of one structure stacked along a new leading axis."""
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
 def stack_conditions(conditions: list[Condition]) -> Condition:
     """Stacks conditions along a new leading (P,) axis."""
-    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *conditions)
+    return stack_trees(conditions)
+
+
+def tree_where(flag: jax.Array, new, old):
+    """``new`` where ``flag`` (a scalar) holds, else ``old``, leaf by leaf."""
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
+
+
+def split_runs(tree, p_run: int):
+    """Leading (R * P_run,) axis of every leaf cut into (R, P_run): consecutive pairs form a run."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1, p_run) + x.shape[1:]), tree)
 
 
 def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> Game:
@@ -331,3 +346,21 @@ def accuracy_matrix(
         return jnp.mean(jnp.argmax(logits, axis=-1) == intents[None], axis=-1)
 
     return jax.vmap(per_sender)(senders, keys)
+
+
+def run_accuracy_matrices(
+    game: Game,
+    params: PairParams,
+    conditions: Condition,
+    keys: jax.Array,
+    batch_size: int,
+) -> jax.Array:
+    """`accuracy_matrix` of every run: (R, P_run, P_run) for pairs (R * P_run,) cut into runs of
+    ``population_size`` consecutive pairs that share a condition; run r draws with keys[r]."""
+    runs, cond = split_runs((params, conditions), game.config.population_size)
+    cond = jax.tree_util.tree_map(lambda x: x[:, 0], cond)  # a run's pairs share it
+
+    def one(p, cnd, key):
+        return accuracy_matrix(game, p.sender, p.receiver, key, batch_size, cnd)
+
+    return jax.vmap(one)(runs, cond, keys)

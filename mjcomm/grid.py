@@ -14,7 +14,6 @@ eval`, `render` and `report` read like any other.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -147,7 +146,6 @@ def train_grid(
     """
     from tqdm import tqdm
 
-    from mjcomm import intents as I
     from mjcomm import sharding as S
 
     grid = Grid(configs)
@@ -155,18 +153,13 @@ def train_grid(
     grid_dir.mkdir(parents=True, exist_ok=True)
     record = _record(grid)
     chash = ckpt.config_hash(record["configs"])
-    start, state = 0, None
-    loaded = ckpt.load_checkpoint(grid_dir, grid.state_like())
-    if loaded is not None:
-        state, manifest = loaded
-        if manifest.get("config_hash") != chash:
-            raise R.RunDirError(
-                f"{str(grid_dir)!r} holds the checkpoint of another grid: use a new --out or "
-                "--force"
-            )
-        start = int(manifest["iteration"])
-        state = jax.tree_util.tree_map(jnp.asarray, state)
-    else:
+    start, state = R.load_matching_checkpoint(
+        grid_dir,
+        grid.state_like(),
+        chash,
+        f"{str(grid_dir)!r} holds the checkpoint of another grid: use a new --out or --force",
+    )
+    if state is None:
         ckpt.atomic_write_json(grid_dir / "grid.json", record)
     logs = {}
     for name, cfg in zip(grid.names, grid.configs, strict=True):
@@ -231,27 +224,26 @@ def train_grid(
     for r, (name, cfg) in enumerate(zip(grid.names, grid.configs, strict=True)):
         out = Path(run_dirs[name])
         if not last.get(name):
-            lines = (out / "metrics.jsonl").read_text().splitlines()
-            last[name] = json.loads(lines[-1]) if lines else {}
+            lines = R.read_metrics(out)
+            last[name] = lines[-1] if lines else {}
         R.save_population(out, cfg, grid.run_params(params, r))
         probs = np.asarray(grid.conditions.probs[r * grid.p_run])[: cfg.n_intents]
-        summary = {
-            "sp_accuracy": np.diag(matrices[r]).tolist(),
-            "accuracy_matrix": matrices[r].tolist(),
-            "majority_baseline": I.majority_baseline(probs),
-            "intent_probs": probs.tolist(),
-            "energy_per_intent": last[name].get("energy_per_intent"),
-            "energy_unit": grid.game.energy_unit,
-            "eval_batch_size": cfg.eval_batch_size,
-            "train_seconds": train_seconds,
-            "devices": n_devices,
-            "processes": jax.process_count(),
-            "resumed_from_iteration": start or None,
-            "grid": {"runs": grid.names, "index": r},
-            "notes": "trained in a grid of runs (one population, see mjcomm.grid); "
-            "train_seconds is the whole grid's; sp_accuracy and accuracy_matrix come from "
-            "fresh episodes (eval_batch_size per sender, eval key PRNGKey(seed + 1)).",
-        }
+        summary = R.summary_record(
+            cfg,
+            matrices[r],
+            probs,
+            last[name],
+            grid.game.energy_unit,
+            train_seconds,
+            n_devices,
+            start or None,
+        )
+        summary["grid"] = {"runs": grid.names, "index": r}
+        summary["notes"] = (
+            "trained in a grid of runs (one population, see mjcomm.grid); train_seconds is the "
+            "whole grid's; sp_accuracy and accuracy_matrix come from fresh episodes "
+            "(eval_batch_size per sender, eval key PRNGKey(seed + 1))."
+        )
         ckpt.atomic_write_json(out / "summary.json", summary)
     grid.final_params = params
     return grid
@@ -266,7 +258,6 @@ def evaluate_grid(
     PRNGKey(seed + 2).
     """
     from mjcomm import metrics as M
-    from mjcomm.cli import EVAL_KEYS
 
     grid = grid or Grid(configs)
     params = getattr(grid, "final_params", None)
@@ -280,10 +271,7 @@ def evaluate_grid(
     results = M.evaluate_runs(grid.game, params, grid.conditions, grid.configs, keys)
     for name, cfg, ev in zip(grid.names, grid.configs, results, strict=True):
         out = Path(run_dirs[name])
-        lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines() if x]
-        ev["energy_over_training"] = M.energy_over_training(lines)
-        ev["eval_config"] = {k: getattr(cfg, k) for k in EVAL_KEYS}
-        ev["provenance"] = ckpt.provenance()
+        ev["energy_over_training"] = M.energy_over_training(R.read_metrics(out))
         ev["grid"] = {"runs": grid.names}
-        ckpt.atomic_write_json(out / "eval.json", ev)
+        R.write_eval(out, ev, cfg)
     return results

@@ -170,8 +170,8 @@ def train_observers(
                 p[kind], train_mask, obs[kind], intents
             )
             updates, s_k = jax.vmap(optimizer.update)(grads, s[kind], p[kind])
-            new_p[kind] = _where(i < stop, optax.apply_updates(p[kind], updates), p[kind])
-            new_s[kind] = _where(i < stop, s_k, s[kind])
+            new_p[kind] = G.tree_where(i < stop, optax.apply_updates(p[kind], updates), p[kind])
+            new_s[kind] = G.tree_where(i < stop, s_k, s[kind])
             acc[kind] = jax.vmap(test_acc, in_axes=(0, 0, None, None))(
                 new_p[kind], train_mask, obs_t[kind], intents_t
             )
@@ -188,10 +188,6 @@ def train_observers(
         for kind in p
     }
     return curves, shuffled
-
-
-def _where(flag: jax.Array, new, old):
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
 
 
 def observer_iterations(config) -> int:
@@ -220,11 +216,6 @@ def episode_sampler(
     return sample
 
 
-def _per_run(tree, p_run: int):
-    """Leading (R * P_run,) axis -> (R, P_run)."""
-    return jax.tree_util.tree_map(lambda x: x.reshape((-1, p_run) + x.shape[1:]), tree)
-
-
 def evaluate_runs(
     game: G.Game,
     params: G.PairParams,
@@ -246,15 +237,15 @@ def evaluate_runs(
     """
     c = game.config
     p_run, n_runs = c.population_size, len(configs)
-    run_params, run_cond = _per_run((params, conditions), p_run)
+    run_params, run_cond = G.split_runs((params, conditions), p_run)
     run_cond = jax.tree_util.tree_map(lambda x: x[:, 0], run_cond)  # (R,): one per run
     sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
     k_cp, k_obs, k_init, k_shuf, k_phi = (sub[:, i] for i in range(5))
     batch = c.eval_batch_size
 
-    matrices = jax.jit(
-        jax.vmap(lambda p, cnd, k: G.accuracy_matrix(game, p.sender, p.receiver, k, batch, cnd))
-    )(run_params, run_cond, k_cp)
+    matrices = jax.jit(lambda p, cnd, k: G.run_accuracy_matrices(game, p, cnd, k, batch))(
+        params, conditions, k_cp
+    )
 
     # the external observer: every run's folds and both kinds, on shared episodes
     folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
@@ -269,7 +260,7 @@ def evaluate_runs(
     obs_batch = configs[0].observer_batch_size
     kinds = OBSERVER_INPUTS
     init = {
-        kind: _stack(
+        kind: G.stack_trees(
             [
                 observer_params(
                     jax.random.fold_in(k_init[r], i),
@@ -344,10 +335,6 @@ def evaluate_runs(
             }
         )
     return results
-
-
-def _stack(trees: list):
-    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
 def _intent_energies(game: G.Game, senders, key: jax.Array, per_intent: int) -> jax.Array:

@@ -72,10 +72,6 @@ def _all_finite(tree: Any) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def _select(flag: jax.Array, new: Any, old: Any) -> Any:
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
-
-
 def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
     """Builds the jitted init, chunk step and evaluation for ``game``.
 
@@ -117,9 +113,9 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         warmup = state._replace(
             params=state.params._replace(sender=sender), curriculum_opt_state=c_state
         )
-        new = _select(curriculum, warmup, protocol)
+        new = G.tree_where(curriculum, warmup, protocol)
         new = new._replace(key=key, iteration=state.iteration + 1)
-        new = _select(active, new, state)
+        new = G.tree_where(active, new, state)
         finite = ~active | (jnp.isfinite(loss) & _all_finite(grads))
         metrics = dict(metrics, loss=loss, finite=finite, curriculum=curriculum, active=active)
         return new, metrics
@@ -131,19 +127,9 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
         return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
 
-    p_run = c.population_size
-
     @jax.jit
     def evaluate(state: PopulationState, keys: jax.Array) -> jax.Array:
-        params, cond = jax.tree_util.tree_map(
-            lambda x: x.reshape((-1, p_run) + x.shape[1:]), (state.params, state.condition)
-        )
-
-        def one(p, cnd, key):
-            cnd = jax.tree_util.tree_map(lambda x: x[0], cnd)  # a run's pairs share it
-            return G.accuracy_matrix(game, p.sender, p.receiver, key, c.eval_batch_size, cnd)
-
-        return jax.vmap(one)(params, cond, keys)
+        return G.run_accuracy_matrices(game, state.params, state.condition, keys, c.eval_batch_size)
 
     return Trainer(
         init=jax.jit(jax.vmap(init_pair)),
@@ -187,6 +173,20 @@ class NonFiniteError(RuntimeError):
             f"non-finite loss or gradient at iteration {iteration} ({phase} phase) in pair(s) "
             f"{pairs}"
         )
+
+
+def init_state(
+    trainer: Trainer, keys: jax.Array, conditions: G.Condition, mesh: Any = None
+) -> PopulationState:
+    """``trainer.init(keys, conditions)``, with every leaf sharded over ``mesh`` if given."""
+    from mjcomm import sharding as S
+
+    if mesh is None:
+        return trainer.init(keys, conditions)
+    state = trainer.init(*S.shard((keys, conditions), mesh))
+    # init leaves constant leaves (zero biases, counts) replicated; one layout for every leaf
+    # keeps the chunk step from compiling twice
+    return S.reshard(state, mesh)
 
 
 def train(
@@ -247,13 +247,7 @@ def train(
         raise ValueError(f"start_iteration={start_iteration} is not a chunk boundary of this run")
     trainer = trainer or make_trainer(game)
     if state is None:
-        if mesh is not None:
-            keys, conditions = S.shard((keys, conditions), mesh)
-        state = trainer.init(keys, conditions)
-        if mesh is not None:
-            # init leaves constant leaves (zero biases, counts) replicated; one layout for
-            # every leaf keeps the chunk step from compiling twice
-            state = S.reshard(state, mesh)
+        state = init_state(trainer, keys, conditions, mesh)
     elif mesh is not None:
         state = S.shard(state, mesh)
     fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))

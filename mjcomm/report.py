@@ -112,7 +112,7 @@ def write_report(
     summary = json.loads((run_dir / "summary.json").read_text())
     ev_path = run_dir / "eval.json"
     ev = json.loads(ev_path.read_text()) if ev_path.is_file() else None
-    lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines() if x]
+    lines = R.read_metrics(run_dir)
     record = json.loads((run_dir / "config.json").read_text())
     base = summary["majority_baseline"]
 

@@ -169,8 +169,7 @@ def learning_curves_figure(out: Path, names: list[str]) -> str | None:
         if name not in CURVES:
             continue
         run_dir = out / "runs" / name
-        lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
-        runs[CURVES[name]] = lines
+        runs[CURVES[name]] = R.read_metrics(run_dir)
     if not runs:
         return None
     # no one baseline line: the conditions' intent distributions differ

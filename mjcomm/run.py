@@ -189,6 +189,69 @@ class MetricsLog:
         self._fh.close()
 
 
+def read_metrics(run_dir: Path) -> list[dict]:
+    """The records of ``run_dir/metrics.jsonl`` (empty if there is none)."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.is_file():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x]
+
+
+def write_eval(run_dir: Path, ev: dict, config: C.Config) -> None:
+    """Writes ``run_dir/eval.json``: the evaluation ``ev`` with its evaluation keys and
+    provenance."""
+    ev["eval_config"] = {k: getattr(config, k) for k in C.EVAL_KEYS}
+    ev["provenance"] = ckpt.provenance()
+    ckpt.atomic_write_json(Path(run_dir) / "eval.json", ev)
+
+
+def load_matching_checkpoint(path: Path, like: Any, chash: str, mismatch: str) -> tuple[int, Any]:
+    """(iteration, state) of the checkpoint in ``path`` ((0, None) if there is none).
+
+    Raises:
+        CheckpointError: ``mismatch``, when the checkpoint's config hash is not ``chash``.
+    """
+    loaded = ckpt.load_checkpoint(path, like)
+    if loaded is None:
+        return 0, None
+    state, manifest = loaded
+    if manifest.get("config_hash") != chash:
+        raise ckpt.CheckpointError(mismatch)
+    return int(manifest["iteration"]), jax.tree_util.tree_map(jax.numpy.asarray, state)
+
+
+def summary_record(
+    config: C.Config,
+    matrix: np.ndarray,
+    probs: np.ndarray,
+    last: dict,
+    energy_unit: float,
+    train_seconds: float,
+    devices: int,
+    resumed_from: int | None,
+) -> dict:
+    """summary.json of a trained run: fresh-episode SP and the (P, P) matrix, the baseline, the
+    last logged energy per intent and the training's cost."""
+    from mjcomm import intents as I
+
+    return {
+        "sp_accuracy": np.diag(matrix).tolist(),
+        "accuracy_matrix": np.asarray(matrix).tolist(),
+        "majority_baseline": I.majority_baseline(probs),
+        "intent_probs": np.asarray(probs).tolist(),
+        "energy_per_intent": last.get("energy_per_intent"),
+        "energy_unit": energy_unit,
+        "eval_batch_size": config.eval_batch_size,
+        "train_seconds": train_seconds,
+        "devices": devices,
+        "processes": jax.process_count(),
+        "resumed_from_iteration": resumed_from,
+        "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
+        "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch; "
+        "train_seconds counts this process only.",
+    }
+
+
 def save_population(out: Path, config: C.Config, params: G.PairParams) -> None:
     manifest = {
         "config_hash": ckpt.config_hash(config.to_dict()),
@@ -275,12 +338,11 @@ def train_run(
     from tqdm import tqdm
 
     from mjcomm import arm as A
-    from mjcomm import intents as I
     from mjcomm import population as Pop
     from mjcomm import sharding as S
 
     out = Path(out)
-    start, state, manifest = 0, None, None
+    start, state = 0, None
     if resume:
         if config is not None:
             raise RunDirError("--resume takes the config from DIR/config.json: drop --config/--set")
@@ -313,16 +375,13 @@ def train_run(
                 f"{str(out / 'config.json')!r}: config_hash does not match its config; "
                 "the record was edited: restore it or retrain with --force"
             )
-        loaded = ckpt.load_checkpoint(out, state_like(trainer, keys, game.conditions()))
-        if loaded is not None:
-            state, manifest = loaded
-            if manifest.get("config_hash") != chash:
-                raise ckpt.CheckpointError(
-                    f"{str(out / ckpt.CHECKPOINT)!r} was written by another config than "
-                    "config.json: retrain with --force"
-                )
-            start = int(manifest["iteration"])
-            state = jax.tree_util.tree_map(jax.numpy.asarray, state)
+        start, state = load_matching_checkpoint(
+            out,
+            state_like(trainer, keys, game.conditions()),
+            chash,
+            f"{str(out / ckpt.CHECKPOINT)!r} was written by another config than config.json: "
+            "retrain with --force",
+        )
         record = dict(stored)
         record.setdefault("resumed", []).append(
             {"from_iteration": start, "time": time.time(), "provenance": ckpt.provenance()}
@@ -401,22 +460,16 @@ def train_run(
     params = S.to_host(state.params)
     eval_keys = jax.random.PRNGKey(config.seed + 1)[None]
     matrix = np.asarray(S.to_host(trainer.evaluate(state, eval_keys)))[0]
-    summary = {
-        "sp_accuracy": np.diag(matrix).tolist(),
-        "accuracy_matrix": matrix.tolist(),
-        "majority_baseline": I.majority_baseline(game.probs),
-        "intent_probs": game.probs.tolist(),
-        "energy_per_intent": last.get("energy_per_intent"),
-        "energy_unit": game.energy_unit,
-        "eval_batch_size": config.eval_batch_size,
-        "train_seconds": train_seconds,
-        "devices": n_devices,
-        "processes": jax.process_count(),
-        "resumed_from_iteration": start if resume else None,
-        "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
-        "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch; "
-        "train_seconds counts this process only.",
-    }
+    summary = summary_record(
+        config,
+        matrix,
+        game.probs,
+        last,
+        game.energy_unit,
+        train_seconds,
+        n_devices,
+        start if resume else None,
+    )
     if primary:
         save_population(out, config, params)
         ckpt.atomic_write_json(out / "summary.json", summary)
