@@ -19,9 +19,10 @@ the causal check.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -117,7 +118,6 @@ def train_observers(
     iterations: int,
     learning_rate: float,
     key: jax.Array,
-    stop: jax.Array | None = None,
 ) -> tuple[dict, dict]:
     """Trains one observer per fold and kind on shared fresh episodes (pure; jit or vmap it).
 
@@ -132,8 +132,6 @@ def train_observers(
         iterations: training iterations (static).
         learning_rate: Adam.
         key: PRNG key.
-        stop: () observers stop learning after this many iterations (default: ``iterations``);
-            the curve stays flat after it.
 
     Returns:
         ({kind: (iterations, F) test accuracy after each iteration}, {kind: (F,) final test
@@ -142,7 +140,6 @@ def train_observers(
     train_mask = jnp.asarray(train_mask, dtype=jnp.float32)
     key, k_shuffle = jax.random.split(key)
     optimizer = optax.adam(learning_rate)
-    stop = iterations if stop is None else stop
     opt_state = {k: jax.vmap(optimizer.init)(p) for k, p in params.items()}
 
     def logits_of(p, obs):
@@ -170,8 +167,7 @@ def train_observers(
                 p[kind], train_mask, obs[kind], intents
             )
             updates, s_k = jax.vmap(optimizer.update)(grads, s[kind], p[kind])
-            new_p[kind] = G.tree_where(i < stop, optax.apply_updates(p[kind], updates), p[kind])
-            new_s[kind] = G.tree_where(i < stop, s_k, s[kind])
+            new_p[kind], new_s[kind] = optax.apply_updates(p[kind], updates), s_k
             acc[kind] = jax.vmap(test_acc, in_axes=(0, 0, None, None))(
                 new_p[kind], train_mask, obs_t[kind], intents_t
             )
@@ -214,6 +210,22 @@ def episode_sampler(
         return jax.vmap(one)(senders, jax.random.split(key, n_actors))
 
     return sample
+
+
+def by_length(lengths: np.ndarray, fn: Callable[[int, np.ndarray], Any]) -> list:
+    """Runs ``fn(n, idx)`` once per distinct length n, for the items ``idx`` of that length.
+
+    ``fn`` returns a pytree whose leaves have a leading axis over ``idx``; the result is one
+    pytree per item (leading axis removed), in the order of ``lengths``.
+    """
+    lengths = np.asarray(lengths)
+    out: list = [None] * len(lengths)
+    for n in np.unique(lengths):
+        idx = np.flatnonzero(lengths == n)
+        result = fn(int(n), idx)
+        for j, item in enumerate(idx):
+            out[item] = jax.tree_util.tree_map(lambda x, j=j: x[j], result)
+    return out
 
 
 def evaluate_runs(
@@ -276,15 +288,18 @@ def evaluate_runs(
         for i, kind in enumerate(kinds)
     }
 
-    def observe_run(senders, cnd, m, p, k, stop):
-        sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
-        return train_observers(
-            sample, m, p, cnd.n_intents, int(iters.max()), c.learning_rate, k, stop
-        )
+    def observe_runs(n_iterations: int, idx: np.ndarray):
+        def observe_run(senders, cnd, m, p, k):
+            sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
+            return train_observers(sample, m, p, cnd.n_intents, n_iterations, c.learning_rate, k)
 
-    curves, shuffled = jax.jit(jax.vmap(observe_run))(
-        run_params.sender, run_cond, jnp.asarray(mask), init, k_obs, jnp.asarray(iters)
-    )
+        take = functools.partial(jax.tree_util.tree_map, lambda x: x[idx])
+        args = take((run_params.sender, run_cond, jnp.asarray(mask), init, k_obs))
+        return jax.device_get(jax.jit(jax.vmap(observe_run))(*args))
+
+    # one program per observer length (e.g. 500 for N <= 5, 1000 for N = 10), so no run's
+    # observers sit out the iterations of a longer one
+    observed = by_length(iters, observe_runs)
 
     def shuffled_sp(p, cnd, k):
         def one(sender, receiver, k1):
@@ -305,8 +320,6 @@ def evaluate_runs(
     )
 
     matrices, receivers_shuffled, phi = map(np.asarray, (matrices, receivers_shuffled, phi))
-    curves = {k: np.asarray(v) for k, v in curves.items()}
-    shuffled = {k: np.asarray(v) for k, v in shuffled.items()}
     results = []
     for r, cfg in enumerate(configs):
         probs = np.asarray(run_cond.probs[r])[: cfg.n_intents]
@@ -316,8 +329,9 @@ def evaluate_runs(
             "batch_per_actor": obs_batch,
         }
         for kind in kinds:
-            observer[kind] = ObserverResult(curves[kind][r, : iters[r]]).summary()
-            observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind][r]))
+            curves, shuffled = observed[r]
+            observer[kind] = ObserverResult(np.asarray(curves[kind])).summary()
+            observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind]))
         results.append(
             {
                 "majority_baseline": majority_baseline(probs),

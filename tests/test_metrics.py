@@ -89,3 +89,18 @@ def test_spearman_and_kendall_match_closed_forms():
     assert_allclose(M.spearman(x, y), 1 - 6 * d2 / (5 * 24))
     # concordant pairs 8, discordant 2 -> (8 - 2) / 10
     assert_allclose(M.kendall_tau(x, y), 0.6)
+
+
+def test_by_length_gives_every_item_its_own_lengths_result():
+    """Items of three lengths, in mixed order: each gets the result computed for its length,
+    from one call per distinct length."""
+    calls = []
+
+    def fn(n, idx):
+        calls.append(n)
+        return {"curve": np.tile(np.arange(n), (len(idx), 1)) + 100 * idx[:, None]}
+
+    out = M.by_length(np.array([4, 2, 4, 7]), fn)
+    assert sorted(calls) == [2, 4, 7]
+    for r, n in enumerate([4, 2, 4, 7]):
+        np.testing.assert_array_equal(out[r]["curve"], np.arange(n) + 100 * r)
