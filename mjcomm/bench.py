@@ -8,10 +8,18 @@ Figures printed:
 - forward steps/s: physics steps per second of the same P * B rollouts without gradients.
 - train / forward: the share of forward-only speed that training keeps.
 - vmap speed-up: P sequential single-pair iterations divided by one vmapped P-pair iteration.
+- with ``--profile DIR``: one training iteration and one forward rollout traced with the JAX
+  profiler (Perfetto traces under DIR/train and DIR/forward, viewable at ui.perfetto.dev), and
+  the operations that took the most time in each: device kernels on a GPU. On CPU the trace has
+  no device process and the summary of host events says little (XLA's CPU executor waits
+  dominate it); read the trace itself there.
 """
 
 from __future__ import annotations
 
+import collections
+import gzip
+import json
 import time
 from pathlib import Path
 
@@ -30,6 +38,64 @@ def _time_calls(fn, arg, n: int) -> float:
         state = out[0] if isinstance(out, tuple) else state
     jax.block_until_ready(out)
     return (time.perf_counter() - start) / n
+
+
+def top_ops(trace: dict, n: int = 15) -> list[dict]:
+    """The ``n`` operations of a Chrome/Perfetto trace that took the most time in total.
+
+    Counts leaf events (complete events, ``ph == "X"``, with no other event of their thread
+    inside them, so wrappers such as a loop or an executor are not counted twice) of the
+    device processes (named ``/device:...``) when the trace has any, else of every process,
+    leaving out Python frames (names starting with ``$``).
+
+    Args:
+        trace: the parsed JSON of a trace (``{"traceEvents": [...]}`` or the list itself).
+        n: how many to return.
+
+    Returns:
+        [{"name", "ms" (total milliseconds), "count", "share" (of the counted time)}], longest
+        first.
+    """
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    names = {
+        e["pid"]: e.get("args", {}).get("name", "")
+        for e in events
+        if e.get("ph") == "M" and e.get("name") == "process_name"
+    }
+    device_pids = {pid for pid, name in names.items() if name.startswith("/device:")}
+    threads: dict = collections.defaultdict(list)
+    for e in events:
+        if e.get("ph") != "X" or str(e.get("name", "")).startswith("$"):
+            continue
+        if device_pids and e.get("pid") not in device_pids:
+            continue
+        threads[(e.get("pid"), e.get("tid"))].append(e)
+    total_us: collections.Counter = collections.Counter()
+    count: collections.Counter = collections.Counter()
+    for thread in threads.values():
+        thread.sort(key=lambda e: (float(e.get("ts", 0.0)), -float(e.get("dur", 0.0))))
+        for i, e in enumerate(thread):
+            end = float(e.get("ts", 0.0)) + float(e.get("dur", 0.0))
+            if i + 1 < len(thread) and float(thread[i + 1].get("ts", 0.0)) < end:
+                continue  # another event starts inside this one: not a leaf
+            total_us[e["name"]] += float(e.get("dur", 0.0))
+            count[e["name"]] += 1
+    whole = sum(total_us.values()) or 1.0
+    return [
+        {"name": name, "ms": us / 1e3, "count": count[name], "share": us / whole}
+        for name, us in total_us.most_common(n)
+    ]
+
+
+def _profile(fn, arg, out: Path) -> list[dict]:
+    """Traces one call of ``fn(arg)`` into ``out`` and returns its `top_ops`."""
+    out.mkdir(parents=True, exist_ok=True)
+    with jax.profiler.trace(str(out), create_perfetto_trace=True):
+        jax.block_until_ready(fn(arg))
+    traces = out.glob("plugins/profile/*/perfetto_trace.json.gz")
+    path = max(traces, key=lambda p: p.stat().st_mtime)
+    with gzip.open(path, "rt") as fh:
+        return top_ops(json.load(fh))
 
 
 def bench_config(
@@ -63,8 +129,10 @@ def measure(
     arm_name: str = "arm4",
     sequential: bool = True,
     remat: bool = True,
+    profile_dir: Path | None = None,
 ) -> dict:
-    """Runs the measurements and returns the figures as a dict."""
+    """Runs the measurements and returns the figures as a dict (with ``profile_dir``, also
+    the top operations of one traced training iteration and forward rollout)."""
     from mjcomm import game as G
     from mjcomm import population as Pop
     from mjcomm.arm import load_arm
@@ -113,6 +181,11 @@ def measure(
         "forward_steps_per_s": steps_per_iter / forward_s,
         "train_over_forward": forward_s / train_s,
     }
+    if profile_dir is not None:
+        result["profile"] = {
+            "train": _profile(compiled, state, Path(profile_dir) / "train"),
+            "forward": _profile(forward_c, keys, Path(profile_dir) / "forward"),
+        }
     if sequential and pairs > 1:
         single_game = G.make_game(arm, cfg.replace(population_size=1))
         single = Pop.make_trainer(single_game)
@@ -226,7 +299,14 @@ def format_table(r: dict) -> str:
             )
         )
     width = max(len(k) for k, _ in rows)
-    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    for part, ops in r.get("profile", {}).items():
+        lines += ["", f"top operations, one {part} call (traced):"]
+        lines += [
+            f"  {op['ms']:9.2f} ms {op['share']:6.1%} x{op['count']:<6d} {op['name'][:90]}"
+            for op in ops
+        ]
+    return "\n".join(lines)
 
 
 def main(args) -> None:
@@ -246,6 +326,9 @@ def main(args) -> None:
             atomic_write_json(Path(args.out), result)
             print(f"figures written to {args.out}")
         return
+    profile = getattr(args, "profile", None)
+    if profile and Path(profile).exists() and any(Path(profile).iterdir()):
+        raise ConfigError(f"--profile {profile!r} already holds files: name a new or empty folder")
     result = measure(
         args.pairs,
         args.batch,
@@ -255,6 +338,7 @@ def main(args) -> None:
         args.arm,
         sequential=not args.skip_sequential,
         remat=not args.no_remat,
+        profile_dir=Path(profile) if profile else None,
     )
     print(format_table(result))
     if args.out:

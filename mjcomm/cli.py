@@ -569,6 +569,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="weak and strong scaling over 1, 2, 4, ... visible devices instead (--pairs is "
         "then the pairs per device)",
     )
+    p.add_argument(
+        "--profile",
+        metavar="DIR",
+        help="also trace one training iteration and one forward rollout with the JAX profiler "
+        "into DIR (new or empty) and print the operations that took the most time",
+    )
     p.add_argument("--out", help="also write the figures as JSON to this file")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -15,6 +15,7 @@ eval`, `render` and `report` read like any other.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -134,6 +135,7 @@ def train_grid(
     *,
     progress: bool = True,
     checkpoint_every: int = 500,
+    log: Callable[[str], None] | None = None,
 ) -> Grid:
     """Trains a grid of runs (or resumes it from ``grid_dir``'s checkpoint).
 
@@ -141,8 +143,12 @@ def train_grid(
     summary.json at the end; the grid's checkpoint lives in ``grid_dir``. Run directories must
     be new or hold an unfinished run of the same config.
 
+    ``log``, if given, gets one line per checkpoint (iterations done, seconds so far).
+
     Returns:
-        The `Grid` (its ``final_params`` attribute holds the trained, padded parameters).
+        The `Grid`. Its ``final_params`` attribute holds the trained, padded parameters and
+        ``timing`` the wall-clock figures: ``first_chunk_s`` (compiles included),
+        ``iterations_per_s`` after the first chunk, ``iterations`` trained in this call.
     """
     from tqdm import tqdm
 
@@ -189,13 +195,17 @@ def train_grid(
                 last[name] = R.metrics_record(split[0], iteration, split[1])
                 logs[name].write(last[name])
         bar.update(grid.configs[0].log_every)
+        clock.append((iteration, time.time()))
 
     def checkpoint_fn(iteration, st):
         ckpt.save_checkpoint(
             grid_dir, iteration, S.to_host(st), {"config_hash": chash, "total": total}
         )
+        if log is not None:
+            log(f"iteration {iteration}/{total}, {time.time() - t0:.0f} s")
 
     t0 = time.time()
+    clock: list[tuple[int, float]] = []
     try:
         state = Pop.train(
             grid.game,
@@ -246,6 +256,12 @@ def train_grid(
         )
         ckpt.atomic_write_json(out / "summary.json", summary)
     grid.final_params = params
+    grid.timing = {"iterations": total - start, "train_s": train_seconds}
+    if clock:
+        grid.timing["first_chunk_s"] = clock[0][1] - t0
+    if len(clock) > 1:
+        (i0, c0), (i1, c1) = clock[0], clock[-1]
+        grid.timing["iterations_per_s"] = (i1 - i0) / (c1 - c0)
     return grid
 
 

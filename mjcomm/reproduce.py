@@ -149,8 +149,10 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
             out / "grids" / gid,
             progress=progress,
             checkpoint_every=next(iter(todo.values())).checkpoint_every,
+            log=lambda line: log(f"  {line}"),
         )
         timing["train_s"] = time.time() - t0
+        timing["grid"] = grid.timing
     pending = {n: c for n, c in configs.items() if not (dirs[n] / "eval.json").is_file()}
     if pending:
         log(f"evaluating {len(pending)} runs at once")
@@ -210,6 +212,23 @@ def format_markdown(result: dict) -> str:
         f"Wall time: {result['wall_s']:.0f} s, compiles included",
         "",
     ]
+    timings = result.get("timings", {})
+    for name, t in timings.items():
+        grid = t.get("grid", {})
+        if "train_s" in t or "eval_s" in t:
+            parts = [f"{len(t['runs'])} runs"]
+            if "train_s" in t:
+                parts.append(f"train {t['train_s']:.0f} s")
+            if "iterations_per_s" in grid:
+                parts.append(
+                    f"{grid['iterations_per_s']:.2f} iterations/s after a first chunk of "
+                    f"{grid['first_chunk_s']:.0f} s (compiles included)"
+                )
+            if "eval_s" in t:
+                parts.append(f"evaluation {t['eval_s']:.0f} s")
+            lines.append(f"- {name}: " + ", ".join(parts))
+    if any("train_s" in t or "eval_s" in t for t in timings.values()):
+        lines.append("")
     if result["curves"]:
         lines += [
             "## The four conditions, N = 10 (end of training, fresh episodes)",

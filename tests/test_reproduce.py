@@ -43,6 +43,15 @@ def test_markdown_puts_every_cell_beside_the_paper():
         "scale": 1.0,
         "provenance": {"devices": ["cpu"], "commit": "abc"},
         "wall_s": 12.0,
+        "timings": {
+            "grid1": {
+                "runs": ["a", "b"],
+                "train_s": 9.0,
+                "grid": {"iterations_per_s": 2.5, "first_chunk_s": 4.0},
+                "eval_s": 2.0,
+            },
+            "discrete_task1": {"s": 1.0},
+        },
         "curves": [
             {
                 "condition": "Zipf",
@@ -71,6 +80,10 @@ def test_markdown_puts_every_cell_beside_the_paper():
     assert "| trajectory | (not run) (paper: 0.75) | (not run) (paper: -) |" in text
     assert "| Zipf | 0.900 | 0.200 ± 0.100 | 0.340 |" in text
     assert "| zipf | 0.2 ± 0.1 | 0.15 ± 0.12 |" in text
+    assert (
+        "- grid1: 2 runs, train 9 s, 2.50 iterations/s after a first chunk of 4 s (compiles "
+        "included), evaluation 2 s" in text
+    )
 
 
 def test_paper_figures_only_for_paper_experiments():

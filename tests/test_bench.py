@@ -1,0 +1,50 @@
+"""The benchmark's trace summary on a hand-built trace, and its refusal of a used folder."""
+
+import pytest
+
+from mjcomm import bench
+
+from .conftest import mjcomm_cli
+
+
+def _trace(with_device: bool) -> dict:
+    meta = [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+    ]
+    if with_device:
+        gpu = {"name": "/device:GPU:0"}
+        meta.append({"ph": "M", "name": "process_name", "pid": 2, "args": gpu})
+    host = [
+        {"ph": "X", "pid": 1, "tid": 1, "ts": 0.0, "name": "$api.py:1 block", "dur": 9000.0},
+        {"ph": "X", "pid": 1, "tid": 1, "ts": 10.0, "name": "Executor::Execute", "dur": 400.0},
+        {"ph": "X", "pid": 1, "tid": 1, "ts": 20.0, "name": "fusion.1", "dur": 300.0},
+        {"ph": "X", "pid": 1, "tid": 1, "ts": 500.0, "name": "fusion.1", "dur": 100.0},
+        {"ph": "X", "pid": 1, "tid": 2, "ts": 0.0, "name": "copy.2", "dur": 50.0},
+    ]
+    device = [
+        {"ph": "X", "pid": 2, "tid": 7, "ts": 0.0, "name": "potrf_kernel", "dur": 500.0},
+        {"ph": "X", "pid": 2, "tid": 7, "ts": 600.0, "name": "loop_fusion", "dur": 250.0},
+        {"ph": "X", "pid": 2, "tid": 8, "ts": 100.0, "name": "potrf_kernel", "dur": 250.0},
+        {"ph": "i", "pid": 2, "tid": 7, "ts": 0.0, "name": "marker"},
+    ]
+    return {"traceEvents": meta + host + (device if with_device else [])}
+
+
+def test_top_ops_sums_device_kernels_by_name():
+    ops = bench.top_ops(_trace(with_device=True))
+    assert [(o["name"], o["count"]) for o in ops] == [("potrf_kernel", 2), ("loop_fusion", 1)]
+    assert ops[0]["ms"] == 0.75 and ops[0]["share"] == 0.75 and ops[1]["share"] == 0.25
+
+
+def test_top_ops_without_a_device_counts_leaf_host_ops_but_not_wrappers_or_python():
+    ops = bench.top_ops(_trace(with_device=False), n=5)
+    assert [(o["name"], o["count"]) for o in ops] == [("fusion.1", 2), ("copy.2", 1)]
+    assert ops[0]["ms"] == pytest.approx(0.4) and ops[0]["share"] == pytest.approx(400 / 450)
+
+
+def test_profile_into_a_used_folder_is_refused(tmp_path):
+    (tmp_path / "old.txt").write_text("keep")
+    proc = mjcomm_cli("bench", "--profile", tmp_path, check=False)
+    assert proc.returncode != 0
+    assert "already holds files" in proc.stderr and "Traceback" not in proc.stderr
+    assert (tmp_path / "old.txt").read_text() == "keep"
