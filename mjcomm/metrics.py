@@ -121,8 +121,12 @@ def train_observers(
 ) -> tuple[dict, dict]:
     """Trains one observer per fold and kind on shared fresh episodes (pure; jit or vmap it).
 
-    Iteration i draws its training and test episodes with fold_in(k, i) (k from ``key``), so
-    the first n iterations of a longer run are those of an n-iteration run.
+    Every iteration i draws fresh episodes of all actors with fold_in(k, i) (k from ``key``).
+    Fold f tests its observer on the episodes of the actors it never trains on, then trains on
+    those of the others. So one draw serves both: the test episodes are fresh to the observer
+    (it sees those actors in no iteration), and the test after update i uses the draw of
+    iteration i + 1 (a draw after the last update for the final one). The first n iterations
+    of a longer run are those of an n-iteration run.
 
     Args:
         sample: draws fresh episodes of all A actors (see `SampleFn`).
@@ -156,33 +160,33 @@ def train_observers(
         test = 1.0 - mask
         return jnp.sum(correct * test) / jnp.sum(test)
 
+    def tested(p, obs, intents):
+        return {
+            kind: jax.vmap(test_acc, in_axes=(0, 0, None, None))(
+                p[kind], train_mask, obs[kind], intents
+            )
+            for kind in p
+        }
+
     def step(carry, i):
         p, s = carry
-        k_train, k_test = jax.random.split(jax.random.fold_in(key, i))
-        obs, intents = sample(k_train)
-        obs_t, intents_t = sample(k_test)
-        new_p, new_s, acc = {}, {}, {}
+        obs, intents = sample(jax.random.fold_in(key, i))
+        acc = tested(p, obs, intents)  # of the observers after i updates
+        new_p, new_s = {}, {}
         for kind in p:
             grads = jax.vmap(jax.grad(fold_loss), in_axes=(0, 0, None, None))(
                 p[kind], train_mask, obs[kind], intents
             )
             updates, s_k = jax.vmap(optimizer.update)(grads, s[kind], p[kind])
             new_p[kind], new_s[kind] = optax.apply_updates(p[kind], updates), s_k
-            acc[kind] = jax.vmap(test_acc, in_axes=(0, 0, None, None))(
-                new_p[kind], train_mask, obs_t[kind], intents_t
-            )
         return (new_p, new_s), acc
 
-    (p, _), curves = jax.lax.scan(step, (params, opt_state), jnp.arange(iterations))
-    k_s, k_perm = jax.random.split(k_shuffle)
-    obs, intents = sample(k_s)
-    perm = jax.random.permutation(k_perm, intents.shape[1])
-    shuffled = {
-        kind: jax.vmap(test_acc, in_axes=(0, 0, None, None))(
-            p[kind], train_mask, obs[kind][:, perm], intents
-        )
-        for kind in p
-    }
+    (p, _), before = jax.lax.scan(step, (params, opt_state), jnp.arange(iterations))
+    obs, intents = sample(jax.random.fold_in(key, iterations))
+    final = tested(p, obs, intents)
+    curves = {kind: jnp.concatenate([before[kind][1:], final[kind][None]]) for kind in p}
+    perm = jax.random.permutation(k_shuffle, intents.shape[1])
+    shuffled = tested(p, {kind: o[:, perm] for kind, o in obs.items()}, intents)
     return curves, shuffled
 
 
