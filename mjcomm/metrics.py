@@ -318,12 +318,20 @@ def evaluate_runs(
 
     receivers_shuffled = jax.jit(jax.vmap(shuffled_sp))(run_params, run_cond, k_shuf)
 
-    per_intent = max(64, batch // game.n_intents)
-    phi = jax.jit(jax.vmap(lambda s, k: _intent_energies(game, s, k, per_intent)))(
-        run_params.sender, k_phi
-    )
+    # energy diagnostics at each run's own N (one program per N), as when it is evaluated alone
+    n_runs_intents = np.array([cfg.n_intents for cfg in configs])
 
-    matrices, receivers_shuffled, phi = map(np.asarray, (matrices, receivers_shuffled, phi))
+    def per_intent_of(n: int) -> int:
+        return max(64, batch // n)  # episodes per intent
+
+    def intent_energies(n: int, idx: np.ndarray):
+        fn = jax.vmap(lambda s, k: _intent_energies(game, s, k, n, per_intent_of(n)))
+        take = functools.partial(jax.tree_util.tree_map, lambda x: x[idx])
+        return jax.device_get(jax.jit(fn)(*take((run_params.sender, k_phi))))
+
+    phi = by_length(n_runs_intents, intent_energies)
+
+    matrices, receivers_shuffled = map(np.asarray, (matrices, receivers_shuffled))
     results = []
     for r, cfg in enumerate(configs):
         probs = np.asarray(run_cond.probs[r])[: cfg.n_intents]
@@ -348,16 +356,15 @@ def evaluate_runs(
                     "receivers_shuffled": receivers_shuffled[r].tolist(),
                     "observer_shuffled": {k: observer[k]["shuffled_messages"] for k in kinds},
                 },
-                "energy": energy_diagnostics(phi[r][:, : cfg.n_intents]),
-                "energy_episodes_per_intent": per_intent,
+                "energy": energy_diagnostics(np.asarray(phi[r])),
+                "energy_episodes_per_intent": per_intent_of(cfg.n_intents),
             }
         )
     return results
 
 
-def _intent_energies(game: G.Game, senders, key: jax.Array, per_intent: int) -> jax.Array:
-    """Phi of ``per_intent`` fresh episodes of every intent (N_max) for every sender: (P, N, M)."""
-    n = game.n_intents
+def _intent_energies(game: G.Game, senders, key: jax.Array, n: int, per_intent: int) -> jax.Array:
+    """Phi of ``per_intent`` fresh episodes of each intent 0..n-1 for every sender: (P, n, M)."""
     intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), per_intent)
     n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
     phi = jax.vmap(lambda s, k: G.generate(game, s, intents, k).energy)(
