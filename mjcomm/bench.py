@@ -326,7 +326,7 @@ def main(args) -> None:
             atomic_write_json(Path(args.out), result)
             print(f"figures written to {args.out}")
         return
-    profile = getattr(args, "profile", None)
+    profile = args.profile
     if profile and Path(profile).exists() and any(Path(profile).iterdir()):
         raise ConfigError(f"--profile {profile!r} already holds files: name a new or empty folder")
     result = measure(

@@ -19,7 +19,6 @@ the causal check.
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -292,14 +291,18 @@ def evaluate_runs(
         for i, kind in enumerate(kinds)
     }
 
+    def on_runs(idx: np.ndarray, fn: Callable, *args):
+        """``fn`` vmapped over the runs ``idx`` of ``args`` (leading (R,) axes), on the host."""
+        taken = jax.tree_util.tree_map(lambda x: x[idx], args)
+        return jax.device_get(jax.jit(jax.vmap(fn))(*taken))
+
     def observe_runs(n_iterations: int, idx: np.ndarray):
         def observe_run(senders, cnd, m, p, k):
             sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
             return train_observers(sample, m, p, cnd.n_intents, n_iterations, c.learning_rate, k)
 
-        take = functools.partial(jax.tree_util.tree_map, lambda x: x[idx])
-        args = take((run_params.sender, run_cond, jnp.asarray(mask), init, k_obs))
-        return jax.device_get(jax.jit(jax.vmap(observe_run))(*args))
+        args = (run_params.sender, run_cond, jnp.asarray(mask), init, k_obs)
+        return on_runs(idx, observe_run, *args)
 
     # one program per observer length (e.g. 500 for N <= 5, 1000 for N = 10), so no run's
     # observers sit out the iterations of a longer one
@@ -325,9 +328,10 @@ def evaluate_runs(
         return max(64, batch // n)  # episodes per intent
 
     def intent_energies(n: int, idx: np.ndarray):
-        fn = jax.vmap(lambda s, k: _intent_energies(game, s, k, n, per_intent_of(n)))
-        take = functools.partial(jax.tree_util.tree_map, lambda x: x[idx])
-        return jax.device_get(jax.jit(fn)(*take((run_params.sender, k_phi))))
+        def one(senders, k):
+            return _intent_energies(game, senders, k, n, per_intent_of(n))
+
+        return on_runs(idx, one, run_params.sender, k_phi)
 
     phi = by_length(n_runs_intents, intent_energies)
 
@@ -340,8 +344,8 @@ def evaluate_runs(
             "iterations": int(iters[r]),
             "batch_per_actor": obs_batch,
         }
+        curves, shuffled = observed[r]
         for kind in kinds:
-            curves, shuffled = observed[r]
             observer[kind] = ObserverResult(np.asarray(curves[kind])).summary()
             observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind]))
         results.append(
