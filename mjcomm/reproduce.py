@@ -51,6 +51,77 @@ GROUPS = {
 ALL = ["curves", "observer", "discrete"]
 
 
+LOG_NAME = "reproduce.log.jsonl"
+
+
+class InvocationLog:
+    """Appends every progress line of one ``mjcomm reproduce`` invocation to
+    ``OUT/reproduce.log.jsonl`` as it happens, one JSON object per line::
+
+        {"invocation": k, "utc": "...", "t_s": seconds since this invocation began,
+         "event": "start" | "done" | a progress line, "command": "..." (start only)}
+
+    A line is flushed as soon as it is written, so an invocation that is killed (a timeout, a
+    lost machine) still leaves its progress, and `read_invocations` can count its wall time up
+    to its last line. ``--resume`` appends to the same file.
+    """
+
+    def __init__(self, out: Path, command: str):
+        self.path = Path(out) / LOG_NAME
+        self.invocation = len(read_invocations(self.path))
+        self.start = time.time()
+        size = self.path.stat().st_size if self.path.is_file() else 0
+        torn = size > 0 and not self.path.read_bytes().endswith(b"\n")
+        self._file = self.path.open("a", encoding="utf-8")
+        if torn:  # a killed invocation's last write: end it so the next line parses
+            self._file.write("\n")
+        self.write("start", command=command)
+
+    def write(self, event: str, **extra) -> None:
+        """Appends one event, stamped with the UTC time and the seconds since the start."""
+        record = {
+            "invocation": self.invocation,
+            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "t_s": round(time.time() - self.start, 3),
+            "event": event,
+            **extra,
+        }
+        self._file.write(json.dumps(record) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def read_invocations(path: Path) -> list[dict]:
+    """The invocations recorded in a ``reproduce.log.jsonl``, oldest first.
+
+    Returns:
+        one dict per invocation: ``command``, ``started_utc``, ``wall_s`` (seconds to its last
+        recorded line, so a lower bound for an invocation that was cut off) and ``completed``
+        (whether it logged "done"). A torn last line (a killed write) is skipped.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return []
+    runs: dict[int, dict] = {}
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+            k = int(rec["invocation"])
+        except (ValueError, KeyError, TypeError):
+            continue
+        run = runs.setdefault(
+            k, {"command": None, "started_utc": rec.get("utc"), "wall_s": 0.0, "completed": False}
+        )
+        if rec.get("event") == "start":
+            run["command"] = rec.get("command")
+            run["started_utc"] = rec.get("utc")
+        run["wall_s"] = max(run["wall_s"], float(rec.get("t_s", 0.0)))
+        run["completed"] = run["completed"] or rec.get("event") == "done"
+    return [runs[k] for k in sorted(runs)]
+
+
 class ReproduceError(ValueError):
     """A bad ``--only`` name or ``--scale``."""
 
@@ -209,10 +280,12 @@ def format_markdown(result: dict) -> str:
         f"Scale: {result['scale']} (1 = the paper's: 10 pairs, batch 1024, 2000 iterations)  ",
         f"Device: {', '.join(result['provenance']['devices'])}  ",
         f"Commit: {result['provenance']['commit']}  ",
-        f"Wall time: {result['wall_s']:.0f} s, compiles included",
+        _wall_line(result),
         "",
     ]
     timings = result.get("timings", {})
+    if len(result.get("invocations", [])) > 1 and timings:
+        lines += ["Timings of the last invocation:", ""]
     for name, t in timings.items():
         grid = t.get("grid", {})
         if "train_s" in t or "eval_s" in t:
@@ -284,6 +357,24 @@ def format_markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _wall_line(result: dict) -> str:
+    runs = result.get("invocations", [])
+    if len(runs) <= 1:
+        text = f"Wall time: {result['wall_s']:.0f} s, compiles included"
+    else:
+        each = ", ".join(
+            f"{r['wall_s']:.0f} s" + ("" if r["completed"] else " (cut off)") for r in runs
+        )
+        text = (
+            f"Wall time: {result['total_wall_s']:.0f} s over {len(runs)} invocations ({each}), "
+            "compiles included; an invocation that was cut off counts up to its last logged "
+            "line, and work after its last checkpoint was done again"
+        )
+    if result.get("earlier_invocations_unrecorded"):
+        text += "; earlier invocations, from before the log was kept, are not counted"
+    return text
+
+
 def reproduce(
     out: Path,
     *,
@@ -296,10 +387,12 @@ def reproduce(
     command: str = "mjcomm reproduce",
     log=print,
 ) -> dict:
-    """Runs the selected experiments into ``out`` and writes tables, plots and a page."""
-    from mjcomm import discrete as D
-    from mjcomm import paper, plots
+    """Runs the selected experiments into ``out`` and writes tables, plots and a page.
 
+    Every invocation's progress goes to ``OUT/reproduce.log.jsonl`` (`InvocationLog`), so the
+    result of a reproduction that took several invocations (``--resume``) reports the wall
+    time of all of them (``invocations``, ``total_wall_s``), not only the last one's.
+    """
     names, with_discrete = select(only)
     configs = experiment_configs(names, scale, overrides or [])
     out = Path(out)
@@ -313,8 +406,45 @@ def reproduce(
             import shutil
 
             shutil.rmtree(out)
+    earlier_unrecorded = resume and out.is_dir() and any(out.iterdir())
+    earlier_unrecorded = earlier_unrecorded and not (out / LOG_NAME).is_file()
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    start = time.time()
+    record = InvocationLog(out, command)
+
+    def logged(line: str) -> None:
+        record.write(line)
+        log(line)
+
+    try:
+        result = _reproduce(
+            out, names, with_discrete, configs, progress=progress, log=logged, start=record.start
+        )
+        result.update(
+            command=command,
+            scale=scale,
+            overrides=overrides or [],
+            earlier_invocations_unrecorded=earlier_unrecorded,
+        )
+        record.write("done")
+    finally:
+        record.close()
+    result["invocations"] = read_invocations(record.path)
+    result["total_wall_s"] = sum(r["wall_s"] for r in result["invocations"])
+    ckpt.atomic_write_json(out / "reproduce.json", result)
+    markdown = format_markdown(result)
+    ckpt.atomic_write_bytes(out / "tables.md", markdown.encode())
+    ckpt.atomic_write_bytes(out / "index.html", _page(markdown, result).encode())
+    return result
+
+
+def _reproduce(
+    out: Path, names: list[str], with_discrete: bool, configs: dict, *, progress, log, start
+) -> dict:
+    """Trains and evaluates the grids and the discrete tasks; returns the result without the
+    invocation fields (which `reproduce` adds)."""
+    from mjcomm import discrete as D
+    from mjcomm import paper, plots
+
     timings = {}
     for k, group in enumerate(grid_groups(configs)):
         log(f"[grid {k + 1}] {', '.join(group)}  (+{time.time() - start:.0f} s)")
@@ -347,10 +477,7 @@ def reproduce(
     observer_runs = [out / "runs" / n for n in names if n in OBSERVER]
     tables = paper.tables_json(paper.collect(observer_runs)) if observer_runs else []
     figure = learning_curves_figure(out, names)
-    result = {
-        "command": command,
-        "scale": scale,
-        "overrides": overrides or [],
+    return {
         "experiments": names + (["discrete"] if with_discrete else []),
         "configs": {n: c.to_dict() for n, c in configs.items()},
         "timings": timings,
@@ -361,11 +488,6 @@ def reproduce(
         "figures": [f for f in (figure,) if f],
         "provenance": ckpt.provenance(),
     }
-    ckpt.atomic_write_json(out / "reproduce.json", result)
-    markdown = format_markdown(result)
-    ckpt.atomic_write_bytes(out / "tables.md", markdown.encode())
-    ckpt.atomic_write_bytes(out / "index.html", _page(markdown, result).encode())
-    return result
 
 
 def _page(markdown: str, result: dict) -> str:

@@ -1,5 +1,7 @@
 """mjcomm reproduce: experiment selection, scaling and the tables (hand-built results)."""
 
+import json
+
 import pytest
 
 from mjcomm import config as C
@@ -96,3 +98,64 @@ def test_paper_figures_only_for_paper_experiments():
     assert paper.paper_cell(dict(cfg, batch_size=128), "energy") is None  # not paper scale
     quick = C.load_config(C.bundled_config_path("quick")).to_dict()
     assert paper.paper_experiment(quick) is None
+
+
+def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
+    first = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x")
+    first.write("  iteration 100/2500, 199 s")
+    first.close()  # killed: no "done"
+    with (tmp_path / Rp.LOG_NAME).open("a") as f:
+        f.write('{"invocation": 0, "t_s": 9')  # a write torn by the kill
+    second = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x --resume")
+    second.write("done")
+    second.close()
+    runs = Rp.read_invocations(tmp_path / Rp.LOG_NAME)
+    assert [r["command"] for r in runs] == [
+        "mjcomm reproduce --out x",
+        "mjcomm reproduce --out x --resume",
+    ]
+    assert [r["completed"] for r in runs] == [False, True]
+    assert all(0 <= r["wall_s"] < 60 for r in runs)
+    assert Rp.read_invocations(tmp_path / "missing.jsonl") == []
+
+
+def test_markdown_wall_time_of_several_invocations():
+    result = {
+        "wall_s": 314.0,
+        "total_wall_s": 872.0,
+        "invocations": [
+            {"command": "a", "wall_s": 558.0, "completed": False},
+            {"command": "a --resume", "wall_s": 314.0, "completed": True},
+        ],
+    }
+    assert Rp._wall_line(result) == (
+        "Wall time: 872 s over 2 invocations (558 s (cut off), 314 s), compiles included; an "
+        "invocation that was cut off counts up to its last logged line, and work after its "
+        "last checkpoint was done again"
+    )
+    one = {"wall_s": 12.4, "invocations": [{"command": "a", "wall_s": 12.4, "completed": True}]}
+    assert Rp._wall_line(one) == "Wall time: 12 s, compiles included"
+
+
+def test_resumed_reproduction_reports_every_invocation(tmp_path):
+    """The discrete tasks alone (seconds): run, then --resume; the second invocation reuses the
+    results and the record counts both invocations."""
+    out = tmp_path / "repro"
+    lines = []
+    first = Rp.reproduce(out, only=["discrete"], command="c1", progress=False, log=lines.append)
+    assert [r["command"] for r in first["invocations"]] == ["c1"]
+    assert first["total_wall_s"] == pytest.approx(first["invocations"][0]["wall_s"])
+    assert [x.split("  ")[0] for x in lines] == ["discrete task 1", "discrete task 2"]
+    with pytest.raises(Rp.R.RunDirError, match="--resume"):
+        Rp.reproduce(out, only=["discrete"], command="c2", progress=False, log=lines.append)
+    second = Rp.reproduce(
+        out, only=["discrete"], resume=True, command="c2", progress=False, log=lines.append
+    )
+    assert [r["command"] for r in second["invocations"]] == ["c1", "c2"]
+    assert all(r["completed"] for r in second["invocations"])
+    assert second["discrete"] == first["discrete"]
+    assert second["total_wall_s"] > second["wall_s"]
+    text = (out / "tables.md").read_text()
+    assert "over 2 invocations" in text
+    saved = json.loads((out / "reproduce.json").read_text())
+    assert saved["invocations"] == second["invocations"]
