@@ -133,6 +133,8 @@ def measure(
 ) -> dict:
     """Runs the measurements and returns the figures as a dict (with ``profile_dir``, also
     the top operations of one traced training iteration and forward rollout)."""
+    import mujoco
+
     from mjcomm import game as G
     from mjcomm import population as Pop
     from mjcomm.arm import load_arm
@@ -173,6 +175,9 @@ def measure(
         "horizon": horizon,
         "substeps": substeps,
         "remat": remat,
+        "arm": Path(arm_name).name,
+        "integrator": mujoco.mjtIntegrator(arm.mj_model.opt.integrator).name[6:].lower(),
+        "jacobian": mujoco.mjtJacobian(arm.mj_model.opt.jacobian).name[6:].lower(),
         "physics_steps_per_iteration": steps_per_iter,
         "compile_s": compile_s,
         "forward_compile_s": forward_compile_s,
@@ -283,6 +288,7 @@ def format_table(r: dict) -> str:
             f" = {r['physics_steps_per_iteration']} physics steps / iteration",
         ),
         ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
+        ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
         ("compile (train step)", f"{r['compile_s']:.1f} s"),
         ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
         ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
