@@ -7,6 +7,8 @@ Figures printed:
   by the wall time of an iteration (forward rollout, backward through mjx.step, Adam).
 - forward steps/s: physics steps per second of the same P * B rollouts without gradients.
 - train / forward: the share of forward-only speed that training keeps.
+- memory: XLA's buffer assignment of the compiled training step and forward rollout
+  (intermediates, arguments, outputs), so ``--no-remat`` can be sized before it runs out.
 - vmap speed-up: P sequential single-pair iterations divided by one vmapped P-pair iteration.
 - with ``--profile DIR``: one training iteration and one forward rollout traced with the JAX
   profiler (Perfetto traces under DIR/train and DIR/forward, viewable at ui.perfetto.dev), and
@@ -38,6 +40,24 @@ def _time_calls(fn, arg, n: int) -> float:
         state = out[0] if isinstance(out, tuple) else state
     jax.block_until_ready(out)
     return (time.perf_counter() - start) / n
+
+
+def program_bytes(compiled) -> dict[str, int] | None:
+    """XLA's buffer assignment of a compiled program, in bytes: ``temp`` (intermediates, e.g.
+    the residuals kept for the backward pass), ``argument`` and ``output``; None where the
+    backend does not report it. Peak device memory is about their sum less ``alias``."""
+    try:
+        m = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - backends without the analysis raise various errors
+        return None
+    if m is None:
+        return None
+    return {
+        "temp": int(m.temp_size_in_bytes),
+        "argument": int(m.argument_size_in_bytes),
+        "output": int(m.output_size_in_bytes),
+        "alias": int(m.alias_size_in_bytes),
+    }
 
 
 def top_ops(trace: dict, n: int = 15) -> list[dict]:
@@ -181,6 +201,8 @@ def measure(
         "physics_steps_per_iteration": steps_per_iter,
         "compile_s": compile_s,
         "forward_compile_s": forward_compile_s,
+        "train_bytes": program_bytes(compiled),
+        "forward_bytes": program_bytes(forward_c),
         "train_iteration_s": train_s,
         "train_steps_per_s": steps_per_iter / train_s,
         "forward_steps_per_s": steps_per_iter / forward_s,
@@ -279,6 +301,16 @@ def format_scaling(r: dict) -> str:
     return "\n".join(lines)
 
 
+def _bytes_text(b: dict | None) -> str:
+    if not b:
+        return "not reported by this backend"
+    gib = 2.0**30
+    return (
+        f"{b['temp'] / gib:.2f} GiB intermediates + {b['argument'] / gib:.2f} GiB arguments "
+        f"+ {b['output'] / gib:.2f} GiB outputs (XLA buffer assignment)"
+    )
+
+
 def format_table(r: dict) -> str:
     rows = [
         ("device", f"{r['device']} ({r['backend']})"),
@@ -290,6 +322,8 @@ def format_table(r: dict) -> str:
         ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
         ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
         ("compile (train step)", f"{r['compile_s']:.1f} s"),
+        ("train step memory", _bytes_text(r.get("train_bytes"))),
+        ("forward memory", _bytes_text(r.get("forward_bytes"))),
         ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
         ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
         ("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"),

@@ -48,3 +48,17 @@ def test_profile_into_a_used_folder_is_refused(tmp_path):
     assert proc.returncode != 0
     assert "already holds files" in proc.stderr and "Traceback" not in proc.stderr
     assert (tmp_path / "old.txt").read_text() == "keep"
+
+
+def test_program_bytes_counts_arguments_and_outputs():
+    import jax
+    import jax.numpy as jnp
+
+    from mjcomm.bench import _bytes_text, program_bytes
+
+    compiled = jax.jit(lambda x: (x * 2.0).sum(0)).lower(jnp.ones((1000, 3))).compile()
+    b = program_bytes(compiled)
+    assert b["argument"] == 1000 * 3 * 4 and b["output"] == 3 * 4  # float32
+    assert b["temp"] >= 0 and b["alias"] == 0
+    assert "GiB intermediates" in _bytes_text(b)
+    assert _bytes_text(None) == "not reported by this backend"
