@@ -285,6 +285,7 @@ def cmd_reproduce(args) -> None:
             overrides=args.set,
             resume=args.resume,
             force=args.force,
+            runs_from=[Path(d) for d in args.runs_from],
             progress=not args.quiet,
             command="mjcomm " + shlex.join(args.argv),
         )
@@ -476,6 +477,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="multiply batch sizes and iteration counts by this (default 1: paper scale)",
     )
     p.add_argument("--resume", action="store_true", help="continue a reproduction in --out")
+    p.add_argument(
+        "--runs-from",
+        nargs="+",
+        metavar="DIR",
+        default=[],
+        help="take finished runs of the selected experiments from these earlier reproduce "
+        "outputs instead of training them again (a set reproduced in parts, put together)",
+    )
     _add_run_options(p)
     p.set_defaults(func=cmd_reproduce)
 

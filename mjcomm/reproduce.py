@@ -191,6 +191,115 @@ def grid_groups(configs: dict[str, C.Config]) -> list[dict[str, C.Config]]:
     return list(groups.values())
 
 
+BOOKKEEPING_FIELDS = ("checkpoint_every",)
+"""Config keys that change no figure of a run (how often it saves), left out when a run
+directory found in ``OUT`` or imported with ``--runs-from`` is matched to its experiment."""
+
+IMPORTED_NAME = "imported.json"
+
+
+def config_differences(a: C.Config, b: C.Config) -> list[str]:
+    """The config keys, other than `BOOKKEEPING_FIELDS`, in which ``a`` and ``b`` differ."""
+    da, db = a.to_dict(), b.to_dict()
+    return sorted(
+        k for k in da.keys() | db.keys() if k not in BOOKKEEPING_FIELDS and da.get(k) != db.get(k)
+    )
+
+
+def check_sources(sources: list[Path]) -> None:
+    """Raises `ReproduceError` for a ``--runs-from`` folder that no reproduction wrote."""
+    for source in map(Path, sources):
+        if not (source / "reproduce.json").is_file() or not (source / "runs").is_dir():
+            raise ReproduceError(
+                f"--runs-from {str(source)!r}: not the output of mjcomm reproduce (it needs "
+                "reproduce.json and runs/)"
+            )
+
+
+def plan_imports(
+    out: Path, configs: dict[str, C.Config], sources: list[Path], fresh: bool = False
+) -> list[tuple[str, Path]]:
+    """The runs ``--runs-from`` takes, as (experiment name, source folder), checked before
+    anything is written.
+
+    For every selected experiment that ``out`` has not finished, the first source whose
+    ``runs/NAME`` holds summary.json and eval.json is chosen. Raises `ReproduceError` when that
+    run is another experiment (its config differs but for `BOOKKEEPING_FIELDS`), or when
+    ``out`` holds an unfinished run of that name. ``fresh``: ``out`` is about to be emptied,
+    so what it holds now does not count.
+    """
+    check_sources(sources)
+    plan = []
+    for name, cfg in configs.items():
+        target = Path(out) / "runs" / name
+        if not fresh and (target / "eval.json").is_file():
+            continue
+        for source in map(Path, sources):
+            src = source / "runs" / name
+            if not ((src / "summary.json").is_file() and (src / "eval.json").is_file()):
+                continue
+            differ = config_differences(R.read_config(src), cfg)
+            if differ:
+                raise ReproduceError(
+                    f"--runs-from {str(source)!r}: its run {name} is another experiment "
+                    f"(differs in {', '.join(differ)}); leave that source out or use the same "
+                    "--scale and --set"
+                )
+            if not fresh and target.exists():
+                raise ReproduceError(
+                    f"{str(target)!r} holds an unfinished run, so {name} cannot be taken from "
+                    f"{str(source)!r}: remove that folder or leave --runs-from out"
+                )
+            plan.append((name, source))
+            break
+    return plan
+
+
+def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
+    """Copies the planned runs (`plan_imports`) into ``out/runs`` (``--runs-from``).
+
+    Each run directory is copied whole, through a temporary folder, so no half copy is left.
+    Each import is recorded in ``out/imported.json``, which later invocations keep: the
+    source's path, commit, devices, command, the runs taken and its wall time.
+
+    Args:
+        out: the reproduction's output directory (``out/runs`` exists).
+        plan: (experiment name, source folder) pairs.
+        log: prints one line per run taken.
+
+    Returns:
+        the contents of ``out/imported.json``: {source path: record}.
+    """
+    import shutil
+
+    path = Path(out) / IMPORTED_NAME
+    imported = json.loads(path.read_text()) if path.is_file() else {}
+    for name, source in plan:
+        target = Path(out) / "runs" / name
+        tmp = target.with_name(f".{name}.importing")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        shutil.copytree(source / "runs" / name, tmp)
+        tmp.rename(target)
+        log(f"{name}: taken from {source}")
+        record = json.loads((source / "reproduce.json").read_text())
+        entry = imported.setdefault(
+            str(source),
+            {
+                "runs": [],
+                "command": record.get("command"),
+                "commit": record.get("provenance", {}).get("commit"),
+                "devices": record.get("provenance", {}).get("devices"),
+                "wall_s": record.get("total_wall_s", record.get("wall_s")),
+                "wall_of_every_invocation": "total_wall_s" in record
+                and not record.get("earlier_invocations_unrecorded", False),
+            },
+        )
+        entry["runs"].append(name)
+        ckpt.atomic_write_json(path, imported)
+    return imported
+
+
 def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> dict:
     """Trains (or resumes) the unfinished runs of one grid together, then evaluates every run
     without an eval.json together; returns the timings."""
@@ -200,7 +309,7 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
 
     dirs = {n: out / "runs" / n for n in configs}
     for name, cfg in configs.items():
-        if R.is_run(dirs[name]) and R.read_config(dirs[name]) != cfg:
+        if R.is_run(dirs[name]) and config_differences(R.read_config(dirs[name]), cfg):
             raise R.RunDirError(
                 f"{str(dirs[name])!r} holds a run of another config: use a new --out or --force"
             )
@@ -278,11 +387,27 @@ def format_markdown(result: dict) -> str:
         "",
         f"Command: `{result['command']}`  ",
         f"Scale: {result['scale']} (1 = the paper's: 10 pairs, batch 1024, 2000 iterations)  ",
-        f"Device: {', '.join(result['provenance']['devices'])}  ",
+        f"Device: {', '.join(result['provenance']['devices'])}"
+        + (" (this invocation; imported runs name theirs below)" if result.get("imported") else "")
+        + "  ",
         f"Commit: {result['provenance']['commit']}  ",
         _wall_line(result),
         "",
     ]
+    for source, entry in result.get("imported", {}).items():
+        wall = (
+            ""
+            if entry["wall_s"] is None
+            else f", {entry['wall_s']:.0f} s wall"
+            + ("" if entry["wall_of_every_invocation"] else " (its last invocation only)")
+        )
+        lines.append(
+            f"- {', '.join(entry['runs'])}: taken from `{source}` (device "
+            f"{', '.join(entry['devices'] or ['?'])}, commit {entry['commit']}{wall}; "
+            "not counted in the wall time above)"
+        )
+    if result.get("imported"):
+        lines.append("")
     timings = result.get("timings", {})
     if len(result.get("invocations", [])) > 1 and timings:
         lines += ["Timings of the last invocation:", ""]
@@ -383,6 +508,7 @@ def reproduce(
     overrides: list[str] | None = None,
     resume: bool = False,
     force: bool = False,
+    runs_from: list[Path] | None = None,
     progress: bool = True,
     command: str = "mjcomm reproduce",
     log=print,
@@ -392,23 +518,29 @@ def reproduce(
     Every invocation's progress goes to ``OUT/reproduce.log.jsonl`` (`InvocationLog`), so the
     result of a reproduction that took several invocations (``--resume``) reports the wall
     time of all of them (``invocations``, ``total_wall_s``), not only the last one's.
+    ``runs_from`` takes finished runs from earlier reproductions (`import_runs`), so a set
+    reproduced in parts (``--only``) can be put together; the result lists them under
+    ``imported`` with their own wall time.
     """
     names, with_discrete = select(only)
     configs = experiment_configs(names, scale, overrides or [])
     out = Path(out)
-    if not resume:
-        if out.is_dir() and any(out.iterdir()):
-            if not force:
-                raise R.RunDirError(
-                    f"--out {str(out)!r} already holds files: pass --resume to continue that "
-                    "reproduction or --force to start over"
-                )
-            import shutil
+    used = out.is_dir() and any(out.iterdir())
+    if used and not resume and not force:
+        raise R.RunDirError(
+            f"--out {str(out)!r} already holds files: pass --resume to continue that "
+            "reproduction or --force to start over"
+        )
+    # every check before anything is written or removed
+    plan = plan_imports(out, configs, list(runs_from or []), fresh=not resume)
+    if used and not resume:
+        import shutil
 
-            shutil.rmtree(out)
+        shutil.rmtree(out)
     earlier_unrecorded = resume and out.is_dir() and any(out.iterdir())
     earlier_unrecorded = earlier_unrecorded and not (out / LOG_NAME).is_file()
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    imported = import_runs(out, plan, log)
     record = InvocationLog(out, command)
 
     def logged(line: str) -> None:
@@ -424,6 +556,7 @@ def reproduce(
             scale=scale,
             overrides=overrides or [],
             earlier_invocations_unrecorded=earlier_unrecorded,
+            imported=imported,
         )
         record.write("done")
     finally:

@@ -1,6 +1,7 @@
 """mjcomm reproduce: experiment selection, scaling and the tables (hand-built results)."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -159,3 +160,82 @@ def test_resumed_reproduction_reports_every_invocation(tmp_path):
     assert "over 2 invocations" in text
     saved = json.loads((out / "reproduce.json").read_text())
     assert saved["invocations"] == second["invocations"]
+
+
+COMMITTED_N10 = Path(__file__).resolve().parents[1] / "eval" / "results" / "reproduce_h100_n10"
+
+
+def test_runs_from_puts_a_reproduction_together_from_its_parts(tmp_path):
+    """The committed H100 N = 10 runs, taken in without training: the tables are theirs."""
+    out = tmp_path / "whole"
+    lines = []
+    result = Rp.reproduce(
+        out,
+        only=["n10"],
+        runs_from=[COMMITTED_N10],
+        command="c",
+        progress=False,
+        log=lines.append,
+    )
+    theirs = json.loads((COMMITTED_N10 / "reproduce.json").read_text())
+
+    def cells(tables):
+        return {
+            (t["n_intents"], t["curriculum"], train, obs): (c[0], c[1])
+            for t in tables
+            for train, row in t["cells"].items()
+            for obs, c in row.items()
+        }
+
+    ours = cells(result["observer_tables"])
+    assert len(ours) == 8 and ours == cells(theirs["observer_tables"])
+    assert result["curves"] == theirs["curves"]
+    entry = result["imported"][str(COMMITTED_N10)]
+    assert sorted(entry["runs"]) == sorted(Rp.GROUPS["n10"])
+    assert entry["wall_s"] == theirs["wall_s"] and not entry["wall_of_every_invocation"]
+    assert sum("taken from" in x for x in lines) == 4
+    text = (out / "tables.md").read_text()
+    assert "taken from `" in text and "(its last invocation only)" in text
+    # a later invocation keeps the record of what was taken
+    again = Rp.reproduce(out, only=["n10"], resume=True, command="c2", progress=False, log=print)
+    assert again["imported"] == result["imported"]
+
+
+def _fake_source(root: Path, name: str, **overrides) -> Path:
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import run as R
+
+    cfg = C.load_config(C.bundled_config_path(name)).replace(**overrides)
+    run = root / "runs" / name
+    run.mkdir(parents=True)
+    R.write_record(run, cfg)
+    ckpt.atomic_write_json(run / "summary.json", {})
+    ckpt.atomic_write_json(run / "eval.json", {})
+    ckpt.atomic_write_json(root / "reproduce.json", {"wall_s": 5.0, "total_wall_s": 7.0})
+    return root
+
+
+def test_runs_from_refuses_other_experiments_and_unfinished_targets(tmp_path):
+    name = "paper_n2_traj_nocurr"
+    configs = Rp.experiment_configs([name], 1.0, [])
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    with pytest.raises(Rp.ReproduceError, match="not the output of mjcomm reproduce"):
+        Rp.plan_imports(out, configs, [tmp_path / "nothing"])
+    other = _fake_source(tmp_path / "other", name, batch_size=64, checkpoint_every=100)
+    with pytest.raises(Rp.ReproduceError, match=r"differs in batch_size\)"):
+        Rp.plan_imports(out, configs, [other])
+    with pytest.raises(Rp.ReproduceError, match="another experiment"):
+        Rp.reproduce(tmp_path / "fresh", only=[name], runs_from=[other], progress=False)
+    assert not (tmp_path / "fresh").exists()  # refused before anything was written
+    same = _fake_source(tmp_path / "same", name, checkpoint_every=100)  # bookkeeping only
+    (out / "runs" / name).mkdir()
+    with pytest.raises(Rp.ReproduceError, match="holds an unfinished run"):
+        Rp.plan_imports(out, configs, [same])
+    assert Rp.plan_imports(out, configs, [same], fresh=True) == [(name, same)]
+    (out / "runs" / name).rmdir()
+    imported = Rp.import_runs(out, Rp.plan_imports(out, configs, [same]), log=print)
+    assert imported[str(same)]["runs"] == [name]
+    assert imported[str(same)]["wall_s"] == 7.0 and imported[str(same)]["wall_of_every_invocation"]
+    assert (out / "runs" / name / "eval.json").is_file()
+    assert not list((out / "runs").glob(".*"))  # no temporary folder left
