@@ -196,8 +196,11 @@ def measure(
         "substeps": substeps,
         "remat": remat,
         "arm": Path(arm_name).name,
-        "integrator": mujoco.mjtIntegrator(arm.mj_model.opt.integrator).name[6:].lower(),
-        "jacobian": mujoco.mjtJacobian(arm.mj_model.opt.jacobian).name[6:].lower(),
+        # enum names without their prefix: mjINT_IMPLICITFAST -> implicitfast
+        "integrator": mujoco.mjtIntegrator(arm.mj_model.opt.integrator)
+        .name.split("_", 1)[1]
+        .lower(),
+        "jacobian": mujoco.mjtJacobian(arm.mj_model.opt.jacobian).name.split("_", 1)[1].lower(),
         "physics_steps_per_iteration": steps_per_iter,
         "compile_s": compile_s,
         "forward_compile_s": forward_compile_s,

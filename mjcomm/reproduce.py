@@ -282,10 +282,9 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
         shutil.copytree(source / "runs" / name, tmp)
         tmp.rename(target)
         log(f"{name}: taken from {source}")
-        record = json.loads((source / "reproduce.json").read_text())
-        entry = imported.setdefault(
-            str(source),
-            {
+        if str(source) not in imported:
+            record = json.loads((source / "reproduce.json").read_text())
+            imported[str(source)] = {
                 "runs": [],
                 "command": record.get("command"),
                 "commit": record.get("provenance", {}).get("commit"),
@@ -293,9 +292,8 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
                 "wall_s": record.get("total_wall_s", record.get("wall_s")),
                 "wall_of_every_invocation": "total_wall_s" in record
                 and not record.get("earlier_invocations_unrecorded", False),
-            },
-        )
-        entry["runs"].append(name)
+            }
+        imported[str(source)]["runs"].append(name)
         ckpt.atomic_write_json(path, imported)
     return imported
 
@@ -395,12 +393,11 @@ def format_markdown(result: dict) -> str:
         "",
     ]
     for source, entry in result.get("imported", {}).items():
-        wall = (
-            ""
-            if entry["wall_s"] is None
-            else f", {entry['wall_s']:.0f} s wall"
-            + ("" if entry["wall_of_every_invocation"] else " (its last invocation only)")
-        )
+        wall = ""
+        if entry["wall_s"] is not None:
+            wall = f", {entry['wall_s']:.0f} s wall"
+            if not entry["wall_of_every_invocation"]:
+                wall += " (its last invocation only)"
         lines.append(
             f"- {', '.join(entry['runs'])}: taken from `{source}` (device "
             f"{', '.join(entry['devices'] or ['?'])}, commit {entry['commit']}{wall}; "
@@ -537,8 +534,8 @@ def reproduce(
         import shutil
 
         shutil.rmtree(out)
-    earlier_unrecorded = resume and out.is_dir() and any(out.iterdir())
-    earlier_unrecorded = earlier_unrecorded and not (out / LOG_NAME).is_file()
+    # a resumed OUT written before the invocation log was kept
+    earlier_unrecorded = used and resume and not (out / LOG_NAME).is_file()
     (out / "runs").mkdir(parents=True, exist_ok=True)
     imported = import_runs(out, plan, log)
     record = InvocationLog(out, command)
