@@ -191,8 +191,9 @@ def grid_groups(configs: dict[str, C.Config]) -> list[dict[str, C.Config]]:
     return list(groups.values())
 
 
-BOOKKEEPING_FIELDS = ("checkpoint_every",)
-"""Config keys that change no figure of a run (how often it saves), left out when a run
+BOOKKEEPING_FIELDS = ("checkpoint_every", "remat")
+"""Config keys that change no figure of a run (how often it saves; whether the backward pass
+rematerialises physics steps, which trades memory for time), left out when a run
 directory found in ``OUT`` or imported with ``--runs-from`` is matched to its experiment."""
 
 IMPORTED_NAME = "imported.json"
