@@ -31,6 +31,7 @@ import optax
 from mjcomm import agents
 from mjcomm import game as G
 from mjcomm.intents import majority_baseline, sample_intents
+from mjcomm.programs import Programs
 
 OBSERVER_INPUTS = ("trajectory", "energy")
 
@@ -215,17 +216,21 @@ def episode_sampler(
     return sample
 
 
+def length_groups(lengths: np.ndarray) -> dict[int, np.ndarray]:
+    """{n: indices of the items of length n}, for every distinct length n, in increasing n."""
+    lengths = np.asarray(lengths)
+    return {int(n): np.flatnonzero(lengths == n) for n in np.unique(lengths)}
+
+
 def by_length(lengths: np.ndarray, fn: Callable[[int, np.ndarray], Any]) -> list:
     """Runs ``fn(n, idx)`` once per distinct length n, for the items ``idx`` of that length.
 
     ``fn`` returns a pytree whose leaves have a leading axis over ``idx``; the result is one
     pytree per item (leading axis removed), in the order of ``lengths``.
     """
-    lengths = np.asarray(lengths)
-    out: list = [None] * len(lengths)
-    for n in np.unique(lengths):
-        idx = np.flatnonzero(lengths == n)
-        result = fn(int(n), idx)
+    out: list = [None] * len(np.asarray(lengths))
+    for n, idx in length_groups(lengths).items():
+        result = fn(n, idx)
         for j, item in enumerate(idx):
             out[item] = jax.tree_util.tree_map(lambda x, j=j: x[j], result)
     return out
@@ -258,10 +263,6 @@ def evaluate_runs(
     k_cp, k_obs, k_init, k_shuf, k_phi = (sub[:, i] for i in range(5))
     batch = c.eval_batch_size
 
-    matrices = jax.jit(lambda p, cnd, k: G.run_accuracy_matrices(game, p, cnd, k, batch))(
-        params, conditions, k_cp
-    )
-
     # the external observer: every run's folds and both kinds, on shared episodes
     folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
     n_folds = len(folds[0])
@@ -291,10 +292,20 @@ def evaluate_runs(
         for i, kind in enumerate(kinds)
     }
 
-    def on_runs(idx: np.ndarray, fn: Callable, *args):
-        """``fn`` vmapped over the runs ``idx`` of ``args`` (leading (R,) axes), on the host."""
+    # every program is lowered here and compiled on a worker thread at once (mjcomm.programs):
+    # they are all different rollouts, each run once, so compiling dominates on a GPU
+    programs = Programs()
+    matrices_program = programs.add(
+        jax.jit(lambda p, cnd, k: G.run_accuracy_matrices(game, p, cnd, k, batch)),
+        params,
+        conditions,
+        k_cp,
+    )
+
+    def on_runs(idx: np.ndarray, fn: Callable, *args) -> int:
+        """``fn`` vmapped over the runs ``idx`` of ``args`` (leading (R,) axes), queued."""
         taken = jax.tree_util.tree_map(lambda x: x[idx], args)
-        return jax.device_get(jax.jit(jax.vmap(fn))(*taken))
+        return programs.add(jax.jit(jax.vmap(fn)), *taken)
 
     def observe_runs(n_iterations: int, idx: np.ndarray):
         def observe_run(senders, cnd, m, p, k):
@@ -306,7 +317,7 @@ def evaluate_runs(
 
     # one program per observer length (e.g. 500 for N <= 5, 1000 for N = 10), so no run's
     # observers sit out the iterations of a longer one
-    observed = by_length(iters, observe_runs)
+    observer_programs = {n: observe_runs(n, idx) for n, idx in length_groups(iters).items()}
 
     def shuffled_sp(p, cnd, k):
         def one(sender, receiver, k1):
@@ -319,7 +330,7 @@ def evaluate_runs(
 
         return jax.vmap(one)(p.sender, p.receiver, jax.random.split(k, p_run))
 
-    receivers_shuffled = jax.jit(jax.vmap(shuffled_sp))(run_params, run_cond, k_shuf)
+    shuffled_program = programs.add(jax.jit(jax.vmap(shuffled_sp)), run_params, run_cond, k_shuf)
 
     # energy diagnostics at each run's own N (one program per N), as when it is evaluated alone
     n_runs_intents = np.array([cfg.n_intents for cfg in configs])
@@ -333,9 +344,15 @@ def evaluate_runs(
 
         return on_runs(idx, one, run_params.sender, k_phi)
 
-    phi = by_length(n_runs_intents, intent_energies)
+    energy_programs = {
+        n: intent_energies(n, idx) for n, idx in length_groups(n_runs_intents).items()
+    }
 
-    matrices, receivers_shuffled = map(np.asarray, (matrices, receivers_shuffled))
+    with programs:
+        matrices = np.asarray(programs.run(matrices_program))
+        observed = by_length(iters, lambda n, _: programs.run(observer_programs[n]))
+        receivers_shuffled = np.asarray(programs.run(shuffled_program))
+        phi = by_length(n_runs_intents, lambda n, _: programs.run(energy_programs[n]))
     results = []
     for r, cfg in enumerate(configs):
         probs = np.asarray(run_cond.probs[r])[: cfg.n_intents]

@@ -1,0 +1,30 @@
+"""Programs compiled side by side give what `jax.jit` gives, once each."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjcomm.programs import Programs
+
+
+def test_programs_match_jit_and_run_once():
+    def f(x):
+        return jnp.cumsum(jnp.sin(x) * 3.0)
+
+    def g(x, y):
+        return {"dot": x @ y, "max": jnp.max(y, axis=0)}
+
+    x = jnp.linspace(0.0, 1.0, 7)
+    y = jnp.arange(21.0).reshape(7, 3)
+    with Programs(workers=2) as programs:
+        a = programs.add(jax.jit(f), x)
+        b = programs.add(jax.jit(g), x, y)
+        out_b, out_a = programs.run(b), programs.run(a)  # in any order
+        with pytest.raises(ValueError, match="already run"):
+            programs.run(a)
+    assert isinstance(out_a, np.ndarray)
+    np.testing.assert_array_equal(out_a, np.asarray(jax.jit(f)(x)))
+    expected = jax.jit(g)(x, y)
+    for key in ("dot", "max"):
+        np.testing.assert_array_equal(out_b[key], np.asarray(expected[key]))
