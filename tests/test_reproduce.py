@@ -162,6 +162,52 @@ def test_resumed_reproduction_reports_every_invocation(tmp_path):
     assert saved["invocations"] == second["invocations"]
 
 
+def test_resume_evaluates_trained_runs_without_training_them(tmp_path, monkeypatch):
+    """A part whose training finished but whose evaluation was cut off (summary.json, no
+    eval.json) is only evaluated on --resume; a run without summary.json is trained."""
+    from mjcomm import grid as Gr
+
+    base = C.load_config(Path(__file__).parent / "tiny.toml")
+    configs = {
+        "trained": base,
+        "evaluated": base.replace(seed=1),
+        "untrained": base.replace(seed=2),
+    }
+    out = tmp_path / "repro"
+    for name, cfg in configs.items():
+        run = out / "runs" / name
+        run.mkdir(parents=True)
+        Rp.R.write_record(run, cfg.replace(remat=False))  # remat: bookkeeping, same experiment
+        if name != "untrained":
+            (run / "summary.json").write_text("{}")
+        if name == "evaluated":
+            (run / "eval.json").write_text("{}")
+    calls = []
+
+    class Trained:  # what train_grid returns, as far as _run_grid reads it
+        timing: dict = {}
+
+        def __init__(self, names):
+            self.names = names
+
+    def train_grid(todo, *args, **kwargs):
+        calls.append(("train", list(todo)))
+        return Trained(list(todo))
+
+    def evaluate_grid(pending, *args):
+        calls.append(("eval", list(pending)))
+
+    monkeypatch.setattr(Gr, "train_grid", train_grid)
+    monkeypatch.setattr(Gr, "evaluate_grid", evaluate_grid)
+    Rp._run_grid({k: configs[k] for k in ("trained", "evaluated")}, out, False, lambda _: None)
+    assert calls == [("eval", ["trained"])]  # nothing trained again
+    calls.clear()
+    Rp._run_grid(configs, out, False, lambda _: None)
+    assert calls == [("train", ["untrained"]), ("eval", ["trained", "untrained"])]
+    with pytest.raises(Rp.R.RunDirError, match="another config"):
+        Rp._run_grid({"trained": base.replace(batch_size=32)}, out, False, lambda _: None)
+
+
 COMMITTED_N10 = Path(__file__).resolve().parents[1] / "eval" / "results" / "reproduce_h100_n10"
 
 
