@@ -597,12 +597,14 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm.arm import ArmError
     from mjcomm.checkpoint import CheckpointError
     from mjcomm.config import ConfigError
+    from mjcomm.programs import compile_threads
     from mjcomm.render import RenderError
     from mjcomm.run import RunDirError, TrainingDivergedError
     from mjcomm.sharding import ShardingError, initialize
 
     _enable_compilation_cache()
     try:
+        compile_threads()  # a bad MJCOMM_COMPILE_THREADS fails here, before any work
         initialize()
         args.func(args)
     except (ConfigError, ArmError, RunDirError, CheckpointError, RenderError, ShardingError) as e:

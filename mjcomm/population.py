@@ -18,6 +18,7 @@ import numpy as np
 import optax
 
 from mjcomm import game as G
+from mjcomm.programs import AheadOfTime
 
 PHASES = ("curriculum", "protocol")
 
@@ -127,14 +128,13 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
         return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
 
-    @jax.jit
     def evaluate(state: PopulationState, keys: jax.Array) -> jax.Array:
         return G.run_accuracy_matrices(game, state.params, state.condition, keys, c.eval_batch_size)
 
     return Trainer(
         init=jax.jit(jax.vmap(init_pair)),
         step=jax.jit(jax.vmap(chunk)),
-        evaluate=evaluate,
+        evaluate=AheadOfTime(evaluate),  # `train` compiles it beside the first chunk
     )
 
 
@@ -251,6 +251,8 @@ def train(
     elif mesh is not None:
         state = S.shard(state, mesh)
     fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
+    if eval_keys is not None and start_iteration < total and hasattr(trainer.evaluate, "start"):
+        trainer.evaluate.start(state, fold(eval_keys, 0))  # compiles beside the first chunk
     for done in range(start_iteration, total, c.log_every):
         state, metrics = trainer.step(state)
         metrics = S.to_host(metrics)

@@ -18,6 +18,22 @@ from typing import Any
 import jax
 
 
+def compile_threads() -> int | None:
+    """``MJCOMM_COMPILE_THREADS`` as a number of compile threads (None when unset).
+
+    Raises:
+        ConfigError: a value that is not a whole number >= 1.
+    """
+    from mjcomm.config import ConfigError
+
+    env = os.environ.get("MJCOMM_COMPILE_THREADS", "").strip()
+    if not env:
+        return None
+    if not env.isdigit() or int(env) < 1:
+        raise ConfigError(f"MJCOMM_COMPILE_THREADS={env!r}: set a whole number >= 1 (or unset it)")
+    return int(env)
+
+
 class Programs:
     """A batch of jitted programs, each compiled on a worker thread as soon as it is lowered.
 
@@ -29,11 +45,13 @@ class Programs:
             fx, gyz = programs.run(a), programs.run(b)   # host values
 
     Args:
-        workers: compile threads (default: the machine's CPU count, at least 2).
+        workers: compile threads (default: ``MJCOMM_COMPILE_THREADS`` if set, else the
+            machine's CPU count, at least 2; 1 compiles one program at a time).
     """
 
     def __init__(self, workers: int | None = None):
-        self._pool = ThreadPoolExecutor(max_workers=workers or max(2, os.cpu_count() or 2))
+        workers = workers or compile_threads() or max(2, os.cpu_count() or 2)
+        self._pool = ThreadPoolExecutor(max_workers=workers)
         self._compiled: list[Future] = []
         self._args: list[tuple | None] = []
 
@@ -68,3 +86,46 @@ class Programs:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class AheadOfTime:
+    """A `jax.jit` function whose compile can start on a worker thread before its first call.
+
+    `start` traces and lowers it for example arguments here and compiles it on a thread, so it
+    compiles beside whatever runs next (e.g. the first training chunk's compile). Calls with
+    arguments of the same shapes, dtypes and placement run that compiled program; any other
+    call falls back to the plain `jax.jit` function. Values are the same either way.
+    """
+
+    def __init__(self, fn: Callable):
+        self.jitted = jax.jit(fn)
+        self._pool: ThreadPoolExecutor | None = None
+        self._compiled: Future | None = None
+
+    @property
+    def started(self) -> bool:
+        """Whether calls run the program compiled by `start` (False before it or after a
+        call with other arguments fell back to the plain jit function)."""
+        return self._compiled is not None
+
+    def lower(self, *args: Any):
+        return self.jitted.lower(*args)
+
+    def start(self, *args: Any) -> None:
+        """Lowers for ``args`` and starts compiling on a worker thread (once)."""
+        if self._compiled is None:
+            lowered = self.jitted.lower(*args)
+            self._pool = ThreadPoolExecutor(max_workers=1)
+            self._compiled = self._pool.submit(lowered.compile)
+
+    def __call__(self, *args: Any) -> Any:
+        if self._compiled is not None:
+            compiled = self._compiled.result()
+            if self._pool is not None:
+                self._pool.shutdown(wait=False)
+                self._pool = None
+            try:
+                return compiled(*args)
+            except (TypeError, ValueError):  # other shapes, dtypes or shardings than at start
+                self._compiled = None
+        return self.jitted(*args)

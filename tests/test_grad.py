@@ -17,6 +17,8 @@ def x64():
 
 
 def test_rollout_gradient_matches_central_differences(x64):
+    """Without remat here; the game-loss test below goes through the default remat=True, so
+    both backward passes are checked against finite differences (remat changes no value)."""
     arm = A.load_arm("arm4")  # loaded under x64: the MJX model is float64
     assert arm.model.body_mass.dtype == jnp.float64
     rng = np.random.default_rng(0)
@@ -24,7 +26,7 @@ def test_rollout_gradient_matches_central_differences(x64):
     w = jnp.asarray(rng.normal(size=(3, arm.n_joints, 6)))
 
     def loss(tq):
-        traj = A.rollout_torques(arm, tq, 3)
+        traj = A.rollout(arm, lambda t, qpos, qvel: tq[t], tq.shape[0], 3, remat=False)
         view = jnp.concatenate([traj.joint_pos, traj.joint_rot], axis=-1)
         return jnp.sum(w * view) + 1e-3 * A.energy(traj, arm.timestep)
 
@@ -84,20 +86,3 @@ def test_game_loss_gradient_matches_directional_differences(x64):
             )
         )
         np.testing.assert_allclose(float(analytic), float(fd), rtol=1e-5)
-
-
-def test_remat_changes_no_gradient(x64):
-    """`remat` trades memory for recompute only: the rollout gradient is the same without it
-    (so runs that differ only in remat are the same experiment)."""
-    arm = A.load_arm("arm4")
-    rng = np.random.default_rng(2)
-    torques = jnp.asarray(rng.uniform(arm.ctrl_low, arm.ctrl_high, size=(2, arm.nu)) * 0.7)
-
-    def loss(tq, remat):
-        traj = A.rollout(arm, lambda t, q, v: tq[t], 2, 2, remat=remat)
-        return jnp.sum(traj.joint_pos**2) + 1e-3 * A.energy(traj, arm.timestep)
-
-    with_remat = jax.jit(jax.grad(lambda tq: loss(tq, True)))(torques)
-    without = jax.jit(jax.grad(lambda tq: loss(tq, False)))(torques)
-    assert np.abs(np.asarray(without)).max() > 1e-4
-    np.testing.assert_allclose(np.asarray(with_remat), np.asarray(without), rtol=1e-12, atol=1e-14)

@@ -22,6 +22,7 @@ def trained(setup):
         Pop.pair_keys(cfg.seed, cfg.population_size),
         lambda it, m: log.append((it, m)),
         trainer,
+        eval_keys=jax.random.PRNGKey(7)[None],
     )
     return state, log
 
@@ -38,6 +39,20 @@ def test_training_lifts_self_play_above_majority(setup, trained):
     first, last = log[0][1]["accuracy"], log[-1][1]["accuracy"]
     assert np.mean(last) > np.mean(first)
     assert [it for it, _ in log] == list(range(25, 151, 25))
+    assert log[-1][1]["accuracy_matrix"].shape == (1, cfg.population_size, cfg.population_size)
+
+
+def test_evaluation_compiled_ahead_equals_jit(setup, trained):
+    """`train` compiles the evaluation beside the first chunk; later calls run that program,
+    which gives what the plain jit function gives."""
+    _, _, trainer = setup
+    state, _ = trained
+    assert trainer.evaluate.started
+    keys = jax.random.PRNGKey(123)[None]
+    np.testing.assert_array_equal(
+        np.asarray(trainer.evaluate(state, keys)), np.asarray(trainer.evaluate.jitted(state, keys))
+    )
+    assert trainer.evaluate.started  # the trained state fits the program compiled ahead
 
 
 def test_no_nan_in_parameters_or_gradients(trained):

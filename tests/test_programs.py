@@ -28,3 +28,17 @@ def test_programs_match_jit_and_run_once():
     expected = jax.jit(g)(x, y)
     for key in ("dot", "max"):
         np.testing.assert_array_equal(out_b[key], np.asarray(expected[key]))
+
+
+def test_compile_threads_from_the_environment(monkeypatch):
+    from mjcomm.config import ConfigError
+    from mjcomm.programs import compile_threads
+
+    monkeypatch.delenv("MJCOMM_COMPILE_THREADS", raising=False)
+    assert compile_threads() is None
+    monkeypatch.setenv("MJCOMM_COMPILE_THREADS", "3")
+    assert compile_threads() == 3
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("MJCOMM_COMPILE_THREADS", bad)
+        with pytest.raises(ConfigError, match="MJCOMM_COMPILE_THREADS"):
+            compile_threads()
