@@ -59,14 +59,15 @@ class InvocationLog:
     ``OUT/reproduce.log.jsonl`` as it happens, one JSON object per line::
 
         {"invocation": k, "utc": "...", "t_s": seconds since this invocation began,
-         "event": "start" | "done" | a progress line, "command": "..." (start only)}
+         "event": "start" | "done" | a progress line,
+         "command": "...", "devices": [...], "commit": "..." (start only)}
 
     A line is flushed as soon as it is written, so an invocation that is killed (a timeout, a
     lost machine) still leaves its progress, and `read_invocations` can count its wall time up
     to its last line. ``--resume`` appends to the same file.
     """
 
-    def __init__(self, out: Path, command: str):
+    def __init__(self, out: Path, command: str, devices: list[str], commit: str):
         self.path = Path(out) / LOG_NAME
         self.invocation = len(read_invocations(self.path))
         self.start = time.time()
@@ -75,7 +76,7 @@ class InvocationLog:
         self._file = self.path.open("a", encoding="utf-8")
         if torn:  # a killed invocation's last write: end it so the next line parses
             self._file.write("\n")
-        self.write("start", command=command)
+        self.write("start", command=command, devices=devices, commit=commit)
 
     def write(self, event: str, **extra) -> None:
         """Appends one event, stamped with the UTC time and the seconds since the start."""
@@ -98,8 +99,9 @@ def read_invocations(path: Path) -> list[dict]:
 
     Returns:
         one dict per invocation: ``command``, ``started_utc``, ``wall_s`` (seconds to its last
-        recorded line, so a lower bound for an invocation that was cut off) and ``completed``
-        (whether it logged "done"). A torn last line (a killed write) is skipped.
+        recorded line, so a lower bound for an invocation that was cut off), ``completed``
+        (whether it logged "done"), ``devices`` and ``commit`` (None in a log written before
+        they were recorded). A torn last line (a killed write) is skipped.
     """
     path = Path(path)
     if not path.is_file():
@@ -112,14 +114,52 @@ def read_invocations(path: Path) -> list[dict]:
         except (ValueError, KeyError, TypeError):
             continue
         run = runs.setdefault(
-            k, {"command": None, "started_utc": rec.get("utc"), "wall_s": 0.0, "completed": False}
+            k,
+            {
+                "command": None,
+                "started_utc": rec.get("utc"),
+                "wall_s": 0.0,
+                "completed": False,
+                "devices": None,
+                "commit": None,
+            },
         )
         if rec.get("event") == "start":
-            run["command"] = rec.get("command")
+            for key in ("command", "devices", "commit"):
+                run[key] = rec.get(key)
             run["started_utc"] = rec.get("utc")
         run["wall_s"] = max(run["wall_s"], float(rec.get("t_s", 0.0)))
         run["completed"] = run["completed"] or rec.get("event") == "done"
     return [runs[k] for k in sorted(runs)]
+
+
+def per_invocation(record: dict, key: str) -> list[str | None]:
+    """The ``devices`` (joined) or ``commit`` of each invocation of a reproduce.json, oldest
+    first; None for one logged before they were recorded. The last invocation falls back to
+    the record's own provenance."""
+    provenance = record.get("provenance", {})
+    invocations = record.get("invocations") or [{}]
+    values = [inv.get(key) for inv in invocations]
+    if values[-1] is None:
+        values[-1] = provenance.get(key)
+    return [", ".join(v) if isinstance(v, list) else v for v in values]
+
+
+def describe_per_invocation(values: list[str | None]) -> str:
+    """``["A", "A", "B"]`` -> ``"A (invocations 1-2), B (invocation 3)"``; one value alone is
+    given bare; None reads "not recorded"."""
+    groups: dict[str, list[int]] = {}
+    for k, value in enumerate(values, 1):
+        groups.setdefault(value or "not recorded", []).append(k)
+    if len(groups) == 1:
+        return next(iter(groups))
+
+    def span(ks: list[int]) -> str:
+        if ks == list(range(ks[0], ks[-1] + 1)) and len(ks) > 1:
+            return f"invocations {ks[0]}-{ks[-1]}"
+        return ("invocation " if len(ks) == 1 else "invocations ") + ", ".join(map(str, ks))
+
+    return ", ".join(f"{value} ({span(ks)})" for value, ks in groups.items())
 
 
 class ReproduceError(ValueError):
@@ -288,8 +328,8 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
             imported[str(source)] = {
                 "runs": [],
                 "command": record.get("command"),
-                "commit": record.get("provenance", {}).get("commit"),
-                "devices": record.get("provenance", {}).get("devices"),
+                "commit": describe_per_invocation(per_invocation(record, "commit")),
+                "devices": describe_per_invocation(per_invocation(record, "devices")),
                 "wall_s": record.get("total_wall_s", record.get("wall_s")),
                 "wall_of_every_invocation": "total_wall_s" in record
                 and not record.get("earlier_invocations_unrecorded", False),
@@ -386,10 +426,10 @@ def format_markdown(result: dict) -> str:
         "",
         f"Command: `{result['command']}`  ",
         f"Scale: {result['scale']} (1 = the paper's: 10 pairs, batch 1024, 2000 iterations)  ",
-        f"Device: {', '.join(result['provenance']['devices'])}"
-        + (" (this invocation; imported runs name theirs below)" if result.get("imported") else "")
+        f"Device: {describe_per_invocation(per_invocation(result, 'devices'))}"
+        + (" (imported runs name theirs below)" if result.get("imported") else "")
         + "  ",
-        f"Commit: {result['provenance']['commit']}  ",
+        f"Commit: {describe_per_invocation(per_invocation(result, 'commit'))}  ",
         _wall_line(result),
         "",
     ]
@@ -401,7 +441,7 @@ def format_markdown(result: dict) -> str:
                 wall += " (its last invocation only)"
         lines.append(
             f"- {', '.join(entry['runs'])}: taken from `{source}` (device "
-            f"{', '.join(entry['devices'] or ['?'])}, commit {entry['commit']}{wall}; "
+            f"{_joined(entry['devices'])}, commit {entry['commit']}{wall}; "
             "not counted in the wall time above)"
         )
     if result.get("imported"):
@@ -480,6 +520,14 @@ def format_markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _joined(devices: str | list[str] | None) -> str:
+    """An imported entry's devices: a string, or a list in an imported.json written before
+    devices were recorded per invocation."""
+    if isinstance(devices, list):
+        return ", ".join(devices)
+    return devices or "?"
+
+
 def _wall_line(result: dict) -> str:
     runs = result.get("invocations", [])
     if len(runs) <= 1:
@@ -539,7 +587,8 @@ def reproduce(
     earlier_unrecorded = used and resume and not (out / LOG_NAME).is_file()
     (out / "runs").mkdir(parents=True, exist_ok=True)
     imported = import_runs(out, plan, log)
-    record = InvocationLog(out, command)
+    prov = ckpt.provenance()
+    record = InvocationLog(out, command, prov["devices"], prov["commit"])
 
     def logged(line: str) -> None:
         record.write(line)

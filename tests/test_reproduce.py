@@ -102,12 +102,12 @@ def test_paper_figures_only_for_paper_experiments():
 
 
 def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
-    first = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x")
+    first = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x", ["GPU A"], "abc")
     first.write("  iteration 100/2500, 199 s")
     first.close()  # killed: no "done"
     with (tmp_path / Rp.LOG_NAME).open("a") as f:
         f.write('{"invocation": 0, "t_s": 9')  # a write torn by the kill
-    second = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x --resume")
+    second = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x --resume", ["GPU B"], "def")
     second.write("done")
     second.close()
     runs = Rp.read_invocations(tmp_path / Rp.LOG_NAME)
@@ -116,8 +116,26 @@ def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
         "mjcomm reproduce --out x --resume",
     ]
     assert [r["completed"] for r in runs] == [False, True]
+    assert [(r["devices"], r["commit"]) for r in runs] == [(["GPU A"], "abc"), (["GPU B"], "def")]
+    assert Rp.describe_per_invocation(Rp.per_invocation({"invocations": runs}, "devices")) == (
+        "GPU A (invocation 1), GPU B (invocation 2)"
+    )
     assert all(0 <= r["wall_s"] < 60 for r in runs)
     assert Rp.read_invocations(tmp_path / "missing.jsonl") == []
+
+
+def test_devices_and_commits_named_per_invocation():
+    """A reproduction resumed on another card names both; a log written before devices were
+    recorded says so instead of naming the last invocation's card for all of them."""
+    assert Rp.describe_per_invocation(["a", "a"]) == "a"
+    assert Rp.describe_per_invocation(["a", None, "a", "b"]) == (
+        "a (invocations 1, 3), not recorded (invocation 2), b (invocation 4)"
+    )
+    n2n5 = json.loads((COMMITTED_N10.parent / "reproduce_h200_n2n5" / "reproduce.json").read_text())
+    assert Rp.describe_per_invocation(Rp.per_invocation(n2n5, "devices")) == (
+        "not recorded (invocations 1-3), NVIDIA H100 80GB HBM3 (invocation 4)"
+    )
+    assert Rp.per_invocation({"provenance": {"commit": "abc"}}, "commit") == ["abc"]
 
 
 def test_markdown_wall_time_of_several_invocations():
