@@ -445,7 +445,7 @@ def format_markdown(result: dict) -> str:
             "not counted in the wall time above)"
         )
     if result.get("imported"):
-        lines.append("")
+        lines += [_all_parts_line(result), ""]
     timings = result.get("timings", {})
     if len(result.get("invocations", [])) > 1 and timings:
         lines += ["Timings of the last invocation:", ""]
@@ -526,6 +526,18 @@ def _joined(devices: str | list[str] | None) -> str:
     if isinstance(devices, list):
         return ", ".join(devices)
     return devices or "?"
+
+
+def _all_parts_line(result: dict) -> str:
+    """The wall time of this invocation's reproduction and of every imported part, summed."""
+    entries = list(result["imported"].values())
+    total = result.get("total_wall_s", result["wall_s"]) + sum(e["wall_s"] or 0 for e in entries)
+    partial = any(e["wall_s"] is None or not e["wall_of_every_invocation"] for e in entries)
+    return (
+        f"All parts together: {'at least ' if partial else ''}{total:.0f} s wall, compiles "
+        "included"
+        + (" (a part that records only its last invocation counts that one)" if partial else "")
+    )
 
 
 def _wall_line(result: dict) -> str:

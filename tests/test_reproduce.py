@@ -260,6 +260,8 @@ def test_runs_from_puts_a_reproduction_together_from_its_parts(tmp_path):
     assert sum("taken from" in x for x in lines) == 4
     text = (out / "tables.md").read_text()
     assert "taken from `" in text and "(its last invocation only)" in text
+    total = result["total_wall_s"] + theirs["wall_s"]
+    assert f"All parts together: at least {total:.0f} s wall" in text
     # a later invocation keeps the record of what was taken
     again = Rp.reproduce(out, only=["n10"], resume=True, command="c2", progress=False, log=print)
     assert again["imported"] == result["imported"]
