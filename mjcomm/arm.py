@@ -21,6 +21,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjcomm.linalg import with_linalg
+
 with contextlib.redirect_stdout(io.StringIO()):
     # mujoco-mjx prints a notice when the optional Warp backend is absent; mjcomm uses impl='jax'.
     from mujoco import mjx
@@ -225,6 +227,7 @@ def rollout(
     substeps: int,
     data0: mjx.Data | None = None,
     remat: bool = True,
+    linalg: str = "xla",
 ) -> Trajectory:
     """Rolls out a closed-loop torque controller from the rest pose (or ``data0``).
 
@@ -235,7 +238,9 @@ def rollout(
     depends on nothing else, so every step rebuilds its `mjx.Data` from ``data0``. With
     ``remat`` each physics step is rematerialised (`jax.checkpoint`): reverse mode stores 2 nv
     numbers per step instead of every intermediate of `mjx.step`, and recomputes the step's
-    forward pass in the backward pass. The values are the same either way.
+    forward pass in the backward pass. The values are the same either way. ``linalg``
+    ``"unrolled"`` writes out the step's Cholesky factorisations and triangular solves
+    (`mjcomm.linalg`); the values are the same up to float rounding.
 
     Args:
         arm: the arm.
@@ -244,6 +249,7 @@ def rollout(
         substeps: k, physics steps per policy step (static).
         data0: starting state; the rest pose when None.
         remat: rematerialise every physics step in reverse mode.
+        linalg: ``"xla"`` or ``"unrolled"`` (see `mjcomm.linalg`).
 
     Returns:
         A `Trajectory` for one episode (no batch axis; vmap for a batch).
@@ -257,6 +263,7 @@ def rollout(
         impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
         return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
 
+    physics = with_linalg(physics, linalg)
     if remat:
         physics = jax.checkpoint(physics)
 
@@ -290,11 +297,17 @@ def rollout(
 
 
 def rollout_torques(
-    arm: Arm, torques: jax.Array, substeps: int, data0: mjx.Data | None = None
+    arm: Arm,
+    torques: jax.Array,
+    substeps: int,
+    data0: mjx.Data | None = None,
+    linalg: str = "xla",
 ) -> Trajectory:
     """Rolls out an open-loop torque sequence ``torques`` (T, nu), each held for ``substeps``."""
     torques = jnp.asarray(torques)
-    return rollout(arm, lambda t, qpos, qvel: torques[t], torques.shape[0], substeps, data0)
+    return rollout(
+        arm, lambda t, qpos, qvel: torques[t], torques.shape[0], substeps, data0, linalg=linalg
+    )
 
 
 def energy(traj: Trajectory, timestep: float, kind: str = "torque_sq") -> jax.Array:

@@ -119,7 +119,13 @@ def _profile(fn, arg, out: Path) -> list[dict]:
 
 
 def bench_config(
-    arm_name: str, pairs: int, batch: int, horizon: int, substeps: int, remat: bool = True
+    arm_name: str,
+    pairs: int,
+    batch: int,
+    horizon: int,
+    substeps: int,
+    remat: bool = True,
+    linalg: str = "xla",
 ):
     """The config every benchmark times: N = 5 intents, lambda = 0.1, one-iteration chunks."""
     from mjcomm import config as C
@@ -136,6 +142,7 @@ def bench_config(
             n_intents=5,
             energy_weight=0.1,
             remat=remat,
+            linalg=linalg,
         )
     )
 
@@ -150,6 +157,7 @@ def measure(
     sequential: bool = True,
     remat: bool = True,
     profile_dir: Path | None = None,
+    linalg: str = "xla",
 ) -> dict:
     """Runs the measurements and returns the figures as a dict (with ``profile_dir``, also
     the top operations of one traced training iteration and forward rollout)."""
@@ -160,7 +168,7 @@ def measure(
     from mjcomm.arm import load_arm
 
     arm = load_arm(arm_name)
-    cfg = bench_config(arm_name, pairs, batch, horizon, substeps, remat)
+    cfg = bench_config(arm_name, pairs, batch, horizon, substeps, remat, linalg)
     game = G.make_game(arm, cfg)
     trainer = Pop.make_trainer(game)
     state = trainer.init(Pop.pair_keys(0, pairs), game.conditions())
@@ -195,6 +203,7 @@ def measure(
         "horizon": horizon,
         "substeps": substeps,
         "remat": remat,
+        "linalg": linalg,
         "arm": Path(arm_name).name,
         # enum names without their prefix: mjINT_IMPLICITFAST -> implicitfast
         "integrator": mujoco.mjtIntegrator(arm.mj_model.opt.integrator)
@@ -323,6 +332,7 @@ def format_table(r: dict) -> str:
             f" = {r['physics_steps_per_iteration']} physics steps / iteration",
         ),
         ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
+        ("Cholesky and solves", r.get("linalg", "xla")),
         ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
         ("compile (train step)", f"{r['compile_s']:.1f} s"),
         ("train step memory", _bytes_text(r.get("train_bytes"))),
@@ -381,6 +391,7 @@ def main(args) -> None:
         args.arm,
         sequential=not args.skip_sequential,
         remat=not args.no_remat,
+        linalg=args.linalg,
         profile_dir=Path(profile) if profile else None,
     )
     print(format_table(result))

@@ -573,6 +573,13 @@ def build_parser() -> argparse.ArgumentParser:
         "rematerialising each physics step (config key remat)",
     )
     p.add_argument(
+        "--linalg",
+        default="xla",
+        choices=["xla", "unrolled"],
+        help="how mjx.step's Cholesky factorisations and triangular solves run (config key "
+        "linalg; default: %(default)s)",
+    )
+    p.add_argument(
         "--scaling",
         action="store_true",
         help="weak and strong scaling over 1, 2, 4, ... visible devices instead (--pairs is "

@@ -15,6 +15,7 @@ from typing import Any
 
 from mjcomm.arm import ENERGY_KINDS, bundled_file
 from mjcomm.intents import DISTRIBUTIONS
+from mjcomm.linalg import LINALG_KINDS
 
 RECEIVER_INPUTS = ("trajectory", "energy")
 
@@ -56,6 +57,12 @@ class Config:
         True,
         "Rematerialise every physics step in the backward pass (less memory and memory "
         "traffic, one more forward step); the numbers are the same either way.",
+    )
+    linalg: str = _f(
+        "xla",
+        "How mjx.step's Cholesky factorisations and triangular solves run: 'xla' (library "
+        "calls) or 'unrolled' (written out as array code, mjcomm.linalg); the numbers are the "
+        "same up to float rounding.",
     )
     hidden_size: int = _f(128, "Width of the two hidden layers of every MLP.")
     population_size: int = _f(10, "P, independently trained sender-receiver pairs.")
@@ -196,6 +203,7 @@ def validate(cfg: Config) -> None:
         cfg.energy_kind in ENERGY_KINDS,
         f"energy_kind={cfg.energy_kind!r}: use one of {ENERGY_KINDS}",
     )
+    need(cfg.linalg in LINALG_KINDS, f"linalg={cfg.linalg!r}: use one of {LINALG_KINDS}")
     need(
         cfg.receiver_input in RECEIVER_INPUTS,
         f"receiver_input={cfg.receiver_input!r}: use one of {RECEIVER_INPUTS}",

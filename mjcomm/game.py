@@ -223,7 +223,7 @@ def generate(game: Game, sender: agents.Params, intents: jax.Array, key: jax.Arr
             progress = t.astype(qpos.dtype) / c.horizon
             return agents.sender_torque(sender, qpos, qvel, progress, onehot, eps[t], low, high)
 
-        traj = rollout(arm, controller, c.horizon, c.substeps, remat=c.remat)
+        traj = rollout(arm, controller, c.horizon, c.substeps, remat=c.remat, linalg=c.linalg)
         return traj, energy(traj, arm.timestep, c.energy_kind)
 
     traj, phi = jax.vmap(one)(intents, noise)

@@ -1,0 +1,135 @@
+"""The written-out Cholesky and triangular solves (`mjcomm.linalg`) against LAPACK through
+`jax.lax.linalg`, and the physics step that uses them against C MuJoCo and `mjx.step`."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.extend import core
+from mujoco import mjx
+from numpy.testing import assert_allclose
+
+from mjcomm import arm as A
+from mjcomm import config as C
+from mjcomm import linalg as L
+from tests.test_arm import K, c_reference
+
+
+@pytest.fixture(scope="module")
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def spd(rng, batch, n):
+    a = rng.normal(size=(batch, n, n))
+    return a @ a.transpose(0, 2, 1) + n * np.eye(n)
+
+
+def test_cholesky_and_solves_match_lapack(x64):
+    rng = np.random.default_rng(0)
+    a = spd(rng, 3, 12)
+    a_lower_only = np.tril(a) + np.triu(rng.normal(size=a.shape), 1)  # potrf reads the lower
+    factor = np.asarray(L.cholesky_lower(jnp.asarray(a_lower_only)))
+    assert_allclose(factor, np.asarray(jax.lax.linalg.cholesky(a)), rtol=1e-12, atol=1e-12)
+    b = rng.normal(size=(3, 12, 2))
+    for lower in (True, False):
+        t = factor if lower else factor.transpose(0, 2, 1)
+        t = t + (np.triu(rng.normal(size=t.shape), 1) if lower else 0)  # other triangle unread
+        for transpose_a in (False, True):
+            for unit_diagonal in (False, True):
+                params = dict(
+                    left_side=True,
+                    lower=lower,
+                    transpose_a=transpose_a,
+                    conjugate_a=False,
+                    unit_diagonal=unit_diagonal,
+                )
+                ours = L.triangular_solve(jnp.asarray(t), jnp.asarray(b), **params)
+                ref = jax.lax.linalg.triangular_solve(jnp.asarray(t), jnp.asarray(b), **params)
+                assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="unknown linalg 'lu'"):
+        L.with_linalg(lambda x: x, "lu")
+    with pytest.raises(C.ConfigError, match="linalg='lu': use one of"):
+        C.from_dict(dict(linalg="lu"))
+
+
+def _targets(jaxpr: core.Jaxpr) -> int:
+    count = 0
+    for eqn in jaxpr.eqns:
+        count += eqn.primitive.name in ("cholesky", "triangular_solve")
+        for v in eqn.params.values():
+            if isinstance(v, core.ClosedJaxpr):
+                count += _targets(v.jaxpr)
+            elif isinstance(v, core.Jaxpr):
+                count += _targets(v)
+    return count
+
+
+def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
+    arm = A.load_arm("arm4")  # float64 under x64
+    d0 = arm.init_data()
+
+    def physics(qpos, qvel, ctrl):
+        d = mjx.step(arm.model, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        return d.qpos, d.qvel, d.actuator_force
+
+    rng = np.random.default_rng(1)
+    args = (
+        d0.qpos + 0.3 * jnp.asarray(rng.normal(size=arm.nq)),
+        jnp.asarray(rng.normal(size=arm.nv)),
+        jnp.asarray(rng.uniform(arm.ctrl_low, arm.ctrl_high)),
+    )
+    unrolled = L.unrolled(physics)
+    assert _targets(jax.make_jaxpr(physics)(*args).jaxpr) >= 2  # mjx.step has them ...
+    assert _targets(jax.make_jaxpr(unrolled)(*args).jaxpr) == 0  # ... and none is left
+    both = jax.jit(lambda *a: (unrolled(*a), physics(*a)))(*args)
+    for ours, ref in zip(*both, strict=True):
+        assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
+
+
+def test_cholesky_and_solve_gradients_match_lapack(x64):
+    """Reverse mode through the written-out pieces equals reverse mode through LAPACK's; the
+    rest of an unrolled step binds mjx.step's own primitives, so its gradient is mjx.step's.
+
+    The matrix is a = s + sᵀ + c: a symmetric function of s, as the mass matrix is of the
+    state. (The written-out factor reads only a's lower triangle, LAPACK's rule both, so their
+    gradients with respect to a's two triangles split differently; for a symmetric a they sum
+    to the same.)"""
+    rng = np.random.default_rng(3)
+    s = jnp.asarray(rng.normal(size=(2, 12, 12)))
+    c = jnp.asarray(spd(rng, 2, 12))
+    b = jnp.asarray(rng.normal(size=(2, 12, 1)))
+    w = jnp.asarray(rng.normal(size=(2, 12, 1)))
+
+    def solve(chol, tri):
+        def f(s, b):
+            factor = chol(s + jnp.swapaxes(s, -1, -2) + c)
+            y = tri(factor, b, left_side=True, lower=True, transpose_a=False)
+            x = tri(factor, y, left_side=True, lower=True, transpose_a=True)
+            return jnp.sum(w * x) + jnp.sum(jnp.sin(factor))
+
+        return f
+
+    def lax_tri(c, b, **kw):
+        return jax.lax.linalg.triangular_solve(c, b, **kw)
+
+    def our_tri(c, b, **kw):
+        return L.triangular_solve(c, b, conjugate_a=False, unit_diagonal=False, **kw)
+
+    ours = jax.grad(solve(L.cholesky_lower, our_tri), argnums=(0, 1))(s, b)
+    ref = jax.grad(solve(jax.lax.linalg.cholesky, lax_tri), argnums=(0, 1))(s, b)
+    for g, r in zip(ours, ref, strict=True):
+        assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-9, atol=1e-10)
+
+
+def test_unrolled_rollout_matches_c_mujoco(arm):
+    torques = np.random.default_rng(0).uniform(arm.ctrl_low, arm.ctrl_high, size=(3, arm.nu))
+    traj = jax.jit(lambda t: A.rollout_torques(arm, t, K, linalg="unrolled"))(
+        jnp.asarray(torques * 0.8)
+    )
+    ref = c_reference(arm.mj_model, arm.joint_body_ids, torques * 0.8, K)
+    assert_allclose(traj.qpos, ref["qpos"], atol=2e-4)
+    assert_allclose(traj.qvel, ref["qvel"], atol=2e-3)
+    assert_allclose(traj.actuator_force, ref["force"], rtol=1e-6, atol=1e-5)
+    assert np.abs(ref["qpos"][-1]).max() > 0.1
