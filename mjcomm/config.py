@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,6 +103,19 @@ class Config:
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def as_recorded(values: dict[str, Any], recorded: Iterable[str]) -> dict[str, Any]:
+    """``values`` (a `Config.to_dict()`) as a record written by an earlier version holds it: the
+    keys that record lacks (fields added since) are left out where they hold their default.
+
+    A field added since and left at its default changes nothing, so
+    ``checkpoint.config_hash(as_recorded(cfg.to_dict(), record))`` still equals the record's
+    hash, and a run or grid checkpointed by that version can be resumed.
+    """
+    recorded = set(recorded)
+    return {k: v for k, v in values.items() if k in recorded or v != FIELDS[k].default}
+
 
 EVAL_KEYS = ("eval_batch_size", "observer_iterations", "observer_batch_size", "observer_folds")
 """Config keys that only the evaluation reads (``mjcomm eval --set`` may change them)."""

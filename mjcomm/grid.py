@@ -14,6 +14,7 @@ eval`, `render` and `report` read like any other.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -158,7 +159,11 @@ def train_grid(
     grid_dir = Path(grid_dir)
     grid_dir.mkdir(parents=True, exist_ok=True)
     record = _record(grid)
-    chash = ckpt.config_hash(record["configs"])
+    hashed = record["configs"]
+    if (grid_dir / "grid.json").is_file():  # a grid.json of an earlier version may lack fields
+        earlier = json.loads((grid_dir / "grid.json").read_text()).get("configs", {})
+        hashed = {n: C.as_recorded(c, earlier.get(n, c)) for n, c in hashed.items()}
+    chash = ckpt.config_hash(hashed)
     start, state = R.load_matching_checkpoint(
         grid_dir,
         grid.state_like(),

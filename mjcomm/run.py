@@ -369,7 +369,8 @@ def train_run(
     trainer = trainer or Pop.make_trainer(game)
     keys = Pop.pair_keys(config.seed, config.population_size)
     chash = ckpt.config_hash(config.to_dict())
-    if resume:
+    if resume:  # hashed as the record holds it, which may predate fields added since
+        chash = ckpt.config_hash(C.as_recorded(config.to_dict(), stored["config"]))
         if stored.get("config_hash") != chash:
             raise ckpt.CheckpointError(
                 f"{str(out / 'config.json')!r}: config_hash does not match its config; "

@@ -305,3 +305,69 @@ def test_runs_from_refuses_other_experiments_and_unfinished_targets(tmp_path):
     assert imported[str(same)]["wall_s"] == 7.0 and imported[str(same)]["wall_of_every_invocation"]
     assert (out / "runs" / name / "eval.json").is_file()
     assert not list((out / "runs").glob(".*"))  # no temporary folder left
+
+
+def test_a_record_of_an_earlier_version_still_matches_its_hash():
+    """The committed N = 2 runs were recorded before `linalg` existed: hashed as recorded, the
+    config still matches, and only a changed value of the new field would not."""
+    from mjcomm import checkpoint as ckpt
+
+    run = COMMITTED_N10.parent / "reproduce_h200_n2n5" / "runs" / "paper_n2_traj_curr"
+    stored = json.loads((run / "config.json").read_text())
+    assert "linalg" not in stored["config"]
+    cfg = Rp.R.read_config(run)
+    assert ckpt.config_hash(cfg.to_dict()) != stored["config_hash"]  # the new key alone
+    assert (
+        ckpt.config_hash(C.as_recorded(cfg.to_dict(), stored["config"])) == (stored["config_hash"])
+    )
+    changed = cfg.replace(linalg="unrolled").to_dict()
+    assert ckpt.config_hash(C.as_recorded(changed, stored["config"])) != stored["config_hash"]
+
+
+def test_resume_takes_a_record_without_the_fields_added_since(tmp_path, monkeypatch):
+    """`mjcomm train --resume` of a run recorded before a field existed gets past the record's
+    hash check and looks for its checkpoint under that hash (stopped there: no training)."""
+    from mjcomm import checkpoint as ckpt
+
+    out = tmp_path / "run"
+    out.mkdir()
+    Rp.R.write_record(out, C.load_config(Path(__file__).parent / "tiny.toml"))
+    record = json.loads((out / "config.json").read_text())
+    del record["config"]["linalg"]
+    record["config_hash"] = ckpt.config_hash(record["config"])
+    (out / "config.json").write_text(json.dumps(record))
+    seen = {}
+
+    def stop(path, like, chash, mismatch):
+        seen["chash"] = chash
+        raise RuntimeError("stopped before training")
+
+    monkeypatch.setattr(Rp.R, "load_matching_checkpoint", stop)
+    with pytest.raises(RuntimeError, match="stopped before training"):
+        Rp.R.train_run(None, out, resume=True, progress=False)
+    assert seen["chash"] == record["config_hash"]
+
+
+def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, monkeypatch):
+    """The same for a grid checkpoint: an earlier grid.json's configs lack the new field."""
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import grid as Gr
+
+    cfg = C.load_config(Path(__file__).parent / "tiny.toml")
+    configs = {"a": cfg, "b": cfg.replace(seed=1)}
+    grid_dir = tmp_path / "grid"
+    grid_dir.mkdir()
+    earlier = {
+        n: {k: v for k, v in c.to_dict().items() if k != "linalg"} for n, c in configs.items()
+    }
+    (grid_dir / "grid.json").write_text(json.dumps({"runs": list(configs), "configs": earlier}))
+    seen = {}
+
+    def stop(path, like, chash, mismatch):
+        seen["chash"] = chash
+        raise RuntimeError("stopped before training")
+
+    monkeypatch.setattr(Gr.R, "load_matching_checkpoint", stop)
+    with pytest.raises(RuntimeError, match="stopped before training"):
+        Gr.train_grid(configs, {n: tmp_path / n for n in configs}, grid_dir, progress=False)
+    assert seen["chash"] == ckpt.config_hash(earlier)
