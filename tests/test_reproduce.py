@@ -324,7 +324,20 @@ def test_a_record_of_an_earlier_version_still_matches_its_hash():
     assert ckpt.config_hash(C.as_recorded(changed, stored["config"])) != stored["config_hash"]
 
 
-def test_resume_takes_a_record_without_the_fields_added_since(tmp_path, monkeypatch):
+@pytest.fixture
+def checkpoint_lookup(monkeypatch):
+    """Stops training where it looks up its checkpoint; records the config hash it asks for."""
+    seen = {}
+
+    def stop(path, like, chash, mismatch):
+        seen["chash"] = chash
+        raise RuntimeError("stopped before training")
+
+    monkeypatch.setattr(Rp.R, "load_matching_checkpoint", stop)  # grid.py calls it too
+    return seen
+
+
+def test_resume_takes_a_record_without_the_fields_added_since(tmp_path, checkpoint_lookup):
     """`mjcomm train --resume` of a run recorded before a field existed gets past the record's
     hash check and looks for its checkpoint under that hash (stopped there: no training)."""
     from mjcomm import checkpoint as ckpt
@@ -336,19 +349,12 @@ def test_resume_takes_a_record_without_the_fields_added_since(tmp_path, monkeypa
     del record["config"]["linalg"]
     record["config_hash"] = ckpt.config_hash(record["config"])
     (out / "config.json").write_text(json.dumps(record))
-    seen = {}
-
-    def stop(path, like, chash, mismatch):
-        seen["chash"] = chash
-        raise RuntimeError("stopped before training")
-
-    monkeypatch.setattr(Rp.R, "load_matching_checkpoint", stop)
     with pytest.raises(RuntimeError, match="stopped before training"):
         Rp.R.train_run(None, out, resume=True, progress=False)
-    assert seen["chash"] == record["config_hash"]
+    assert checkpoint_lookup["chash"] == record["config_hash"]
 
 
-def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, monkeypatch):
+def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, checkpoint_lookup):
     """The same for a grid checkpoint: an earlier grid.json's configs lack the new field."""
     from mjcomm import checkpoint as ckpt
     from mjcomm import grid as Gr
@@ -361,13 +367,6 @@ def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, 
         n: {k: v for k, v in c.to_dict().items() if k != "linalg"} for n, c in configs.items()
     }
     (grid_dir / "grid.json").write_text(json.dumps({"runs": list(configs), "configs": earlier}))
-    seen = {}
-
-    def stop(path, like, chash, mismatch):
-        seen["chash"] = chash
-        raise RuntimeError("stopped before training")
-
-    monkeypatch.setattr(Gr.R, "load_matching_checkpoint", stop)
     with pytest.raises(RuntimeError, match="stopped before training"):
         Gr.train_grid(configs, {n: tmp_path / n for n in configs}, grid_dir, progress=False)
-    assert seen["chash"] == ckpt.config_hash(earlier)
+    assert checkpoint_lookup["chash"] == ckpt.config_hash(earlier)
