@@ -361,6 +361,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from mjcomm import config as C
+    from mjcomm.linalg import LINALG_KINDS
 
     parser = argparse.ArgumentParser(
         prog="mjcomm",
@@ -575,7 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--linalg",
         default="xla",
-        choices=["xla", "unrolled"],
+        choices=LINALG_KINDS,
         help="how mjx.step's Cholesky factorisations and triangular solves run (config key "
         "linalg; default: %(default)s)",
     )
