@@ -183,16 +183,21 @@ def measure(
     intents = jnp.zeros((pairs, batch), jnp.int32)
     keys = jax.random.split(jax.random.PRNGKey(1), pairs)
 
-    @jax.jit
-    def forward(key_batch):
-        eps = jax.vmap(lambda s, i, k: G.generate(game, s, i, k))(
-            state.params.sender, intents, key_batch
-        )
-        return jnp.sum(eps.energy)
+    def compile_forward(game):
+        """The episodes alone (sender and physics, no gradient), compiled, and its compile s."""
 
-    t0 = time.perf_counter()
-    forward_c = forward.lower(keys).compile()
-    forward_compile_s = time.perf_counter() - t0
+        @jax.jit
+        def forward(key_batch):
+            eps = jax.vmap(lambda s, i, k: G.generate(game, s, i, k))(
+                state.params.sender, intents, key_batch
+            )
+            return jnp.sum(eps.energy)
+
+        t0 = time.perf_counter()
+        compiled = forward.lower(keys).compile()
+        return compiled, time.perf_counter() - t0
+
+    forward_c, forward_compile_s = compile_forward(game)
     forward_s = _time_calls(forward_c, keys, iterations)
 
     result = {
@@ -220,6 +225,12 @@ def measure(
         "forward_steps_per_s": steps_per_iter / forward_s,
         "train_over_forward": forward_s / train_s,
     }
+    if linalg != "xla":
+        # the ratio the speed goal names is against MJX as it comes: mjx.step's own linalg
+        stock_c, _ = compile_forward(G.make_game(arm, cfg.replace(linalg="xla")))
+        stock_s = _time_calls(stock_c, keys, iterations)
+        result["stock_forward_steps_per_s"] = steps_per_iter / stock_s
+        result["train_over_stock_forward"] = stock_s / train_s
     if profile_dir is not None:
         result["profile"] = {
             "train": _profile(compiled, state, Path(profile_dir) / "train"),
@@ -332,7 +343,7 @@ def format_table(r: dict) -> str:
             f" = {r['physics_steps_per_iteration']} physics steps / iteration",
         ),
         ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
-        ("Cholesky and solves", r.get("linalg", "xla")),
+        ("linalg (mjx.step)", r.get("linalg", "xla")),
         ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
         ("compile (train step)", f"{r['compile_s']:.1f} s"),
         ("train step memory", _bytes_text(r.get("train_bytes"))),
@@ -342,6 +353,14 @@ def format_table(r: dict) -> str:
         ("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"),
         ("train / forward", f"{r['train_over_forward']:.2f}"),
     ]
+    if "train_over_stock_forward" in r:
+        rows.append(
+            (
+                "forward, linalg xla",
+                f"{r['stock_forward_steps_per_s']:,.0f} physics steps/s (mjx.step as it comes)",
+            )
+        )
+        rows.append(("train / forward (xla)", f"{r['train_over_stock_forward']:.2f}"))
     if "vmap_speedup" in r:
         rows.append(("single-pair iteration", f"{r['single_pair_iteration_s'] * 1e3:.1f} ms"))
         rows.append(

@@ -577,8 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--linalg",
         default="xla",
         choices=LINALG_KINDS,
-        help="how mjx.step's Cholesky factorisations and triangular solves run (config key "
-        "linalg; default: %(default)s)",
+        help="how mjx.step's Cholesky factorisations, solves and matrix products run (config "
+        "key linalg; default: %(default)s)",
     )
     p.add_argument(
         "--scaling",

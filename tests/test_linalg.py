@@ -54,15 +54,35 @@ def test_cholesky_and_solves_match_lapack(x64):
         C.from_dict(dict(linalg="lu"))
 
 
-def _targets(jaxpr: core.Jaxpr) -> int:
+@pytest.mark.parametrize(
+    "lhs_shape, rhs_shape, dimension_numbers",
+    [
+        ((3, 4), (4, 5), (((1,), (0,)), ((), ()))),  # matrix product
+        ((12, 12), (12,), (((1,), (0,)), ((), ()))),  # matrix-vector
+        ((2, 3, 4), (2, 4), (((2,), (1,)), ((0,), (0,)))),  # batched
+        ((2, 3, 4), (4, 3, 2), (((1, 2), (1, 0)), ((), ()))),  # two contracted axes, permuted
+        ((6, 2, 3), (2, 3, 6), (((2,), (1,)), ((1,), (0,)))),  # batch axis not leading
+        ((3,), (4,), (((), ()), ((), ()))),  # outer product
+    ],
+)
+def test_dot_general_matches_lax(x64, lhs_shape, rhs_shape, dimension_numbers):
+    rng = np.random.default_rng(4)
+    lhs, rhs = (jnp.asarray(rng.normal(size=s)) for s in (lhs_shape, rhs_shape))
+    ours = L.dot_general(lhs, rhs, dimension_numbers=dimension_numbers)
+    ref = jax.lax.dot_general(lhs, rhs, dimension_numbers)
+    assert ours.shape == ref.shape
+    assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
+
+
+def _targets(jaxpr: core.Jaxpr, names=("cholesky", "triangular_solve")) -> int:
     count = 0
     for eqn in jaxpr.eqns:
-        count += eqn.primitive.name in ("cholesky", "triangular_solve")
+        count += eqn.primitive.name in names
         for v in eqn.params.values():
             if isinstance(v, core.ClosedJaxpr):
-                count += _targets(v.jaxpr)
+                count += _targets(v.jaxpr, names)
             elif isinstance(v, core.Jaxpr):
-                count += _targets(v)
+                count += _targets(v, names)
     return count
 
 
@@ -81,11 +101,16 @@ def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
         jnp.asarray(rng.uniform(arm.ctrl_low, arm.ctrl_high)),
     )
     unrolled = L.unrolled(physics)
+    fused = L.with_linalg(physics, "fused")
     assert _targets(jax.make_jaxpr(physics)(*args).jaxpr) >= 2  # mjx.step has them ...
     assert _targets(jax.make_jaxpr(unrolled)(*args).jaxpr) == 0  # ... and none is left
-    both = jax.jit(lambda *a: (unrolled(*a), physics(*a)))(*args)
-    for ours, ref in zip(*both, strict=True):
+    dots = ("dot_general",)
+    assert _targets(jax.make_jaxpr(unrolled)(*args).jaxpr, dots) >= 10  # products stay ...
+    assert _targets(jax.make_jaxpr(fused)(*args).jaxpr, (*dots, "cholesky")) == 0  # ... or not
+    every = jax.jit(lambda *a: (unrolled(*a), fused(*a), physics(*a)))(*args)
+    for ours, fused_ours, ref in zip(*every, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
+        assert_allclose(np.asarray(fused_ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
 
 
 def test_cholesky_and_solve_gradients_match_lapack(x64):
@@ -123,9 +148,10 @@ def test_cholesky_and_solve_gradients_match_lapack(x64):
         assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-9, atol=1e-10)
 
 
-def test_unrolled_rollout_matches_c_mujoco(arm):
+@pytest.mark.parametrize("linalg", ["unrolled", "fused"])
+def test_unrolled_rollout_matches_c_mujoco(arm, linalg):
     torques = np.random.default_rng(0).uniform(arm.ctrl_low, arm.ctrl_high, size=(3, arm.nu))
-    traj = jax.jit(lambda t: A.rollout_torques(arm, t, K, linalg="unrolled"))(
+    traj = jax.jit(lambda t: A.rollout_torques(arm, t, K, linalg=linalg))(
         jnp.asarray(torques * 0.8)
     )
     ref = c_reference(arm.mj_model, arm.joint_body_ids, torques * 0.8, K)
