@@ -18,11 +18,13 @@ ordinary traceable function, so ``jax.grad``, ``jax.vmap``, ``lax.scan`` and
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.extend import core
 from jax.extend.core import primitives
 
@@ -36,13 +38,15 @@ def cholesky_lower(a: jax.Array) -> jax.Array:
     """
     n = a.shape[-1]
     rows = jnp.arange(n)
-    factor = jnp.zeros_like(a)
+    columns: list[jax.Array] = []  # columns of L, each (..., n); stacked at the end
     for j in range(n):
         # column j of a minus sum_k L[:, k] L[j, k] over the columns k < j already filled
-        v = a[..., :, j] - jnp.sum(factor * factor[..., j, None, :], axis=-1)
+        v = a[..., :, j]
+        for column in columns:
+            v = v - column * column[..., j : j + 1]
         pivot = jnp.sqrt(v[..., j : j + 1])
-        factor = factor.at[..., :, j].set(jnp.where(rows >= j, v / pivot, 0.0))
-    return factor
+        columns.append(jnp.where(rows >= j, v / pivot, 0.0))
+    return jnp.stack(columns, axis=-1)
 
 
 def triangular_solve(
@@ -66,13 +70,15 @@ def triangular_solve(
         t = jnp.conj(t)
     forward = lower != transpose_a  # t is lower triangular: solve from the first row
     n = t.shape[-1]
-    x = jnp.zeros(b.shape, jnp.result_type(t, b))
+    solved: dict[int, jax.Array] = {}  # row i of X, each (..., m)
     for i in range(n) if forward else reversed(range(n)):
-        s = b[..., i, :] - jnp.sum(t[..., i, :, None] * x, axis=-2)
+        s = b[..., i, :]
+        for k, row in solved.items():
+            s = s - t[..., i, k, None] * row
         if not unit_diagonal:
             s = s / t[..., i, i, None]
-        x = x.at[..., i, :].set(s)
-    return x
+        solved[i] = s.astype(jnp.result_type(t, b))
+    return jnp.stack([solved[i] for i in range(n)], axis=-2)
 
 
 def dot_general(
@@ -104,8 +110,96 @@ def dot_general(
     return jnp.sum(lhs * rhs, axis=axes) if axes else lhs * rhs
 
 
+_MAX_ONE_HOT = 4096
+"""Most entries a scatter's one-hot matrix may have for it to be written out."""
+
+_MAX_SEGMENTS = 64
+"""Most contiguous runs a gather's index map may have for it to be written out as slices."""
+
+
+_no_context = contextlib.nullcontext
+
+
+def _is_traced(x: Any) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Array | None:
+    """A gather with concrete ``indices`` as a concatenation of contiguous slices of the
+    flattened operand, or None where that does not apply (fill values, too many runs).
+
+    Reverse mode turns a gather into a scatter-add, which a GPU runs as its own kernel with
+    atomic adds; the transpose of a slice is a pad, which XLA fuses like any elementwise op."""
+    size = int(np.prod(operand.shape))
+    if size == 0 or size >= 2**30:
+        return None
+    with jax.ensure_compile_time_eval():
+        source = jnp.arange(size, dtype=jnp.int32).reshape(operand.shape)
+        taken = np.asarray(primitives.gather_p.bind(source, indices, **params))
+        shifted = np.asarray(primitives.gather_p.bind(source + size, indices, **params))
+    if taken.size == 0 or not (shifted - taken == size).all():
+        return None  # some output is a fill value, not an operand element
+    flat_taken = taken.ravel()
+    breaks = np.flatnonzero(np.diff(flat_taken) != 1) + 1
+    starts = [0, *breaks.tolist()]
+    ends = [*breaks.tolist(), flat_taken.size]
+    if len(starts) > _MAX_SEGMENTS:
+        return None
+    flat = operand.reshape(-1)
+    pieces = [
+        jax.lax.slice(flat, (int(flat_taken[a]),), (int(flat_taken[a]) + b - a,))
+        for a, b in zip(starts, ends, strict=True)
+    ]
+    out = pieces[0] if len(pieces) == 1 else jax.lax.concatenate(pieces, 0)
+    return out.reshape(taken.shape)
+
+
+def _one_hot(fn: Callable, n: int, dtype) -> np.ndarray:
+    """The (out, n) matrix of a linear ``fn`` of a flat (n,) vector, from the basis vectors."""
+    with jax.ensure_compile_time_eval():
+        columns = jax.vmap(fn)(jnp.eye(n, dtype=dtype))
+    return np.asarray(columns).reshape(n, -1).T
+
+
+def _matvec(matrix: np.ndarray, x: jax.Array) -> jax.Array:
+    """``matrix @ x`` for a concrete (out, n) matrix, as a broadcast product and a sum."""
+    return jnp.sum(jnp.asarray(matrix, x.dtype) * x[None, :], axis=-1)
+
+
+def _scatter_as_one_hot(
+    prim, operand: jax.Array, indices: np.ndarray, updates: jax.Array, params: dict
+) -> jax.Array | None:
+    """A scatter or scatter-add with concrete ``indices`` as a product with a one-hot matrix,
+    or None where that does not apply (large, or a scatter that writes one place twice)."""
+    n, u = int(np.prod(operand.shape)), int(np.prod(updates.shape))
+    if n * u > _MAX_ONE_HOT or n == 0 or u == 0:
+        return None
+    dtype = jnp.result_type(operand, updates)
+    if not jnp.issubdtype(dtype, jnp.inexact):
+        return None
+
+    def spread(flat_updates):
+        zeros = jnp.zeros(operand.shape, dtype)
+        return prim.bind(zeros, indices, flat_updates.reshape(updates.shape), **params).ravel()
+
+    spreads = _one_hot(spread, u, dtype)  # (n, u)
+    added = _matvec(spreads, updates.reshape(-1).astype(dtype))
+    if prim is primitives.scatter_add_p:
+        return operand + added.reshape(operand.shape)
+    hits = spreads.sum(axis=1)
+    if (hits > 1).any():
+        return None  # which update lands is unspecified
+    with jax.ensure_compile_time_eval():
+        kept = primitives.scatter_p.bind(
+            jnp.ones(operand.shape, dtype), indices, jnp.zeros(updates.shape, dtype), **params
+        )
+    kept = np.asarray(kept)
+    return operand * jnp.asarray(kept, dtype) + added.reshape(operand.shape)
+
+
 _TARGETS = (primitives.cholesky_p, primitives.triangular_solve_p)
-_FUSED_TARGETS = (*_TARGETS, primitives.dot_general_p)
+_INDEXING = (primitives.gather_p, primitives.scatter_p, primitives.scatter_add_p)
+_FUSED_TARGETS = (*_TARGETS, primitives.dot_general_p, *_INDEXING)
 
 
 def _contains_target(jaxpr: core.Jaxpr, targets: tuple) -> bool:
@@ -121,8 +215,14 @@ def _contains_target(jaxpr: core.Jaxpr, targets: tuple) -> bool:
     return False
 
 
+def _bind_params(eqn) -> dict:
+    params = eqn.primitive.get_bind_params(eqn.params)
+    return params[1] if isinstance(params, tuple) else params  # older JAX: (subfuns, params)
+
+
 def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> list:
     env: dict[Any, Any] = {}
+    indexing = primitives.gather_p in targets
 
     def read(v):
         return v.val if isinstance(v, core.Literal) else env[v]
@@ -132,7 +232,17 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
         prim = eqn.primitive
-        if prim is primitives.cholesky_p:
+        outs = None
+        if indexing and prim in _INDEXING and not _is_traced(invals[1]):
+            params = _bind_params(eqn)
+            if prim is primitives.gather_p:
+                out = _gather_as_slices(invals[0], invals[1], params)
+            else:
+                out = _scatter_as_one_hot(prim, *invals, params)
+            outs = None if out is None else [out]
+        if outs is not None:
+            pass
+        elif prim is primitives.cholesky_p:
             outs = [cholesky_lower(*invals)]
         elif prim is primitives.triangular_solve_p:
             outs = [triangular_solve(*invals, **eqn.params)]
@@ -146,7 +256,10 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
             subfuns = ()
             if isinstance(params, tuple):  # older JAX: (subfuns, params)
                 subfuns, params = params
-            with eqn.ctx.manager:
+            # with ``indexing``, fold what depends on constants alone (index arithmetic), so
+            # that gathers and scatters see concrete indices
+            fold = indexing and not eqn.effects and not any(map(_is_traced, invals))
+            with eqn.ctx.manager, jax.ensure_compile_time_eval() if fold else _no_context():
                 outs = prim.bind(*subfuns, *invals, **params)
             if not prim.multiple_results:
                 outs = [outs]
