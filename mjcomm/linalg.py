@@ -1,18 +1,25 @@
-"""Small dense linear algebra as plain array code, put in place of XLA's Cholesky and triangular
-solves inside a traced function such as `mjx.step` (config key ``linalg = "unrolled"``).
+"""Small dense linear algebra and indexing as plain array code, put in place of XLA's library
+calls and scatters inside a traced function such as `mjx.step` (config key ``linalg``).
 
 `mjx.step` of a dense-matrix arm factorises the mass matrix (and, with ``implicitfast``, the
 mass matrix plus the damping term) and solves with the factors at every physics step. XLA
 lowers those to library calls (cuSOLVER's batched ``potrf`` and ``trsm`` on a GPU), which for
-a batch of many 12 × 12 matrices cost a large share of a step (`mjcomm bench --profile`). Here
-each factorisation and solve is written out as n steps of ordinary array operations, which XLA
-fuses with the rest of the step. The values are those of the library calls up to float
-rounding (tested against them in float64).
+a batch of many 12 × 12 matrices cost a large share of a step (`mjcomm bench --profile`).
+
+- ``"unrolled"``: each factorisation and solve is written out as n steps of ordinary array
+  operations, which XLA fuses with the rest of the step.
+- ``"fused"``: that, and also every matrix product (`dot_general`, else a cuBLAS call per tiny
+  product) as a broadcast product and a sum; every gather with constant indices as slices
+  (reverse mode then pads instead of running an atomic scatter-add); every small scatter with
+  constant indices as a product with a one-hot matrix. Index arithmetic that depends on
+  constants alone is folded first, so that the indices are known when the function is traced.
+
+The values are those of the library calls up to float rounding (tested against them in
+float64).
 
 `unrolled` is a function transform: it traces a function to a jaxpr and evaluates that jaxpr
-with ``cholesky`` and ``triangular_solve`` equations replaced by `cholesky_lower` and
-`triangular_solve`, entering only the nested ``jit`` calls that contain them. The result is an
-ordinary traceable function, so ``jax.grad``, ``jax.vmap``, ``lax.scan`` and
+with those equations replaced, entering only the nested ``jit`` calls that contain them. The
+result is an ordinary traceable function, so ``jax.grad``, ``jax.vmap``, ``lax.scan`` and
 ``jax.checkpoint`` apply to it as to the original. No global state is changed.
 """
 
@@ -232,16 +239,14 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
         prim = eqn.primitive
-        outs = None
+        written = None  # the equation's result written out, where it is
         if indexing and prim in _INDEXING and not _is_traced(invals[1]):
-            params = _bind_params(eqn)
             if prim is primitives.gather_p:
-                out = _gather_as_slices(invals[0], invals[1], params)
+                written = _gather_as_slices(invals[0], invals[1], _bind_params(eqn))
             else:
-                out = _scatter_as_one_hot(prim, *invals, params)
-            outs = None if out is None else [out]
-        if outs is not None:
-            pass
+                written = _scatter_as_one_hot(prim, *invals, _bind_params(eqn))
+        if written is not None:
+            outs = [written]
         elif prim is primitives.cholesky_p:
             outs = [cholesky_lower(*invals)]
         elif prim is primitives.triangular_solve_p:
@@ -267,11 +272,11 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
     return [read(v) for v in jaxpr.outvars]
 
 
-def unrolled(fn: Callable, dots: bool = False) -> Callable:
-    """``fn`` with every Cholesky factorisation and triangular solve written out (see the module
-    docstring), and with ``dots`` every matrix product too (`dot_general`). ``fn`` takes and
-    returns pytrees of arrays."""
-    targets = _FUSED_TARGETS if dots else _TARGETS
+def unrolled(fn: Callable, fused: bool = False) -> Callable:
+    """``fn`` with every Cholesky factorisation and triangular solve written out, and with
+    ``fused`` its matrix products, gathers and scatters too (see the module docstring). ``fn``
+    takes and returns pytrees of arrays."""
+    targets = _FUSED_TARGETS if fused else _TARGETS
 
     def wrapped(*args):
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
@@ -283,10 +288,10 @@ def unrolled(fn: Callable, dots: bool = False) -> Callable:
 
 
 def with_linalg(fn: Callable, kind: str) -> Callable:
-    """``fn`` as it is (``"xla"``), `unrolled` (``"unrolled"``), or `unrolled` with its matrix
-    products written out too (``"fused"``)."""
+    """``fn`` as it is (``"xla"``), `unrolled` (``"unrolled"``) or ``unrolled(fn, fused=True)``
+    (``"fused"``)."""
     if kind == "xla":
         return fn
     if kind in ("unrolled", "fused"):
-        return unrolled(fn, dots=kind == "fused")
+        return unrolled(fn, fused=kind == "fused")
     raise ValueError(f"unknown linalg {kind!r}: use one of {', '.join(LINALG_KINDS)}")

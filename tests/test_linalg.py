@@ -74,6 +74,33 @@ def test_dot_general_matches_lax(x64, lhs_shape, rhs_shape, dimension_numbers):
     assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
 
 
+def test_fused_indexing_matches_jnp_with_gradients(x64):
+    """Gathers and scatters with constant indices, written out, give jnp's values and
+    gradients; reverse mode then runs no scatter-add."""
+    rng = np.random.default_rng(5)
+    order = np.array([3, 4, 5, 0, 1, 1, 7])  # runs, a repeat, a step back
+    spots = np.array([[0, 2], [5, 1]])
+
+    def fn(x, y):
+        index = jnp.asarray(order) % 8  # index arithmetic on constants: folded
+        a = x[index]  # gather
+        b = x.reshape(2, 4)[:, 1:3]  # gather-free slice
+        c = jnp.zeros((6, 3)).at[spots[:, 0], spots[:, 1]].add(y)  # scatter-add
+        d = x.reshape(2, 4).at[1, jnp.array([0, 3])].set(y)  # scatter
+        return jnp.sum(jnp.sin(a) * a) + jnp.sum(b**2) + jnp.sum(jnp.cos(c)) + jnp.sum(d**3)
+
+    x, y = jnp.asarray(rng.normal(size=8)), jnp.asarray(rng.normal(size=2))
+    fused = L.unrolled(fn, fused=True)
+    assert_allclose(float(fused(x, y)), float(fn(x, y)), rtol=1e-13)
+    ours = jax.grad(fused, argnums=(0, 1))(x, y)
+    ref = jax.grad(fn, argnums=(0, 1))(x, y)
+    for g, r in zip(ours, ref, strict=True):
+        assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-12, atol=1e-13)
+    names = ("gather", "scatter", "scatter-add")
+    assert _targets(jax.make_jaxpr(jax.grad(fn))(x, y).jaxpr, names) >= 4
+    assert _targets(jax.make_jaxpr(jax.grad(fused))(x, y).jaxpr, names) == 0
+
+
 def _targets(jaxpr: core.Jaxpr, names=("cholesky", "triangular_solve")) -> int:
     count = 0
     for eqn in jaxpr.eqns:
@@ -107,6 +134,9 @@ def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
     dots = ("dot_general",)
     assert _targets(jax.make_jaxpr(unrolled)(*args).jaxpr, dots) >= 10  # products stay ...
     assert _targets(jax.make_jaxpr(fused)(*args).jaxpr, (*dots, "cholesky")) == 0  # ... or not
+    indexing = ("gather", "scatter", "scatter-add")
+    assert _targets(jax.make_jaxpr(physics)(*args).jaxpr, indexing) >= 100
+    assert _targets(jax.make_jaxpr(fused)(*args).jaxpr, indexing) <= 5
     every = jax.jit(lambda *a: (unrolled(*a), fused(*a), physics(*a)))(*args)
     for ours, fused_ours, ref in zip(*every, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
