@@ -25,7 +25,6 @@ result is an ordinary traceable function, so ``jax.grad``, ``jax.vmap``, ``lax.s
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 from typing import Any
 
@@ -124,7 +123,9 @@ _MAX_SEGMENTS = 64
 """Most contiguous runs a gather's index map may have for it to be written out as slices."""
 
 
-_no_context = contextlib.nullcontext
+def _on_host():
+    """Where trace-time evaluation runs: the host CPU (compiling tiny programs for it is cheap)."""
+    return jax.default_device(jax.devices("cpu")[0])
 
 
 def _is_traced(x: Any) -> bool:
@@ -140,7 +141,7 @@ def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Arr
     size = int(np.prod(operand.shape))
     if size == 0 or size >= 2**30:
         return None
-    with jax.ensure_compile_time_eval():
+    with jax.ensure_compile_time_eval(), _on_host():
         source = jnp.arange(size, dtype=jnp.int32).reshape(operand.shape)
         taken = np.asarray(primitives.gather_p.bind(source, indices, **params))
         shifted = np.asarray(primitives.gather_p.bind(source + size, indices, **params))
@@ -163,7 +164,7 @@ def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Arr
 
 def _one_hot(fn: Callable, n: int, dtype) -> np.ndarray:
     """The (out, n) matrix of a linear ``fn`` of a flat (n,) vector, from the basis vectors."""
-    with jax.ensure_compile_time_eval():
+    with jax.ensure_compile_time_eval(), _on_host():
         columns = jax.vmap(fn)(jnp.eye(n, dtype=dtype))
     return np.asarray(columns).reshape(n, -1).T
 
@@ -196,12 +197,83 @@ def _scatter_as_one_hot(
     hits = spreads.sum(axis=1)
     if (hits > 1).any():
         return None  # which update lands is unspecified
-    with jax.ensure_compile_time_eval():
+    with jax.ensure_compile_time_eval(), _on_host():
         kept = primitives.scatter_p.bind(
             jnp.ones(operand.shape, dtype), indices, jnp.zeros(updates.shape, dtype), **params
         )
     kept = np.asarray(kept)
     return operand * jnp.asarray(kept, dtype) + added.reshape(operand.shape)
+
+
+def _broadcast_in_dim(x, *, shape, broadcast_dimensions, **_):
+    placed = [1] * len(shape)
+    for axis, size in zip(broadcast_dimensions, np.shape(x), strict=True):
+        placed[axis] = size
+    return np.broadcast_to(np.reshape(x, placed), shape)
+
+
+def _iota(*, dtype, shape, dimension, **_):
+    along = np.arange(shape[dimension], dtype=dtype)
+    return np.broadcast_to(
+        along.reshape([-1 if i == dimension else 1 for i in range(len(shape))]), shape
+    )
+
+
+def _select_n(which, *cases):
+    if np.asarray(which).dtype == bool:
+        return np.where(which, cases[1], cases[0])
+    return np.choose(np.asarray(which, dtype=np.int64), cases)
+
+
+_NUMPY_RULES: dict[Any, Callable] = {
+    primitives.broadcast_in_dim_p: _broadcast_in_dim,
+    primitives.iota_p: _iota,
+    primitives.select_n_p: _select_n,
+    primitives.add_p: np.add,
+    primitives.sub_p: np.subtract,
+    primitives.mul_p: np.multiply,
+    primitives.neg_p: np.negative,
+    primitives.lt_p: np.less,
+    primitives.le_p: np.less_equal,
+    primitives.gt_p: np.greater,
+    primitives.ge_p: np.greater_equal,
+    primitives.eq_p: np.equal,
+    primitives.ne_p: np.not_equal,
+    primitives.squeeze_p: lambda x, *, dimensions: np.squeeze(x, axis=tuple(dimensions)),
+    primitives.convert_element_type_p: lambda x, *, new_dtype, **_: np.asarray(x).astype(new_dtype),
+    primitives.reshape_p: lambda x, *, new_sizes, dimensions=None, **_: np.reshape(x, new_sizes),
+    primitives.concatenate_p: lambda *xs, dimension: np.concatenate(xs, axis=dimension),
+    primitives.transpose_p: lambda x, *, permutation: np.transpose(x, permutation),
+    primitives.copy_p: lambda x: np.array(x),
+    primitives.slice_p: lambda x, *, start_indices, limit_indices, strides=None: np.asarray(x)[
+        tuple(
+            slice(a, b, c)
+            for a, b, c in zip(
+                start_indices, limit_indices, strides or [1] * len(start_indices), strict=True
+            )
+        )
+    ],
+}
+"""NumPy versions of the primitives that index arithmetic on constants uses, for folding it at
+trace time without compiling each operation for the device."""
+
+
+def _fold(eqn, invals: list) -> list:
+    """The outputs of an equation whose inputs are all concrete, computed at trace time: in
+    NumPy where a rule exists and gives the expected shape and dtype, else by JAX."""
+    rule = _NUMPY_RULES.get(eqn.primitive)
+    if rule is not None and not eqn.primitive.multiple_results:
+        try:
+            out = np.asarray(rule(*[np.asarray(x) for x in invals], **eqn.params))
+        except (TypeError, ValueError):
+            out = None
+        aval = eqn.outvars[0].aval
+        if out is not None and out.shape == aval.shape and out.dtype == aval.dtype:
+            return [out]
+    params = _bind_params(eqn)
+    with eqn.ctx.manager, jax.ensure_compile_time_eval(), _on_host():
+        outs = eqn.primitive.bind(*invals, **params)
+    return outs if eqn.primitive.multiple_results else [outs]
 
 
 _TARGETS = (primitives.cholesky_p, primitives.triangular_solve_p)
@@ -253,18 +325,22 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
             outs = [triangular_solve(*invals, **eqn.params)]
         elif prim is primitives.dot_general_p and prim in targets:
             outs = [dot_general(*invals, **eqn.params)]
-        elif prim is primitives.jit_p and _contains_target(eqn.params["jaxpr"].jaxpr, targets):
+        elif prim is primitives.jit_p and (
+            _contains_target(eqn.params["jaxpr"].jaxpr, targets)
+            or (indexing and not any(map(_is_traced, invals)))
+        ):
             inner = eqn.params["jaxpr"]
             outs = _evaluate(inner.jaxpr, list(inner.consts), invals, targets)
+        elif indexing and not eqn.effects and not any(map(_is_traced, invals)):
+            # with ``indexing``, fold what depends on constants alone (index arithmetic), so
+            # that gathers and scatters see concrete indices
+            outs = _fold(eqn, invals)
         else:
             params = prim.get_bind_params(eqn.params)
             subfuns = ()
             if isinstance(params, tuple):  # older JAX: (subfuns, params)
                 subfuns, params = params
-            # with ``indexing``, fold what depends on constants alone (index arithmetic), so
-            # that gathers and scatters see concrete indices
-            fold = indexing and not eqn.effects and not any(map(_is_traced, invals))
-            with eqn.ctx.manager, jax.ensure_compile_time_eval() if fold else _no_context():
+            with eqn.ctx.manager:
                 outs = prim.bind(*subfuns, *invals, **params)
             if not prim.multiple_results:
                 outs = [outs]
