@@ -22,6 +22,7 @@ from __future__ import annotations
 import collections
 import gzip
 import json
+import shlex
 import time
 from pathlib import Path
 
@@ -158,9 +159,11 @@ def measure(
     remat: bool = True,
     profile_dir: Path | None = None,
     linalg: str = "xla",
+    train: bool = True,
 ) -> dict:
     """Runs the measurements and returns the figures as a dict (with ``profile_dir``, also
-    the top operations of one traced training iteration and forward rollout)."""
+    the top operations of one traced training iteration and forward rollout; without
+    ``train``, the forward rollouts alone)."""
     import mujoco
 
     from mjcomm import game as G
@@ -174,10 +177,11 @@ def measure(
     state = trainer.init(Pop.pair_keys(0, pairs), game.conditions())
     step = trainer.step
 
-    t0 = time.perf_counter()
-    compiled = step.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    train_s = _time_calls(compiled, state, iterations)
+    if train:
+        t0 = time.perf_counter()
+        compiled = step.lower(state).compile()
+        compile_s = time.perf_counter() - t0
+        train_s = _time_calls(compiled, state, iterations)
     steps_per_iter = pairs * batch * horizon * substeps
 
     intents = jnp.zeros((pairs, batch), jnp.int32)
@@ -216,27 +220,31 @@ def measure(
         .lower(),
         "jacobian": mujoco.mjtJacobian(arm.mj_model.opt.jacobian).name.split("_", 1)[1].lower(),
         "physics_steps_per_iteration": steps_per_iter,
-        "compile_s": compile_s,
         "forward_compile_s": forward_compile_s,
-        "train_bytes": program_bytes(compiled),
         "forward_bytes": program_bytes(forward_c),
-        "train_iteration_s": train_s,
-        "train_steps_per_s": steps_per_iter / train_s,
         "forward_steps_per_s": steps_per_iter / forward_s,
-        "train_over_forward": forward_s / train_s,
     }
+    if train:
+        result.update(
+            compile_s=compile_s,
+            train_bytes=program_bytes(compiled),
+            train_iteration_s=train_s,
+            train_steps_per_s=steps_per_iter / train_s,
+            train_over_forward=forward_s / train_s,
+        )
     if linalg != "xla":
         # the ratio the speed goal names is against MJX as it comes: mjx.step's own linalg
         stock_c, _ = compile_forward(G.make_game(arm, cfg.replace(linalg="xla")))
         stock_s = _time_calls(stock_c, keys, iterations)
         result["stock_forward_steps_per_s"] = steps_per_iter / stock_s
-        result["train_over_stock_forward"] = stock_s / train_s
+        result["forward_over_stock_forward"] = stock_s / forward_s
+        if train:
+            result["train_over_stock_forward"] = stock_s / train_s
     if profile_dir is not None:
-        result["profile"] = {
-            "train": _profile(compiled, state, Path(profile_dir) / "train"),
-            "forward": _profile(forward_c, keys, Path(profile_dir) / "forward"),
-        }
-    if sequential and pairs > 1:
+        result["profile"] = {"forward": _profile(forward_c, keys, Path(profile_dir) / "forward")}
+        if train:
+            result["profile"]["train"] = _profile(compiled, state, Path(profile_dir) / "train")
+    if train and sequential and pairs > 1:
         single_game = G.make_game(arm, cfg.replace(population_size=1))
         single = Pop.make_trainer(single_game)
         s_state = single.init(Pop.pair_keys(0, 1), single_game.conditions())
@@ -345,21 +353,31 @@ def format_table(r: dict) -> str:
         ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
         ("linalg (mjx.step)", r.get("linalg", "xla")),
         ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
-        ("compile (train step)", f"{r['compile_s']:.1f} s"),
-        ("train step memory", _bytes_text(r.get("train_bytes"))),
-        ("forward memory", _bytes_text(r.get("forward_bytes"))),
-        ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
-        ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
-        ("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"),
-        ("train / forward", f"{r['train_over_forward']:.2f}"),
     ]
-    if "train_over_stock_forward" in r:
+    if "train_iteration_s" in r:
+        rows += [
+            ("compile (train step)", f"{r['compile_s']:.1f} s"),
+            ("train step memory", _bytes_text(r.get("train_bytes"))),
+        ]
+    rows.append(("compile (forward)", f"{r['forward_compile_s']:.1f} s"))
+    rows.append(("forward memory", _bytes_text(r.get("forward_bytes"))))
+    if "train_iteration_s" in r:
+        rows += [
+            ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
+            ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
+        ]
+    rows.append(("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"))
+    if "train_iteration_s" in r:
+        rows.append(("train / forward", f"{r['train_over_forward']:.2f}"))
+    if "stock_forward_steps_per_s" in r:
         rows.append(
             (
                 "forward, linalg xla",
                 f"{r['stock_forward_steps_per_s']:,.0f} physics steps/s (mjx.step as it comes)",
             )
         )
+        rows.append(("forward / forward (xla)", f"{r['forward_over_stock_forward']:.2f}"))
+    if "train_over_stock_forward" in r:
         rows.append(("train / forward (xla)", f"{r['train_over_stock_forward']:.2f}"))
     if "vmap_speedup" in r:
         rows.append(("single-pair iteration", f"{r['single_pair_iteration_s'] * 1e3:.1f} ms"))
@@ -387,6 +405,8 @@ def main(args) -> None:
     for name in ("pairs", "batch", "horizon", "substeps", "iterations"):
         if getattr(args, name) <= 0:
             raise ConfigError(f"--{name}={getattr(args, name)}: must be a positive integer")
+    if args.out and Path(args.out).exists():
+        raise ConfigError(f"--out {args.out!r} already exists: name a new file")
     if args.scaling:
         result = scaling(
             args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm
@@ -412,7 +432,12 @@ def main(args) -> None:
         remat=not args.no_remat,
         linalg=args.linalg,
         profile_dir=Path(profile) if profile else None,
+        train=not args.forward_only,
     )
+    from mjcomm.checkpoint import provenance
+
+    result["command"] = "mjcomm " + shlex.join(getattr(args, "argv", ["bench"]))
+    result["provenance"] = provenance()
     print(format_table(result))
     if args.out:
         from mjcomm.checkpoint import atomic_write_json

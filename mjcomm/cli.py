@@ -568,6 +568,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip the P sequential single-pair measurement",
     )
     p.add_argument(
+        "--forward-only",
+        action="store_true",
+        help="time the forward rollouts alone (no training step; compiles in a fraction of "
+        "the time)",
+    )
+    p.add_argument(
         "--no-remat",
         action="store_true",
         help="keep every intermediate of mjx.step for the backward pass instead of "

@@ -62,3 +62,22 @@ def test_program_bytes_counts_arguments_and_outputs():
     assert b["temp"] >= 0 and b["alias"] == 0
     assert "GiB intermediates" in _bytes_text(b)
     assert _bytes_text(None) == "not reported by this backend"
+
+
+def test_out_file_that_exists_is_refused(tmp_path):
+    out = tmp_path / "bench.json"
+    out.write_text('{"earlier": 1}')
+    proc = mjcomm_cli("bench", "--out", out, check=False)
+    assert proc.returncode != 0
+    assert "already exists" in proc.stderr and "Traceback" not in proc.stderr
+    assert out.read_text() == '{"earlier": 1}'
+
+
+def test_forward_only_times_the_rollouts_against_stock_mjx():
+    r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, linalg="fused", train=False)
+    assert "train_iteration_s" not in r and "compile_s" not in r
+    assert r["forward_steps_per_s"] > 0 and r["stock_forward_steps_per_s"] > 0
+    ratio = r["stock_forward_steps_per_s"] / r["forward_steps_per_s"]
+    assert r["forward_over_stock_forward"] == pytest.approx(1 / ratio)
+    table = bench.format_table(r)
+    assert "forward / forward (xla)" in table and "train iteration" not in table
