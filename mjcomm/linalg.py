@@ -219,6 +219,12 @@ def _iota(*, dtype, shape, dimension, **_):
     )
 
 
+def _reshape(x, *, new_sizes, dimensions=None, **_):
+    if dimensions is not None:
+        raise ValueError("a reshape that also transposes is left to JAX")
+    return np.reshape(x, new_sizes)
+
+
 def _select_n(which, *cases):
     if np.asarray(which).dtype == bool:
         return np.where(which, cases[1], cases[0])
@@ -241,7 +247,7 @@ _NUMPY_RULES: dict[Any, Callable] = {
     primitives.ne_p: np.not_equal,
     primitives.squeeze_p: lambda x, *, dimensions: np.squeeze(x, axis=tuple(dimensions)),
     primitives.convert_element_type_p: lambda x, *, new_dtype, **_: np.asarray(x).astype(new_dtype),
-    primitives.reshape_p: lambda x, *, new_sizes, dimensions=None, **_: np.reshape(x, new_sizes),
+    primitives.reshape_p: _reshape,
     primitives.concatenate_p: lambda *xs, dimension: np.concatenate(xs, axis=dimension),
     primitives.transpose_p: lambda x, *, permutation: np.transpose(x, permutation),
     primitives.copy_p: lambda x: np.array(x),
@@ -265,7 +271,7 @@ def _fold(eqn, invals: list) -> list:
     if rule is not None and not eqn.primitive.multiple_results:
         try:
             out = np.asarray(rule(*[np.asarray(x) for x in invals], **eqn.params))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, IndexError):
             out = None
         aval = eqn.outvars[0].aval
         if out is not None and out.shape == aval.shape and out.dtype == aval.dtype:

@@ -74,7 +74,7 @@ def test_out_file_that_exists_is_refused(tmp_path):
 
 
 def test_forward_only_times_the_rollouts_against_stock_mjx():
-    r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, linalg="fused", train=False)
+    r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, linalg="unrolled", train=False)
     assert "train_iteration_s" not in r and "compile_s" not in r
     assert r["forward_steps_per_s"] > 0 and r["stock_forward_steps_per_s"] > 0
     ratio = r["stock_forward_steps_per_s"] / r["forward_steps_per_s"]
