@@ -239,8 +239,9 @@ def rollout(
     ``remat`` each physics step is rematerialised (`jax.checkpoint`): reverse mode stores 2 nv
     numbers per step instead of every intermediate of `mjx.step`, and recomputes the step's
     forward pass in the backward pass. The values are the same either way. ``linalg``
-    ``"unrolled"`` writes out the step's Cholesky factorisations and triangular solves
-    (`mjcomm.linalg`); the values are the same up to float rounding.
+    ``"unrolled"`` writes out the step's Cholesky factorisations and triangular solves, and
+    ``"fused"`` also its matrix products, gathers and scatters (`mjcomm.linalg`); the values
+    are the same up to float rounding.
 
     Args:
         arm: the arm.
@@ -249,7 +250,7 @@ def rollout(
         substeps: k, physics steps per policy step (static).
         data0: starting state; the rest pose when None.
         remat: rematerialise every physics step in reverse mode.
-        linalg: ``"xla"`` or ``"unrolled"`` (see `mjcomm.linalg`).
+        linalg: one of `mjcomm.linalg.LINALG_KINDS` (see `mjcomm.linalg`).
 
     Returns:
         A `Trajectory` for one episode (no batch axis; vmap for a batch).

@@ -354,20 +354,19 @@ def format_table(r: dict) -> str:
         ("linalg (mjx.step)", r.get("linalg", "xla")),
         ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
     ]
-    if "train_iteration_s" in r:
-        rows += [
-            ("compile (train step)", f"{r['compile_s']:.1f} s"),
-            ("train step memory", _bytes_text(r.get("train_bytes"))),
-        ]
+    trained = "train_iteration_s" in r
+    if trained:
+        rows.append(("compile (train step)", f"{r['compile_s']:.1f} s"))
+        rows.append(("train step memory", _bytes_text(r.get("train_bytes"))))
     rows.append(("compile (forward)", f"{r['forward_compile_s']:.1f} s"))
     rows.append(("forward memory", _bytes_text(r.get("forward_bytes"))))
-    if "train_iteration_s" in r:
-        rows += [
-            ("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"),
-            ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)"),
-        ]
+    if trained:
+        rows.append(("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"))
+        rows.append(
+            ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)")
+        )
     rows.append(("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"))
-    if "train_iteration_s" in r:
+    if trained:
         rows.append(("train / forward", f"{r['train_over_forward']:.2f}"))
     if "stock_forward_steps_per_s" in r:
         rows.append(

@@ -61,10 +61,10 @@ class Config:
     )
     linalg: str = _f(
         "xla",
-        "How mjx.step's Cholesky factorisations, triangular solves and matrix products run: "
-        "'xla' (library calls), 'unrolled' (factorisations and solves written out as array "
-        "code, mjcomm.linalg) or 'fused' (the matrix products too); the numbers are the same "
-        "up to float rounding.",
+        "How mjx.step's Cholesky factorisations, triangular solves, matrix products and "
+        "indexing run: 'xla' (library calls), 'unrolled' (factorisations and solves written "
+        "out as array code, mjcomm.linalg) or 'fused' (the products, gathers and scatters "
+        "too); the numbers are the same up to float rounding.",
     )
     hidden_size: int = _f(128, "Width of the two hidden layers of every MLP.")
     population_size: int = _f(10, "P, independently trained sender-receiver pairs.")

@@ -276,10 +276,8 @@ def _fold(eqn, invals: list) -> list:
         aval = eqn.outvars[0].aval
         if out is not None and out.shape == aval.shape and out.dtype == aval.dtype:
             return [out]
-    params = _bind_params(eqn)
-    with eqn.ctx.manager, jax.ensure_compile_time_eval(), _on_host():
-        outs = eqn.primitive.bind(*invals, **params)
-    return outs if eqn.primitive.multiple_results else [outs]
+    with jax.ensure_compile_time_eval(), _on_host():
+        return _bind(eqn, invals)
 
 
 _TARGETS = (primitives.cholesky_p, primitives.triangular_solve_p)
@@ -305,9 +303,20 @@ def _bind_params(eqn) -> dict:
     return params[1] if isinstance(params, tuple) else params  # older JAX: (subfuns, params)
 
 
+def _bind(eqn, invals: list) -> list:
+    """The equation's primitive applied to ``invals``, as a list of outputs."""
+    params = eqn.primitive.get_bind_params(eqn.params)
+    subfuns = ()
+    if isinstance(params, tuple):  # older JAX: (subfuns, params)
+        subfuns, params = params
+    with eqn.ctx.manager:
+        outs = eqn.primitive.bind(*subfuns, *invals, **params)
+    return outs if eqn.primitive.multiple_results else [outs]
+
+
 def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> list:
     env: dict[Any, Any] = {}
-    indexing = primitives.gather_p in targets
+    indexing = primitives.gather_p in targets  # fused: also fold constants, write out indexing
 
     def read(v):
         return v.val if isinstance(v, core.Literal) else env[v]
@@ -317,6 +326,7 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
         prim = eqn.primitive
+        foldable = indexing and not any(map(_is_traced, invals))
         written = None  # the equation's result written out, where it is
         if indexing and prim in _INDEXING and not _is_traced(invals[1]):
             if prim is primitives.gather_p:
@@ -332,24 +342,16 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
         elif prim is primitives.dot_general_p and prim in targets:
             outs = [dot_general(*invals, **eqn.params)]
         elif prim is primitives.jit_p and (
-            _contains_target(eqn.params["jaxpr"].jaxpr, targets)
-            or (indexing and not any(map(_is_traced, invals)))
+            foldable or _contains_target(eqn.params["jaxpr"].jaxpr, targets)
         ):
             inner = eqn.params["jaxpr"]
             outs = _evaluate(inner.jaxpr, list(inner.consts), invals, targets)
-        elif indexing and not eqn.effects and not any(map(_is_traced, invals)):
+        elif foldable and not eqn.effects:
             # with ``indexing``, fold what depends on constants alone (index arithmetic), so
             # that gathers and scatters see concrete indices
             outs = _fold(eqn, invals)
         else:
-            params = prim.get_bind_params(eqn.params)
-            subfuns = ()
-            if isinstance(params, tuple):  # older JAX: (subfuns, params)
-                subfuns, params = params
-            with eqn.ctx.manager:
-                outs = prim.bind(*subfuns, *invals, **params)
-            if not prim.multiple_results:
-                outs = [outs]
+            outs = _bind(eqn, invals)
         env.update(zip(eqn.outvars, outs, strict=True))
     return [read(v) for v in jaxpr.outvars]
 
