@@ -7,12 +7,16 @@ lowers those to library calls (cuSOLVER's batched ``potrf`` and ``trsm`` on a GP
 a batch of many 12 × 12 matrices cost a large share of a step (`mjcomm bench --profile`).
 
 - ``"unrolled"``: each factorisation and solve is written out as n steps of ordinary array
-  operations, which XLA fuses with the rest of the step.
+  operations, which XLA fuses with the rest of the step. Entries are taken apart by one
+  `lax.split` per matrix, whose transpose is one concatenation (entry-by-entry indexing would
+  transpose to one pad of the whole matrix per entry, all summed: on a GPU that one fusion cost
+  40% of a training step).
 - ``"fused"``: that, and also every matrix product (`dot_general`, else a cuBLAS call per tiny
-  product) as a broadcast product and a sum; every gather with constant indices as slices
-  (reverse mode then pads instead of running an atomic scatter-add); every small scatter with
-  constant indices as a product with a one-hot matrix. Index arithmetic that depends on
-  constants alone is folded first, so that the indices are known when the function is traced.
+  product) as a broadcast product and a sum; every gather with constant indices as pieces of
+  one split (reverse mode then concatenates instead of running an atomic scatter-add); every
+  small scatter with constant indices as a product with a one-hot matrix. Index arithmetic
+  that depends on constants alone is folded first, so that the indices are known when the
+  function is traced.
 
 The values are those of the library calls up to float rounding (tested against them in
 float64).
@@ -37,6 +41,16 @@ from jax.extend.core import primitives
 LINALG_KINDS = ("xla", "unrolled", "fused")
 
 
+def _parts(x: jax.Array, axis: int) -> list[jax.Array]:
+    """The slices of ``x`` along ``axis``, that axis dropped, by one `lax.split`.
+
+    Reverse mode turns a split into one concatenation; indexing the same entries one by one
+    would turn into one pad of the whole of ``x`` per entry, all summed (quadratic work).
+    """
+    axis = axis % x.ndim
+    return [jnp.squeeze(p, axis) for p in jax.lax.split(x, [1] * x.shape[axis], axis=axis)]
+
+
 def cholesky_lower(a: jax.Array) -> jax.Array:
     """Lower Cholesky factor L of a symmetric positive-definite ``a`` (..., n, n), a = L Lᵀ.
 
@@ -44,14 +58,18 @@ def cholesky_lower(a: jax.Array) -> jax.Array:
     """
     n = a.shape[-1]
     rows = jnp.arange(n)
+    a_columns = _parts(a, -1)  # column j of a, each (..., n)
     columns: list[jax.Array] = []  # columns of L, each (..., n); stacked at the end
+    entries: list[list[jax.Array]] = []  # entries[k][j] = L[j, k], each (..., 1)
     for j in range(n):
         # column j of a minus sum_k L[:, k] L[j, k] over the columns k < j already filled
-        v = a[..., :, j]
-        for column in columns:
-            v = v - column * column[..., j : j + 1]
-        pivot = jnp.sqrt(v[..., j : j + 1])
-        columns.append(jnp.where(rows >= j, v / pivot, 0.0))
+        v = a_columns[j]
+        for column, entry in zip(columns, entries, strict=True):
+            v = v - column * entry[j]
+        pivot = jnp.sqrt(_parts(v, -1)[j])[..., None]
+        column = jnp.where(rows >= j, v / pivot, 0.0)
+        columns.append(column)
+        entries.append([e[..., None] for e in _parts(column, -1)])
     return jnp.stack(columns, axis=-1)
 
 
@@ -76,13 +94,15 @@ def triangular_solve(
         t = jnp.conj(t)
     forward = lower != transpose_a  # t is lower triangular: solve from the first row
     n = t.shape[-1]
+    t_entries = [_parts(row, -1) for row in _parts(t, -2)]  # t_entries[i][k] = t[..., i, k]
+    b_rows = _parts(b, -2)
     solved: dict[int, jax.Array] = {}  # row i of X, each (..., m)
     for i in range(n) if forward else reversed(range(n)):
-        s = b[..., i, :]
+        s = b_rows[i]
         for k, row in solved.items():
-            s = s - t[..., i, k, None] * row
+            s = s - t_entries[i][k][..., None] * row
         if not unit_diagonal:
-            s = s / t[..., i, i, None]
+            s = s / t_entries[i][i][..., None]
         solved[i] = s.astype(jnp.result_type(t, b))
     return jnp.stack([solved[i] for i in range(n)], axis=-2)
 
@@ -137,7 +157,8 @@ def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Arr
     flattened operand, or None where that does not apply (fill values, too many runs).
 
     Reverse mode turns a gather into a scatter-add, which a GPU runs as its own kernel with
-    atomic adds; the transpose of a slice is a pad, which XLA fuses like any elementwise op."""
+    atomic adds; the transpose of this one is a concatenation, which XLA fuses like any
+    elementwise op."""
     size = int(np.prod(operand.shape))
     if size == 0 or size >= 2**30:
         return None
@@ -153,12 +174,19 @@ def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Arr
     ends = [*breaks.tolist(), flat_taken.size]
     if len(starts) > _MAX_SEGMENTS:
         return None
-    flat = operand.reshape(-1)
-    pieces = [
-        jax.lax.slice(flat, (int(flat_taken[a]),), (int(flat_taken[a]) + b - a,))
-        for a, b in zip(starts, ends, strict=True)
+    # the runs as [first, last) ranges of the flattened operand, cut at every range's ends into
+    # disjoint pieces by one split: reverse mode then concatenates the pieces' cotangents
+    # (slices would each pad to the operand's size, and the pads would all be summed)
+    runs = [
+        (int(flat_taken[a]), int(flat_taken[a]) + b - a) for a, b in zip(starts, ends, strict=True)
     ]
-    out = pieces[0] if len(pieces) == 1 else jax.lax.concatenate(pieces, 0)
+    cuts = sorted({0, size, *(x for run in runs for x in run)})
+    pieces = jax.lax.split(operand.reshape(-1), np.diff(cuts).tolist())
+    piece_at = {cut: i for i, cut in enumerate(cuts)}
+    taken_pieces = [
+        pieces[i] for first, last in runs for i in range(piece_at[first], piece_at[last])
+    ]
+    out = taken_pieces[0] if len(taken_pieces) == 1 else jax.lax.concatenate(taken_pieces, 0)
     return out.reshape(taken.shape)
 
 
