@@ -99,6 +99,8 @@ def test_fused_indexing_matches_jnp_with_gradients(x64):
     names = ("gather", "scatter", "scatter-add")
     assert _targets(jax.make_jaxpr(jax.grad(fn))(x, y).jaxpr, names) >= 4
     assert _targets(jax.make_jaxpr(jax.grad(fused))(x, y).jaxpr, names) == 0
+    # the gather's transpose is a concatenation; the one pad is the transpose of b's slice
+    assert _targets(jax.make_jaxpr(jax.grad(fused))(x, y).jaxpr, ("pad",)) == 1
 
 
 def _targets(jaxpr: core.Jaxpr, names=("cholesky", "triangular_solve")) -> int:
@@ -176,6 +178,11 @@ def test_cholesky_and_solve_gradients_match_lapack(x64):
     ref = jax.grad(solve(jax.lax.linalg.cholesky, lax_tri), argnums=(0, 1))(s, b)
     for g, r in zip(ours, ref, strict=True):
         assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-9, atol=1e-10)
+    # entries are taken apart by splits, so reverse mode concatenates their cotangents; slicing
+    # them one by one would give one pad of the whole matrix per entry, all summed
+    grad_jaxpr = jax.make_jaxpr(jax.grad(solve(L.cholesky_lower, our_tri)))(s, b).jaxpr
+    assert _targets(grad_jaxpr, ("pad",)) == 0
+    assert _targets(grad_jaxpr, ("split",)) >= 12
 
 
 @pytest.mark.parametrize("linalg", ["unrolled", "fused"])
