@@ -14,7 +14,9 @@ a batch of many 12 × 12 matrices cost a large share of a step (`mjcomm bench --
 - ``"fused"``: that, and also every matrix product (`dot_general`, else a cuBLAS call per tiny
   product) as a broadcast product and a sum; every gather with constant indices as pieces of
   one split (reverse mode then concatenates instead of running an atomic scatter-add); every
-  small scatter with constant indices as a product with a one-hot matrix. Index arithmetic
+  small scatter with constant indices as a product with a one-hot matrix; every array that
+  several slices read as pieces of splits (reverse mode again concatenates instead of summing
+  one pad of the whole array per slice). Index arithmetic
   that depends on constants alone is folded first, so that the indices are known when the
   function is traced.
 
@@ -342,6 +344,69 @@ def _bind(eqn, invals: list) -> list:
     return outs if eqn.primitive.multiple_results else [outs]
 
 
+_MAX_CELLS = 1024
+"""Most pieces an array that several slices read may be split into (see `_SliceGrid`)."""
+
+
+class _SliceGrid:
+    """The pieces of one array that several `slice` equations read, cut by splits.
+
+    Along every axis that some slice cuts, the array is split at every slice's start and limit
+    (once, at the first slice); a slice is then its pieces, concatenated. Reverse mode turns
+    the splits into concatenations of the pieces' cotangents, where slices of the same array
+    would each pad to the whole array and all be summed.
+    """
+
+    def __init__(self, eqns: list) -> None:
+        shape = eqns[0].invars[0].aval.shape
+        self.cuts: dict[int, list[int]] = {}  # axis -> sorted cut points, 0 and size included
+        for axis, size in enumerate(shape):
+            points = {0, size}
+            for eqn in eqns:
+                points |= {eqn.params["start_indices"][axis], eqn.params["limit_indices"][axis]}
+            if points != {0, size}:
+                self.cuts[axis] = sorted(points)
+        self.n_cells = int(np.prod([len(p) - 1 for p in self.cuts.values()]))
+        self.cells: dict[tuple, jax.Array] | None = None  # piece index per cut axis -> piece
+
+    def slice(self, x: jax.Array, start: tuple, limit: tuple) -> jax.Array:
+        """``x[start:limit]`` from the pieces (``x`` is the array the grid was made for)."""
+        if self.cells is None:
+            cells = {(): x}
+            for axis, points in self.cuts.items():
+                sizes = np.diff(points).tolist()
+                cells = {
+                    key + (i,): part
+                    for key, cell in cells.items()
+                    for i, part in enumerate(jax.lax.split(cell, sizes, axis=axis))
+                }
+            self.cells = cells
+        axes = list(self.cuts)
+        ranges = [range(self.cuts[a].index(start[a]), self.cuts[a].index(limit[a])) for a in axes]
+
+        def assemble(key: tuple, depth: int) -> jax.Array:
+            if depth == len(axes):
+                return self.cells[key]
+            parts = [assemble(key + (i,), depth + 1) for i in ranges[depth]]
+            return parts[0] if len(parts) == 1 else jax.lax.concatenate(parts, axes[depth])
+
+        return assemble((), 0)
+
+
+def _slice_grids(jaxpr: core.Jaxpr) -> dict:
+    """{variable: its `_SliceGrid`} for every variable of ``jaxpr`` that two or more
+    unit-stride slices read."""
+    readers: dict[Any, list] = {}
+    for eqn in jaxpr.eqns:
+        if eqn.primitive is not primitives.slice_p or not isinstance(eqn.invars[0], core.Var):
+            continue
+        strides = eqn.params.get("strides")
+        if strides is None or all(s == 1 for s in strides):
+            readers.setdefault(eqn.invars[0], []).append(eqn)
+    grids = {v: _SliceGrid(eqns) for v, eqns in readers.items() if len(eqns) >= 2}
+    return {v: g for v, g in grids.items() if g.n_cells <= _MAX_CELLS}
+
+
 def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> list:
     env: dict[Any, Any] = {}
     indexing = primitives.gather_p in targets  # fused: also fold constants, write out indexing
@@ -351,11 +416,15 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
 
     env.update(zip(jaxpr.constvars, consts, strict=True))
     env.update(zip(jaxpr.invars, args, strict=True))
+    grids = _slice_grids(jaxpr) if indexing else {}
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
         prim = eqn.primitive
         foldable = indexing and not any(map(_is_traced, invals))
         written = None  # the equation's result written out, where it is
+        if prim is primitives.slice_p and eqn.invars[0] in grids and _is_traced(invals[0]):
+            p = eqn.params
+            written = grids[eqn.invars[0]].slice(invals[0], p["start_indices"], p["limit_indices"])
         if indexing and prim in _INDEXING and not _is_traced(invals[1]):
             if prim is primitives.gather_p:
                 written = _gather_as_slices(invals[0], invals[1], _bind_params(eqn))

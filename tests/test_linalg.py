@@ -87,7 +87,10 @@ def test_fused_indexing_matches_jnp_with_gradients(x64):
         b = x.reshape(2, 4)[:, 1:3]  # gather-free slice
         c = jnp.zeros((6, 3)).at[spots[:, 0], spots[:, 1]].add(y)  # scatter-add
         d = x.reshape(2, 4).at[1, jnp.array([0, 3])].set(y)  # scatter
-        return jnp.sum(jnp.sin(a) * a) + jnp.sum(b**2) + jnp.sum(jnp.cos(c)) + jnp.sum(d**3)
+        m = jnp.sin(x).reshape(2, 4)  # several slices of one array, overlapping, on two axes
+        e = m[0, 1:3] * m[1, 0] + m[:, 2].sum() * m[1, 3] + m[0:2, 0:2].sum()
+        f = jnp.sum(jnp.sin(a) * a) + jnp.sum(b**2) + jnp.sum(jnp.cos(c)) + jnp.sum(d**3)
+        return f + jnp.sum(e**2)
 
     x, y = jnp.asarray(rng.normal(size=8)), jnp.asarray(rng.normal(size=2))
     fused = L.unrolled(fn, fused=True)
@@ -99,7 +102,8 @@ def test_fused_indexing_matches_jnp_with_gradients(x64):
     names = ("gather", "scatter", "scatter-add")
     assert _targets(jax.make_jaxpr(jax.grad(fn))(x, y).jaxpr, names) >= 4
     assert _targets(jax.make_jaxpr(jax.grad(fused))(x, y).jaxpr, names) == 0
-    # the gather's transpose is a concatenation; the one pad is the transpose of b's slice
+    # the gather's and m's slices transpose to concatenations; the one pad is b's single slice
+    assert _targets(jax.make_jaxpr(jax.grad(fn))(x, y).jaxpr, ("pad",)) >= 5
     assert _targets(jax.make_jaxpr(jax.grad(fused))(x, y).jaxpr, ("pad",)) == 1
 
 
