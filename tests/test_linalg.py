@@ -147,6 +147,18 @@ def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
     for ours, fused_ours, ref in zip(*every, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
         assert_allclose(np.asarray(fused_ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
+    # and the fused step's gradient is mjx.step's (every rewrite at once, in reverse mode)
+    weights = [jnp.asarray(rng.normal(size=x.shape)) for x in every[2]]
+
+    def grad_of(f):
+        def loss(*a):
+            return sum(jnp.sum(w * x) for w, x in zip(weights, f(*a), strict=True))
+
+        return jax.grad(loss, (0, 1, 2))
+
+    grads = jax.jit(lambda *a: (grad_of(fused)(*a), grad_of(physics)(*a)))(*args)
+    for ours, ref in zip(*grads, strict=True):
+        assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-10, atol=1e-10)
 
 
 def test_cholesky_and_solve_gradients_match_lapack(x64):
