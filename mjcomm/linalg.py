@@ -9,16 +9,15 @@ a batch of many 12 × 12 matrices cost a large share of a step (`mjcomm bench --
 - ``"unrolled"``: each factorisation and solve is written out as n steps of ordinary array
   operations, which XLA fuses with the rest of the step. Entries are taken apart by one
   `lax.split` per matrix, whose transpose is one concatenation (entry-by-entry indexing would
-  transpose to one pad of the whole matrix per entry, all summed: on a GPU that one fusion cost
-  40% of a training step).
+  transpose to one pad of the whole matrix per entry, all summed: on one H100 that one fusion
+  took 42% of a training step).
 - ``"fused"``: that, and also every matrix product (`dot_general`, else a cuBLAS call per tiny
   product) as a broadcast product and a sum; every gather with constant indices as pieces of
   one split (reverse mode then concatenates instead of running an atomic scatter-add); every
   small scatter with constant indices as a product with a one-hot matrix; every array that
   several slices read as pieces of splits (reverse mode again concatenates instead of summing
-  one pad of the whole array per slice). Index arithmetic
-  that depends on constants alone is folded first, so that the indices are known when the
-  function is traced.
+  one pad of the whole array per slice). Index arithmetic that depends on constants alone is
+  folded first, so that the indices are known when the function is traced.
 
 The values are those of the library calls up to float rounding (tested against them in
 float64).
@@ -155,8 +154,9 @@ def _is_traced(x: Any) -> bool:
 
 
 def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Array | None:
-    """A gather with concrete ``indices`` as a concatenation of contiguous slices of the
-    flattened operand, or None where that does not apply (fill values, too many runs).
+    """A gather with concrete ``indices`` as a concatenation of contiguous runs of the
+    flattened operand (pieces of one split, see `_SliceGrid`), or None where that does not
+    apply (fill values, too many runs).
 
     Reverse mode turns a gather into a scatter-add, which a GPU runs as its own kernel with
     atomic adds; the transpose of this one is a concatenation, which XLA fuses like any
@@ -176,19 +176,14 @@ def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Arr
     ends = [*breaks.tolist(), flat_taken.size]
     if len(starts) > _MAX_SEGMENTS:
         return None
-    # the runs as [first, last) ranges of the flattened operand, cut at every range's ends into
-    # disjoint pieces by one split: reverse mode then concatenates the pieces' cotangents
-    # (slices would each pad to the operand's size, and the pads would all be summed)
+    # each run as a [first, last) range of the flattened operand
     runs = [
-        (int(flat_taken[a]), int(flat_taken[a]) + b - a) for a, b in zip(starts, ends, strict=True)
+        ((int(flat_taken[a]),), (int(flat_taken[a]) + b - a,))
+        for a, b in zip(starts, ends, strict=True)
     ]
-    cuts = sorted({0, size, *(x for run in runs for x in run)})
-    pieces = jax.lax.split(operand.reshape(-1), np.diff(cuts).tolist())
-    piece_at = {cut: i for i, cut in enumerate(cuts)}
-    taken_pieces = [
-        pieces[i] for first, last in runs for i in range(piece_at[first], piece_at[last])
-    ]
-    out = taken_pieces[0] if len(taken_pieces) == 1 else jax.lax.concatenate(taken_pieces, 0)
+    grid, flat = _SliceGrid((size,), runs), operand.reshape(-1)
+    pieces = [grid.slice(flat, first, last) for first, last in runs]
+    out = pieces[0] if len(pieces) == 1 else jax.lax.concatenate(pieces, 0)
     return out.reshape(taken.shape)
 
 
@@ -349,21 +344,24 @@ _MAX_CELLS = 1024
 
 
 class _SliceGrid:
-    """The pieces of one array that several `slice` equations read, cut by splits.
+    """The pieces of one array that several slices read, cut by splits.
 
     Along every axis that some slice cuts, the array is split at every slice's start and limit
     (once, at the first slice); a slice is then its pieces, concatenated. Reverse mode turns
     the splits into concatenations of the pieces' cotangents, where slices of the same array
     would each pad to the whole array and all be summed.
+
+    Args:
+        shape: the array's shape.
+        ranges: (start, limit) index tuples of every slice that will be taken.
     """
 
-    def __init__(self, eqns: list) -> None:
-        shape = eqns[0].invars[0].aval.shape
+    def __init__(self, shape: tuple, ranges: list[tuple[tuple, tuple]]) -> None:
         self.cuts: dict[int, list[int]] = {}  # axis -> sorted cut points, 0 and size included
         for axis, size in enumerate(shape):
             points = {0, size}
-            for eqn in eqns:
-                points |= {eqn.params["start_indices"][axis], eqn.params["limit_indices"][axis]}
+            for start, limit in ranges:
+                points |= {start[axis], limit[axis]}
             if points != {0, size}:
                 self.cuts[axis] = sorted(points)
         self.n_cells = int(np.prod([len(p) - 1 for p in self.cuts.values()]))
@@ -403,7 +401,13 @@ def _slice_grids(jaxpr: core.Jaxpr) -> dict:
         strides = eqn.params.get("strides")
         if strides is None or all(s == 1 for s in strides):
             readers.setdefault(eqn.invars[0], []).append(eqn)
-    grids = {v: _SliceGrid(eqns) for v, eqns in readers.items() if len(eqns) >= 2}
+    grids = {
+        v: _SliceGrid(
+            v.aval.shape, [(e.params["start_indices"], e.params["limit_indices"]) for e in eqns]
+        )
+        for v, eqns in readers.items()
+        if len(eqns) >= 2
+    }
     return {v: g for v, g in grids.items() if g.n_cells <= _MAX_CELLS}
 
 
