@@ -398,7 +398,17 @@ def format_table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def _write_out(args, result: dict) -> None:
+    """Writes ``result`` to ``--out`` (atomically), when given."""
+    if args.out:
+        from mjcomm.checkpoint import atomic_write_json
+
+        atomic_write_json(Path(args.out), result)
+        print(f"figures written to {args.out}")
+
+
 def main(args) -> None:
+    from mjcomm.checkpoint import provenance
     from mjcomm.config import ConfigError
 
     for name in ("pairs", "batch", "horizon", "substeps", "iterations"):
@@ -411,11 +421,7 @@ def main(args) -> None:
             args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm
         )
         print(format_scaling(result))
-        if args.out:
-            from mjcomm.checkpoint import atomic_write_json
-
-            atomic_write_json(Path(args.out), result)
-            print(f"figures written to {args.out}")
+        _write_out(args, result)
         return
     profile = args.profile
     if profile and Path(profile).exists() and any(Path(profile).iterdir()):
@@ -433,13 +439,7 @@ def main(args) -> None:
         profile_dir=Path(profile) if profile else None,
         train=not args.forward_only,
     )
-    from mjcomm.checkpoint import provenance
-
     result["command"] = "mjcomm " + shlex.join(getattr(args, "argv", ["bench"]))
     result["provenance"] = provenance()
     print(format_table(result))
-    if args.out:
-        from mjcomm.checkpoint import atomic_write_json
-
-        atomic_write_json(Path(args.out), result)
-        print(f"figures written to {args.out}")
+    _write_out(args, result)

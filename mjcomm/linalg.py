@@ -141,7 +141,7 @@ _MAX_ONE_HOT = 4096
 """Most entries a scatter's one-hot matrix may have for it to be written out."""
 
 _MAX_SEGMENTS = 64
-"""Most contiguous runs a gather's index map may have for it to be written out as slices."""
+"""Most contiguous runs a gather's index map may have for it to be written out as pieces."""
 
 
 def _on_host():
@@ -153,7 +153,7 @@ def _is_traced(x: Any) -> bool:
     return isinstance(x, jax.core.Tracer)
 
 
-def _gather_as_slices(operand: jax.Array, indices: Any, params: dict) -> jax.Array | None:
+def _gather_as_pieces(operand: jax.Array, indices: Any, params: dict) -> jax.Array | None:
     """A gather with concrete ``indices`` as a concatenation of contiguous runs of the
     flattened operand (pieces of one split, see `_SliceGrid`), or None where that does not
     apply (fill values, too many runs).
@@ -431,7 +431,7 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
             written = grids[eqn.invars[0]].slice(invals[0], p["start_indices"], p["limit_indices"])
         if indexing and prim in _INDEXING and not _is_traced(invals[1]):
             if prim is primitives.gather_p:
-                written = _gather_as_slices(invals[0], invals[1], _bind_params(eqn))
+                written = _gather_as_pieces(invals[0], invals[1], _bind_params(eqn))
             else:
                 written = _scatter_as_one_hot(prim, *invals, _bind_params(eqn))
         if written is not None:
