@@ -240,8 +240,10 @@ def rollout(
     numbers per step instead of every intermediate of `mjx.step`, and recomputes the step's
     forward pass in the backward pass. The values are the same either way. ``linalg``
     ``"unrolled"`` writes out the step's Cholesky factorisations and triangular solves, and
-    ``"fused"`` also its matrix products, gathers and scatters (`mjcomm.linalg`); the values
-    are the same up to float rounding.
+    ``"fused"`` also its matrix products, gathers and scatters (`mjcomm.linalg`), and
+    ``"fused_batch_last"`` evaluates that, once vmapped, with the batch as the last axis of
+    every intermediate (`mjcomm.batchlast`; reverse mode then always recomputes the step, so
+    ``remat`` changes nothing); the values are the same up to float rounding.
 
     Args:
         arm: the arm.
@@ -256,7 +258,11 @@ def rollout(
         A `Trajectory` for one episode (no batch axis; vmap for a batch).
     """
     m = arm.model
-    d0 = arm.init_data() if data0 is None else data0
+    if data0 is None and linalg == "fused_batch_last":
+        with jax.ensure_compile_time_eval():  # batch_last's step must close over no tracer
+            d0 = arm.init_data()
+    else:
+        d0 = arm.init_data() if data0 is None else data0
     body_ids = jnp.asarray(arm.joint_body_ids)
 
     def physics(qpos, qvel, ctrl):
@@ -265,7 +271,7 @@ def rollout(
         return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
 
     physics = with_linalg(physics, linalg)
-    if remat:
+    if remat and linalg != "fused_batch_last":  # that one recomputes in reverse mode anyway
         physics = jax.checkpoint(physics)
 
     def physics_step(carry, _):

@@ -146,31 +146,53 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, size: int) -> list:
     return [read(v) for v in jaxpr.outvars]
 
 
-def _on_batch(fn: Callable, args: list, size: int) -> list:
-    """``fn`` of one example evaluated for a batch: ``args`` (flat) carry the batch last; the
-    flat outputs do too."""
-    example = [jax.ShapeDtypeStruct(a.shape[:-1], a.dtype) for a in args]
-    closed = jax.make_jaxpr(fn)(*example)
-    outs = _evaluate(closed.jaxpr, list(closed.consts), [_Batched(a) for a in args], size)
+def _on_batch(closed: core.ClosedJaxpr, args: list, batched: list, size: int) -> list:
+    """One example's ``closed`` jaxpr evaluated for a batch: the batched ``args`` (flat) carry
+    the batch last, the others are one example's; every flat output carries it."""
+    values = [_Batched(a) if b else a for a, b in zip(args, batched, strict=True)]
+    outs = _evaluate(closed.jaxpr, list(closed.consts), values, size)
     shapes = [tuple(v.aval.shape) for v in closed.jaxpr.outvars]
     return [_with_batch(o, s, size) for o, s in zip(outs, shapes, strict=True)]
 
 
 def batch_last(fn: Callable) -> Callable:
-    """``fn`` (arrays in, a pytree of arrays out) that, under `jax.vmap`, runs for the whole
-    batch with the batch as every intermediate's last axis; reverse mode recomputes it."""
+    """``fn`` (a pytree of arrays in, a pytree of arrays out; closing over no traced value)
+    that, under `jax.vmap`, runs for the whole batch with the batch as every intermediate's
+    last axis; its reverse mode recomputes ``fn``."""
+    traces: dict = {}
 
-    def flat_fn(treedef):
-        def f(*flat):
-            return jax.tree_util.tree_leaves(fn(*jax.tree_util.tree_unflatten(treedef, flat)))
+    def trace(flat_example: list, treedef) -> tuple:
+        """One example's jaxpr of ``fn`` (flat in, flat out) and its output structure."""
+        key = (treedef, tuple((tuple(a.shape), jnp.dtype(a.dtype)) for a in flat_example))
+        if key not in traces:
+            avals = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in flat_example]
 
-        return f
+            def flat_fn(*flat):
+                return fn(*jax.tree_util.tree_unflatten(treedef, flat))
 
-    def last(flat_args, in_batched, size):
+            closed, out_shape = jax.make_jaxpr(flat_fn, return_shape=True)(*avals)
+            if any(isinstance(c, jax.core.Tracer) for c in closed.consts):
+                raise ValueError(
+                    "batch_last: the function closes over traced values; pass them as "
+                    "arguments or compute them outside traced code (jax.ensure_compile_time_eval)"
+                )
+            traces[key] = (closed, jax.tree_util.tree_structure(out_shape))
+        return traces[key]
+
+    def example_of(flat: list, flags: list) -> list:
+        return [
+            jax.ShapeDtypeStruct(a.shape[1:] if b else a.shape, a.dtype)
+            for a, b in zip(flat, flags, strict=True)
+        ]
+
+    def last(flat: list, flags: list, size: int) -> list:
         return [
             jnp.moveaxis(a, 0, -1) if b else jnp.broadcast_to(a[..., None], (*a.shape, size))
-            for a, b in zip(flat_args, in_batched, strict=True)
+            for a, b in zip(flat, flags, strict=True)
         ]
+
+    def batched_true(tree):
+        return jax.tree_util.tree_map(lambda _: True, tree)
 
     @jax.custom_batching.custom_vmap
     def forward(*args):
@@ -180,11 +202,11 @@ def batch_last(fn: Callable) -> Callable:
     def forward_rule(size, in_batched, *args):
         flat, treedef = jax.tree_util.tree_flatten(args)
         flags = jax.tree_util.tree_leaves(in_batched)
-        outs = _on_batch(flat_fn(treedef), last(flat, flags, size), size)
-        outs = [jnp.moveaxis(o, -1, 0) for o in outs]
-        out_tree = jax.tree_util.tree_structure(jax.eval_shape(fn, *_example(args, flags)))
+        closed, out_tree = trace(example_of(flat, flags), treedef)
+        moved = [jnp.moveaxis(a, 0, -1) if b else a for a, b in zip(flat, flags, strict=True)]
+        outs = [jnp.moveaxis(o, -1, 0) for o in _on_batch(closed, moved, flags, size)]
         result = jax.tree_util.tree_unflatten(out_tree, outs)
-        return result, jax.tree_util.tree_map(lambda _: True, result)
+        return result, batched_true(result)
 
     @jax.custom_batching.custom_vmap
     def backward(args, cotangents):
@@ -192,35 +214,36 @@ def batch_last(fn: Callable) -> Callable:
 
     @backward.def_vmap
     def backward_rule(size, in_batched, args, cotangents):
+        # every argument batched here, so each example gets its own cotangent (XLA drops the
+        # work for those nobody reads)
         flat, treedef = jax.tree_util.tree_flatten(args)
         arg_flags, ct_flags = in_batched
-        flat_ct = jax.tree_util.tree_leaves(cotangents)
-        moved = last(flat, jax.tree_util.tree_leaves(arg_flags), size)
-        moved_ct = last(flat_ct, jax.tree_util.tree_leaves(ct_flags), size)
-        _, vjp = jax.vjp(lambda *a: _on_batch(flat_fn(treedef), list(a), size), *moved)
+        flags = jax.tree_util.tree_leaves(arg_flags)
+        closed, _ = trace(example_of(flat, flags), treedef)
+        moved = last(flat, flags, size)
+        moved_ct = last(
+            jax.tree_util.tree_leaves(cotangents), jax.tree_util.tree_leaves(ct_flags), size
+        )
+        every = [True] * len(moved)
+        _, vjp = jax.vjp(lambda *a: _on_batch(closed, list(a), every, size), *moved)
         grads = [jnp.moveaxis(g, -1, 0) for g in vjp(moved_ct)]
         result = tuple(jax.tree_util.tree_unflatten(treedef, grads))
-        return result, jax.tree_util.tree_map(lambda _: True, result)
+        return result, batched_true(result)
+
+    def checked_forward(*args):
+        flat, treedef = jax.tree_util.tree_flatten(args)
+        trace(flat, treedef)  # refuses a function that closes over traced values
+        return forward(*args)
 
     @jax.custom_vjp
     def wrapped(*args):
-        return forward(*args)
+        return checked_forward(*args)
 
     def wrapped_fwd(*args):
-        return forward(*args), args
+        return checked_forward(*args), args
 
     def wrapped_bwd(args, cotangents):
         return backward(args, cotangents)
 
     wrapped.defvjp(wrapped_fwd, wrapped_bwd)
     return wrapped
-
-
-def _example(args, flags):
-    """One example's shapes of ``args`` (leading batch axis where ``flags`` say batched)."""
-    flat, treedef = jax.tree_util.tree_flatten(args)
-    example = [
-        jax.ShapeDtypeStruct(a.shape[1:] if b else a.shape, a.dtype)
-        for a, b in zip(flat, flags, strict=True)
-    ]
-    return jax.tree_util.tree_unflatten(treedef, example)

@@ -63,8 +63,10 @@ class Config:
         "xla",
         "How mjx.step's Cholesky factorisations, triangular solves, matrix products and "
         "indexing run: 'xla' (library calls), 'unrolled' (factorisations and solves written "
-        "out as array code, mjcomm.linalg) or 'fused' (the products, gathers and scatters "
-        "too); the numbers are the same up to float rounding.",
+        "out as array code, mjcomm.linalg), 'fused' (the products, gathers and scatters "
+        "too) or 'fused_batch_last' (fused, run with the batch as the last axis of every "
+        "intermediate, mjcomm.batchlast; it always recomputes the step in reverse mode); the "
+        "numbers are the same up to float rounding.",
     )
     hidden_size: int = _f(128, "Width of the two hidden layers of every MLP.")
     population_size: int = _f(10, "P, independently trained sender-receiver pairs.")
@@ -219,6 +221,11 @@ def validate(cfg: Config) -> None:
         f"energy_kind={cfg.energy_kind!r}: use one of {ENERGY_KINDS}",
     )
     need(cfg.linalg in LINALG_KINDS, f"linalg={cfg.linalg!r}: use one of {LINALG_KINDS}")
+    need(
+        cfg.remat or cfg.linalg != "fused_batch_last",
+        "remat=false with linalg='fused_batch_last': that linalg always recomputes the step in "
+        "reverse mode; set remat=true or another linalg",
+    )
     need(
         cfg.receiver_input in RECEIVER_INPUTS,
         f"receiver_input={cfg.receiver_input!r}: use one of {RECEIVER_INPUTS}",

@@ -39,7 +39,7 @@ import numpy as np
 from jax.extend import core
 from jax.extend.core import primitives
 
-LINALG_KINDS = ("xla", "unrolled", "fused")
+LINALG_KINDS = ("xla", "unrolled", "fused", "fused_batch_last")
 
 
 def _parts(x: jax.Array, axis: int) -> list[jax.Array]:
@@ -473,10 +473,16 @@ def unrolled(fn: Callable, fused: bool = False) -> Callable:
 
 
 def with_linalg(fn: Callable, kind: str) -> Callable:
-    """``fn`` as it is (``"xla"``), `unrolled` (``"unrolled"``) or ``unrolled(fn, fused=True)``
-    (``"fused"``)."""
+    """``fn`` as it is (``"xla"``), `unrolled` (``"unrolled"``), ``unrolled(fn, fused=True)``
+    (``"fused"``) or that evaluated with the batch as every intermediate's last axis under
+    `jax.vmap` (``"fused_batch_last"``, `mjcomm.batchlast.batch_last`; its reverse mode
+    recomputes ``fn``, as `jax.checkpoint` would)."""
     if kind == "xla":
         return fn
     if kind in ("unrolled", "fused"):
         return unrolled(fn, fused=kind == "fused")
+    if kind == "fused_batch_last":
+        from mjcomm.batchlast import batch_last
+
+        return batch_last(unrolled(fn, fused=True))
     raise ValueError(f"unknown linalg {kind!r}: use one of {', '.join(LINALG_KINDS)}")

@@ -73,3 +73,12 @@ def test_nested_vmap_unbatched_argument_and_one_example(x64):
         assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     for want, got in zip(example(x[0, 0], y0, s[0, 0]), fn(x[0, 0], y0, s[0, 0]), strict=True):
         assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_closing_over_a_traced_value_is_refused():
+    @jax.jit
+    def outer(x, shift):
+        return jax.vmap(BL.batch_last(lambda v: v + shift))(x)
+
+    with pytest.raises(ValueError, match="closes over traced values"):
+        outer(jnp.ones((3, 2)), 1.0)

@@ -159,6 +159,17 @@ def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
     grads = jax.jit(lambda *a: (grad_of(fused)(*a), grad_of(physics)(*a)))(*args)
     for ours, ref in zip(*grads, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-10, atol=1e-10)
+    # fused_batch_last: the fused step for a batch of two (batch the last axis inside), its
+    # values and its gradient (the recomputing custom rule) against mjx.step's
+    batch = [jnp.stack([x, x * 0.9]) for x in args]
+    batch_last = jax.vmap(L.with_linalg(physics, "fused_batch_last"))
+    every = jax.jit(lambda *a: (batch_last(*a), jax.vmap(physics)(*a)))(*batch)
+    for ours, ref in zip(*every, strict=True):
+        assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
+    weights = [jnp.asarray(rng.normal(size=x.shape)) for x in every[1]]
+    grads = jax.jit(lambda *a: (grad_of(batch_last)(*a), grad_of(jax.vmap(physics))(*a)))(*batch)
+    for ours, ref in zip(*grads, strict=True):
+        assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-10, atol=1e-10)
 
 
 def test_cholesky_and_solve_gradients_match_lapack(x64):
