@@ -18,6 +18,9 @@ a batch of many 12 × 12 matrices cost a large share of a step (`mjcomm bench --
   several slices read as pieces of splits (reverse mode again concatenates instead of summing
   one pad of the whole array per slice). Index arithmetic that depends on constants alone is
   folded first, so that the indices are known when the function is traced.
+- ``"fused_batch_last"``: the ``fused`` function run, once vmapped, with the batch as the last
+  axis of every intermediate (`mjcomm.batchlast`), so that taking small matrices apart and
+  putting them back together moves contiguous batch vectors instead of strided entries.
 
 The values are those of the library calls up to float rounding (tested against them in
 float64).
