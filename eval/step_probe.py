@@ -17,27 +17,20 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
-from mjcomm.arm import load_arm
-from mjcomm.batchlast import batch_last
+from mjcomm.arm import load_arm, physics_step_fn
 from mjcomm.linalg import with_linalg
 
 
 def main(kinds: list[str], batch: int, limit_s: float) -> dict:
     t0 = time.time()
     arm = load_arm("arm4")
-    m, d0 = arm.model, arm.init_data()
-
-    def physics(qpos, qvel, ctrl):
-        d = mjx.step(m, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
-        impl = getattr(d, "_impl", d)
-        return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
-
+    d0 = arm.init_data()
+    physics = physics_step_fn(arm, d0)
     fns = {
         "xla": jax.checkpoint(physics),
         "fused": jax.checkpoint(with_linalg(physics, "fused")),
-        "fused_batch_last": batch_last(with_linalg(physics, "fused")),
+        "fused_batch_last": with_linalg(physics, "fused_batch_last"),
     }
     k = jax.random.split(jax.random.PRNGKey(0), 3)
     noise = 0.1 * jax.random.normal(k[0], (batch, arm.nq))

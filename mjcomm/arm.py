@@ -220,6 +220,19 @@ Controller = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 qvel (nv,), ctrl (nu,). Noise, intents and parameters live in the closure."""
 
 
+def physics_step_fn(arm: Arm, d0: mjx.Data) -> Callable:
+    """One `mjx.step` of ``arm`` from ``d0`` with its state and command replaced, as the
+    function ``(qpos (nq,), qvel (nv,), ctrl (nu,)) -> (qpos, qvel, actuator_force (nu,),
+    actuator_velocity (nu,))`` of one example (rad, rad/s, N m)."""
+
+    def physics(qpos, qvel, ctrl):
+        d = mjx.step(arm.model, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
+        return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
+
+    return physics
+
+
 def rollout(
     arm: Arm,
     controller: Controller,
@@ -265,12 +278,7 @@ def rollout(
         d0 = arm.init_data() if data0 is None else data0
     body_ids = jnp.asarray(arm.joint_body_ids)
 
-    def physics(qpos, qvel, ctrl):
-        d = mjx.step(m, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
-        impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
-        return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
-
-    physics = with_linalg(physics, linalg)
+    physics = with_linalg(physics_step_fn(arm, d0), linalg)
     if remat and linalg != "fused_batch_last":  # that one recomputes in reverse mode anyway
         physics = jax.checkpoint(physics)
 

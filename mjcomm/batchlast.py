@@ -80,8 +80,7 @@ def _rule(eqn, invals: list, size: int) -> list:
         ops = [_with_batch(x, s, size) for x, s in zip(invals, shapes, strict=True)]
         outs = eqn.primitive.bind(*ops, **params)
         return [_Batched(o) for o in (outs if eqn.primitive.multiple_results else [outs])]
-    (x,) = invals[:1]
-    x = _with_batch(x, tuple(eqn.invars[0].aval.shape), size)
+    x = _with_batch(invals[0], tuple(eqn.invars[0].aval.shape), size)
     if name == "broadcast_in_dim" and len(invals) == 1:
         params["shape"] = (*params["shape"], size)
         params["broadcast_dimensions"] = (*params["broadcast_dimensions"], len(out_shape))
@@ -185,9 +184,13 @@ def batch_last(fn: Callable) -> Callable:
             for a, b in zip(flat, flags, strict=True)
         ]
 
-    def last(flat: list, flags: list, size: int) -> list:
+    def last(flat: list, flags: list, size: int, broadcast: bool) -> list:
+        """The batched arrays with their batch axis moved last; with ``broadcast`` the
+        unbatched ones too, broadcast along a new last axis."""
         return [
-            jnp.moveaxis(a, 0, -1) if b else jnp.broadcast_to(a[..., None], (*a.shape, size))
+            jnp.moveaxis(a, 0, -1)
+            if b
+            else (jnp.broadcast_to(a[..., None], (*a.shape, size)) if broadcast else a)
             for a, b in zip(flat, flags, strict=True)
         ]
 
@@ -203,7 +206,7 @@ def batch_last(fn: Callable) -> Callable:
         flat, treedef = jax.tree_util.tree_flatten(args)
         flags = jax.tree_util.tree_leaves(in_batched)
         closed, out_tree = trace(example_of(flat, flags), treedef)
-        moved = [jnp.moveaxis(a, 0, -1) if b else a for a, b in zip(flat, flags, strict=True)]
+        moved = last(flat, flags, size, broadcast=False)
         outs = [jnp.moveaxis(o, -1, 0) for o in _on_batch(closed, moved, flags, size)]
         result = jax.tree_util.tree_unflatten(out_tree, outs)
         return result, batched_true(result)
@@ -220,9 +223,12 @@ def batch_last(fn: Callable) -> Callable:
         arg_flags, ct_flags = in_batched
         flags = jax.tree_util.tree_leaves(arg_flags)
         closed, _ = trace(example_of(flat, flags), treedef)
-        moved = last(flat, flags, size)
+        moved = last(flat, flags, size, broadcast=True)
         moved_ct = last(
-            jax.tree_util.tree_leaves(cotangents), jax.tree_util.tree_leaves(ct_flags), size
+            jax.tree_util.tree_leaves(cotangents),
+            jax.tree_util.tree_leaves(ct_flags),
+            size,
+            broadcast=True,
         )
         every = [True] * len(moved)
         _, vjp = jax.vjp(lambda *a: _on_batch(closed, list(a), every, size), *moved)
