@@ -233,6 +233,17 @@ def physics_step_fn(arm: Arm, d0: mjx.Data) -> Callable:
     return physics
 
 
+def rollout_step_fn(arm: Arm, d0: mjx.Data, remat: bool = True, linalg: str = "xla") -> Callable:
+    """`physics_step_fn` as `rollout` runs it: through ``linalg`` (`mjcomm.linalg.with_linalg`)
+    and, with ``remat``, rematerialised in reverse mode (`jax.checkpoint`; ``fused_batch_last``
+    always recomputes the step, so it needs none). ``d0`` must be concrete for
+    ``fused_batch_last``."""
+    physics = with_linalg(physics_step_fn(arm, d0), linalg)
+    if remat and linalg != "fused_batch_last":  # that one recomputes in reverse mode anyway
+        physics = jax.checkpoint(physics)
+    return physics
+
+
 def rollout(
     arm: Arm,
     controller: Controller,
@@ -278,9 +289,7 @@ def rollout(
         d0 = arm.init_data() if data0 is None else data0
     body_ids = jnp.asarray(arm.joint_body_ids)
 
-    physics = with_linalg(physics_step_fn(arm, d0), linalg)
-    if remat and linalg != "fused_batch_last":  # that one recomputes in reverse mode anyway
-        physics = jax.checkpoint(physics)
+    physics = rollout_step_fn(arm, d0, remat, linalg)
 
     def physics_step(carry, _):
         qpos, qvel, ctrl = carry

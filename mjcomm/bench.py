@@ -10,6 +10,9 @@ Figures printed:
 - memory: XLA's buffer assignment of the compiled training step and forward rollout
   (intermediates, arguments, outputs), so ``--no-remat`` can be sized before it runs out.
 - vmap speed-up: P sequential single-pair iterations divided by one vmapped P-pair iteration.
+- with ``--step KINDS``, instead: one physics step for P * B states, forward and forward +
+  gradient, per linalg variant (milliseconds per call, compile seconds), and the speed-up of
+  the first variant over each other one.
 - with ``--profile DIR``: one training iteration and one forward rollout traced with the JAX
   profiler (Perfetto traces under DIR/train and DIR/forward, viewable at ui.perfetto.dev), and
   the operations that took the most time in each: device kernels on a GPU. On CPU the trace has
@@ -332,6 +335,99 @@ def format_scaling(r: dict) -> str:
     return "\n".join(lines)
 
 
+def step_timing(arm_name: str, examples: int, kinds: list[str], iterations: int) -> dict:
+    """One physics step of the arm for ``examples`` states at once, per linalg variant.
+
+    Each variant is the step as training runs it (`mjcomm.arm.rollout_step_fn` with remat on),
+    vmapped over random states near the rest pose, random velocities (rad/s) and torques (N m).
+    The gradient is that of a sum of sines of the step's outputs, with respect to its inputs.
+    Both programs are compiled ahead of time; each time is the median of ``iterations`` calls
+    after one warm-up call.
+
+    Args:
+        arm_name: bundled arm name or MJCF path.
+        examples: states per call (e.g. pairs * batch).
+        kinds: `mjcomm.linalg.LINALG_KINDS` to time, in this order.
+        iterations: timed calls per program.
+
+    Returns:
+        ``{"device", "backend", "arm", "examples", "results": {kind: {"forward_ms",
+        "forward_and_grad_ms", "forward_compile_s", "grad_compile_s", "forward_steps_per_s",
+        "grad_steps_per_s"}}}``.
+    """
+    from mjcomm.arm import load_arm, rollout_step_fn
+
+    arm = load_arm(arm_name)
+    d0 = arm.init_data()
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    qpos = jnp.broadcast_to(d0.qpos, (examples, arm.nq))
+    qpos = qpos + 0.1 * jax.random.normal(k[0], (examples, arm.nq))
+    qvel = jax.random.normal(k[1], (examples, arm.nv))
+    ctrl = jax.random.normal(k[2], (examples, arm.nu))
+    args = (qpos, qvel, ctrl)
+
+    def median_s(fn) -> float:
+        jax.block_until_ready(fn(*args))
+        times = []
+        for _ in range(iterations):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            times.append(time.perf_counter() - start)
+        return sorted(times)[len(times) // 2]
+
+    results = {}
+    for kind in kinds:
+        step = rollout_step_fn(arm, d0, remat=True, linalg=kind)
+
+        def loss(*a, step=step):
+            return sum(jnp.sum(jnp.sin(o * (i + 1))) for i, o in enumerate(jax.vmap(step)(*a)))
+
+        start = time.perf_counter()
+        forward = jax.jit(jax.vmap(step)).lower(*args).compile()
+        forward_compile = time.perf_counter() - start
+        start = time.perf_counter()
+        grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2))).lower(*args).compile()
+        grad_compile = time.perf_counter() - start
+        tf, tg = median_s(forward), median_s(grad)
+        results[kind] = {
+            "forward_ms": tf * 1e3,
+            "forward_and_grad_ms": tg * 1e3,
+            "forward_compile_s": forward_compile,
+            "grad_compile_s": grad_compile,
+            "forward_steps_per_s": examples / tf,
+            "grad_steps_per_s": examples / tg,
+        }
+    return {
+        "device": str(jax.devices()[0].device_kind),
+        "backend": jax.default_backend(),
+        "arm": arm_name,
+        "examples": examples,
+        "iterations": iterations,
+        "results": results,
+    }
+
+
+def format_step(r: dict) -> str:
+    lines = [
+        f"one physics step of {r['arm']}, {r['examples']} examples, on {r['device']} "
+        f"({r['backend']}); median of {r['iterations']} calls",
+        f"{'linalg':<18} {'forward':>10} {'fwd + grad':>11} {'compile fwd / grad':>20}",
+    ]
+    for kind, x in r["results"].items():
+        lines.append(
+            f"{kind:<18} {x['forward_ms']:>7.2f} ms {x['forward_and_grad_ms']:>8.2f} ms "
+            f"{x['forward_compile_s']:>9.1f} s / {x['grad_compile_s']:.1f} s"
+        )
+    (name, first), *others = r["results"].items()
+    for kind, x in others:
+        lines.append(
+            f"speed-up of {name} over {kind}: forward "
+            f"{x['forward_ms'] / first['forward_ms']:.2f}x, forward + gradient "
+            f"{x['forward_and_grad_ms'] / first['forward_and_grad_ms']:.2f}x"
+        )
+    return "\n".join(lines)
+
+
 def _bytes_text(b: dict | None) -> str:
     if not b:
         return "not reported by this backend"
@@ -416,6 +512,19 @@ def main(args) -> None:
             raise ConfigError(f"--{name}={getattr(args, name)}: must be a positive integer")
     if args.out and Path(args.out).exists():
         raise ConfigError(f"--out {args.out!r} already exists: name a new file")
+    if args.step:
+        from mjcomm.linalg import LINALG_KINDS
+
+        kinds = args.step.split(",")
+        for kind in kinds:
+            if kind not in LINALG_KINDS:
+                raise ConfigError(f"--step {args.step!r}: {kind!r} is not one of {LINALG_KINDS}")
+        result = step_timing(args.arm, args.pairs * args.batch, kinds, args.iterations)
+        result["command"] = "mjcomm " + shlex.join(getattr(args, "argv", ["bench"]))
+        result["provenance"] = provenance()
+        print(format_step(result))
+        _write_out(args, result)
+        return
     if args.scaling:
         result = scaling(
             args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm

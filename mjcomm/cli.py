@@ -587,6 +587,13 @@ def build_parser() -> argparse.ArgumentParser:
         "key linalg; default: %(default)s)",
     )
     p.add_argument(
+        "--step",
+        metavar="KINDS",
+        help="time one physics step instead (forward, and forward + gradient) for --pairs x "
+        "--batch states, for each linalg in KINDS (comma-separated, e.g. "
+        "fused_batch_last,fused,xla), against the first",
+    )
+    p.add_argument(
         "--scaling",
         action="store_true",
         help="weak and strong scaling over 1, 2, 4, ... visible devices instead (--pairs is "

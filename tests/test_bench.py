@@ -81,3 +81,36 @@ def test_forward_only_times_the_rollouts_against_stock_mjx():
     assert r["forward_over_stock_forward"] == pytest.approx(1 / ratio)
     table = bench.format_table(r)
     assert "forward / forward (xla)" in table and "train iteration" not in table
+
+
+def test_step_table_gives_the_first_variants_speed_up_over_each_other():
+    r = {
+        "arm": "arm4",
+        "examples": 8,
+        "device": "cpu",
+        "backend": "cpu",
+        "iterations": 3,
+        "results": {
+            "fused_batch_last": {
+                "forward_ms": 2.0,
+                "forward_and_grad_ms": 4.0,
+                "forward_compile_s": 1.0,
+                "grad_compile_s": 2.0,
+            },
+            "xla": {
+                "forward_ms": 3.0,
+                "forward_and_grad_ms": 10.0,
+                "forward_compile_s": 1.0,
+                "grad_compile_s": 2.0,
+            },
+        },
+    }
+    text = bench.format_step(r)
+    assert "speed-up of fused_batch_last over xla: forward 1.50x, forward + gradient 2.50x" in text
+
+
+def test_step_with_an_unknown_linalg_is_refused(tmp_path):
+    out = tmp_path / "step.json"
+    proc = mjcomm_cli("bench", "--step", "fused,lapack", "--out", out, check=False)
+    assert proc.returncode != 0 and not out.exists()
+    assert "'lapack' is not one of" in proc.stderr and "Traceback" not in proc.stderr
