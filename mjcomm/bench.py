@@ -351,7 +351,7 @@ def step_timing(arm_name: str, examples: int, kinds: list[str], iterations: int)
         iterations: timed calls per program.
 
     Returns:
-        ``{"device", "backend", "arm", "examples", "results": {kind: {"forward_ms",
+        ``{"device", "backend", "arm", "examples", "iterations", "results": {kind: {"forward_ms",
         "forward_and_grad_ms", "forward_compile_s", "grad_compile_s", "forward_steps_per_s",
         "grad_steps_per_s"}}}``.
     """
@@ -515,6 +515,10 @@ def main(args) -> None:
     if args.step:
         from mjcomm.linalg import LINALG_KINDS
 
+        for flag in ("scaling", "profile", "forward_only", "no_remat"):
+            if getattr(args, flag):
+                opt = "--" + flag.replace("_", "-")
+                raise ConfigError(f"--step with {opt}: --step times one physics step; drop {opt}")
         kinds = args.step.split(",")
         for kind in kinds:
             if kind not in LINALG_KINDS:
