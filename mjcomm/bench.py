@@ -27,6 +27,7 @@ import gzip
 import json
 import shlex
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -503,8 +504,18 @@ def _write_out(args, result: dict) -> None:
         print(f"figures written to {args.out}")
 
 
-def main(args) -> None:
+def _record_print_write(args, result: dict, table: Callable[[dict], str]) -> None:
+    """Adds the command and the provenance to ``result``, prints ``table(result)`` and writes
+    ``result`` to ``--out``."""
     from mjcomm.checkpoint import provenance
+
+    result["command"] = "mjcomm " + shlex.join(getattr(args, "argv", ["bench"]))
+    result["provenance"] = provenance()
+    print(table(result))
+    _write_out(args, result)
+
+
+def main(args) -> None:
     from mjcomm.config import ConfigError
 
     for name in ("pairs", "batch", "horizon", "substeps", "iterations"):
@@ -524,10 +535,7 @@ def main(args) -> None:
             if kind not in LINALG_KINDS:
                 raise ConfigError(f"--step {args.step!r}: {kind!r} is not one of {LINALG_KINDS}")
         result = step_timing(args.arm, args.pairs * args.batch, kinds, args.iterations)
-        result["command"] = "mjcomm " + shlex.join(getattr(args, "argv", ["bench"]))
-        result["provenance"] = provenance()
-        print(format_step(result))
-        _write_out(args, result)
+        _record_print_write(args, result, format_step)
         return
     if args.scaling:
         result = scaling(
@@ -552,7 +560,4 @@ def main(args) -> None:
         profile_dir=Path(profile) if profile else None,
         train=not args.forward_only,
     )
-    result["command"] = "mjcomm " + shlex.join(getattr(args, "argv", ["bench"]))
-    result["provenance"] = provenance()
-    print(format_table(result))
-    _write_out(args, result)
+    _record_print_write(args, result, format_table)
