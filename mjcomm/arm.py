@@ -56,6 +56,7 @@ class Arm:
     ctrl_low: np.ndarray
     ctrl_high: np.ndarray
     timestep: float
+    _cache: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_joints(self) -> int:
@@ -78,6 +79,15 @@ class Arm:
     def init_data(self) -> mjx.Data:
         """The reference pose (qpos0, at rest) as MJX data with kinematics computed."""
         return mjx.kinematics(self.model, mjx.make_data(self.model))
+
+    def rest_data(self) -> mjx.Data:
+        """`init_data` as concrete arrays, computed once per arm and float width (even inside
+        traced code)."""
+        key = ("rest_data", jax.config.jax_enable_x64)
+        if key not in self._cache:
+            with jax.ensure_compile_time_eval():
+                self._cache[key] = self.init_data()
+        return self._cache[key]
 
 
 class Trajectory(NamedTuple):
@@ -283,13 +293,17 @@ def rollout(
     """
     m = arm.model
     if data0 is None and linalg == "fused_batch_last":
-        with jax.ensure_compile_time_eval():  # batch_last's step must close over no tracer
-            d0 = arm.init_data()
+        # batch_last's step must close over no tracer; one step function per arm, so its
+        # traced jaxpr serves every rollout of every program (tracing it takes seconds)
+        d0 = arm.rest_data()
+        key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
+        if key not in arm._cache:
+            arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
+        physics = arm._cache[key]
     else:
         d0 = arm.init_data() if data0 is None else data0
+        physics = rollout_step_fn(arm, d0, remat, linalg)
     body_ids = jnp.asarray(arm.joint_body_ids)
-
-    physics = rollout_step_fn(arm, d0, remat, linalg)
 
     def physics_step(carry, _):
         qpos, qvel, ctrl = carry

@@ -197,9 +197,17 @@ def batch_last(fn: Callable) -> Callable:
     def batched_true(tree):
         return jax.tree_util.tree_map(lambda _: True, tree)
 
+    def traced_fn(*args):
+        """``fn`` as its cached jaxpr: the same values, without tracing ``fn`` again (for
+        `mjcomm.linalg.unrolled` functions a trace rewrites thousands of equations)."""
+        flat, treedef = jax.tree_util.tree_flatten(args)
+        closed, out_tree = trace(flat, treedef)
+        outs = core.jaxpr_as_fun(closed)(*flat)
+        return jax.tree_util.tree_unflatten(out_tree, outs)
+
     @jax.custom_batching.custom_vmap
     def forward(*args):
-        return fn(*args)
+        return traced_fn(*args)
 
     @forward.def_vmap
     def forward_rule(size, in_batched, *args):
@@ -213,7 +221,7 @@ def batch_last(fn: Callable) -> Callable:
 
     @jax.custom_batching.custom_vmap
     def backward(args, cotangents):
-        return jax.vjp(fn, *args)[1](cotangents)
+        return jax.vjp(traced_fn, *args)[1](cotangents)
 
     @backward.def_vmap
     def backward_rule(size, in_batched, args, cotangents):

@@ -223,3 +223,26 @@ def test_unrolled_rollout_matches_c_mujoco(arm, linalg):
     assert_allclose(traj.qvel, ref["qvel"], atol=2e-3)
     assert_allclose(traj.actuator_force, ref["force"], rtol=1e-6, atol=1e-5)
     assert np.abs(ref["qpos"][-1]).max() > 0.1
+
+
+def test_batch_last_rollouts_share_one_step_per_arm_and_float_width(monkeypatch):
+    """Every fused_batch_last rollout of one arm reuses one physics step (so its traced jaxpr),
+    kept per float width."""
+    arm = A.load_arm("arm4")  # a fresh arm: an empty cache
+    built = []
+    make = A.rollout_step_fn
+    monkeypatch.setattr(A, "rollout_step_fn", lambda *a, **k: built.append(a) or make(*a, **k))
+
+    def batch(t):
+        return jax.vmap(lambda u: A.rollout_torques(arm, u, 2, linalg="fused_batch_last"))(t)
+
+    def qpos_dtype(batch_size, dtype):
+        t = jax.ShapeDtypeStruct((batch_size, 2, arm.nu), dtype)
+        return jax.eval_shape(batch, t).qpos.dtype
+
+    assert qpos_dtype(2, jnp.float32) == jnp.float32
+    assert qpos_dtype(3, jnp.float32) == jnp.float32  # another program, the same step
+    assert len(built) == 1
+    with jax.enable_x64(True):  # the rest pose (and so the step) is kept per float width
+        assert arm.rest_data().qpos.dtype == jnp.float64
+    assert arm.rest_data().qpos.dtype == jnp.float32
