@@ -240,9 +240,11 @@ def test_batch_last_rollouts_share_one_step_per_arm_and_float_width(monkeypatch)
         t = jax.ShapeDtypeStruct((batch_size, 2, arm.nu), dtype)
         return jax.eval_shape(batch, t).qpos.dtype
 
-    assert qpos_dtype(2, jnp.float32) == jnp.float32
-    assert qpos_dtype(3, jnp.float32) == jnp.float32  # another program, the same step
+    width = jnp.asarray(0.0).dtype  # the float width in use (other tests here turn on x64)
+    assert qpos_dtype(2, width) == width
+    assert qpos_dtype(3, width) == width  # another program, the same step
     assert len(built) == 1
-    with jax.enable_x64(True):  # the rest pose (and so the step) is kept per float width
-        assert arm.rest_data().qpos.dtype == jnp.float64
-    assert arm.rest_data().qpos.dtype == jnp.float32
+    with jax.enable_x64(not jax.config.jax_enable_x64):  # kept per float width
+        other = jnp.asarray(0.0).dtype
+        assert other != width and arm.rest_data().qpos.dtype == other
+    assert arm.rest_data().qpos.dtype == width
