@@ -17,7 +17,9 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -120,6 +122,30 @@ class Grid:
     def state_like(self):
         return R.state_like(self.trainer, self.keys, self.conditions)
 
+    def evaluation_keys(self) -> jax.Array:
+        """(R, 2) the runs' evaluation keys, PRNGKey(seed + 2) (as `mjcomm eval` uses)."""
+        return jnp.stack([jax.random.PRNGKey(cfg.seed + 2) for cfg in self.configs])
+
+
+def start_evaluation(grid: Grid) -> Future:
+    """Builds the grid's `mjcomm.metrics.Evaluation` on a thread of its own, so that its
+    programs trace and compile beside the training of the grid; pass the result to
+    `evaluate_grid`. Values are those of an evaluation built after training."""
+    from mjcomm import metrics as M
+
+    params_like = grid.state_like().params  # traced here, not beside the caller's tracing
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="evaluation")
+    future = pool.submit(
+        M.Evaluation,
+        grid.game,
+        params_like,
+        grid.conditions,
+        grid.configs,
+        grid.evaluation_keys(),
+    )
+    pool.shutdown(wait=False)
+    return future
+
 
 def _record(grid: Grid) -> dict:
     return {
@@ -137,6 +163,7 @@ def train_grid(
     progress: bool = True,
     checkpoint_every: int = 500,
     log: Callable[[str], None] | None = None,
+    grid: Grid | None = None,
 ) -> Grid:
     """Trains a grid of runs (or resumes it from ``grid_dir``'s checkpoint).
 
@@ -144,7 +171,8 @@ def train_grid(
     summary.json at the end; the grid's checkpoint lives in ``grid_dir``. Run directories must
     be new or hold an unfinished run of the same config.
 
-    ``log``, if given, gets one line per checkpoint (iterations done, seconds so far).
+    ``log``, if given, gets one line per checkpoint (iterations done, seconds so far);
+    ``grid``, if given, is the `Grid` of ``configs`` to train (built here when None).
 
     Returns:
         The `Grid`. Its ``final_params`` attribute holds the trained, padded parameters and
@@ -155,7 +183,7 @@ def train_grid(
 
     from mjcomm import sharding as S
 
-    grid = Grid(configs)
+    grid = grid or Grid(configs)
     grid_dir = Path(grid_dir)
     grid_dir.mkdir(parents=True, exist_ok=True)
     record = _record(grid)
@@ -271,12 +299,23 @@ def train_grid(
 
 
 def evaluate_grid(
-    configs: dict[str, C.Config], run_dirs: dict[str, Path], grid: Grid | None = None
+    configs: dict[str, C.Config],
+    run_dirs: dict[str, Path],
+    grid: Grid | None = None,
+    evaluation: Any = None,
 ) -> list[dict]:
     """Evaluates every run of a trained grid at once and writes each run's eval.json.
 
     The same evaluation as `mjcomm eval` (`mjcomm.metrics.evaluate_runs`), with run r's key
     PRNGKey(seed + 2).
+
+    Args:
+        configs, run_dirs: the runs and their directories.
+        grid: the trained `Grid` (its ``final_params`` are evaluated); None: built from
+            ``configs``, parameters read from the run directories.
+        evaluation: the grid's `mjcomm.metrics.Evaluation` built ahead (see
+            `start_evaluation`); None builds one here. Its ``seconds`` tell the time spent
+            waiting for compiles and running.
     """
     from mjcomm import metrics as M
 
@@ -288,8 +327,10 @@ def evaluate_grid(
             _, p = R.load_population(run_dirs[name])
             padded.append(G.pad_pair(grid.game, p, cfg))
         params = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *padded)
-    keys = jnp.stack([jax.random.PRNGKey(cfg.seed + 2) for cfg in grid.configs])
-    results = M.evaluate_runs(grid.game, params, grid.conditions, grid.configs, keys)
+    if evaluation is None:
+        keys = grid.evaluation_keys()
+        evaluation = M.Evaluation(grid.game, params, grid.conditions, grid.configs, keys)
+    results = evaluation.run(params)
     for name, cfg, ev in zip(grid.names, grid.configs, results, strict=True):
         out = Path(run_dirs[name])
         ev["energy_over_training"] = M.energy_over_training(R.read_metrics(out))

@@ -236,6 +236,213 @@ def by_length(lengths: np.ndarray, fn: Callable[[int, np.ndarray], Any]) -> list
     return out
 
 
+def abstract(tree: Any) -> Any:
+    """``tree`` with every leaf replaced by its `jax.ShapeDtypeStruct` (shape and dtype only)."""
+    return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)
+
+
+class Evaluation:
+    """The full evaluation (what `mjcomm eval` writes to eval.json) of R runs at once, its
+    programs lowered and compiling before the trained parameters exist.
+
+    Building it traces every program for placeholders of the parameters and compiles each on
+    a worker thread (`mjcomm.programs`), so it can be built beside training (e.g. on a thread
+    of its own) and its compiles overlap the training; `run` then evaluates the trained
+    parameters. ``Evaluation(...).run(params)`` gives what `evaluate_runs` gives.
+
+    Args:
+        game: the game every run shares (`mjcomm.game.make_game` with all ``configs``).
+        params_like: `PairParams` (or their `abstract` shapes) with a leading (R * P,) axis,
+            padded to the game's shapes.
+        conditions: (R * P,) the pairs' conditions.
+        configs: the R runs' configs, in order.
+        keys: (R, 2) evaluation key of every run.
+
+    Attributes:
+        seconds: after `run`, {"compile_wait_s", "run_s"}: seconds `run` waited for compiles,
+            and ran the programs (their outputs fetched).
+    """
+
+    def __init__(
+        self,
+        game: G.Game,
+        params_like: G.PairParams,
+        conditions: G.Condition,
+        configs: list,
+        keys: jax.Array,
+    ):
+        c = game.config
+        p_run, n_runs = c.population_size, len(configs)
+        self.game, self.configs, self.seconds = game, list(configs), {}
+        params_like = abstract(params_like)
+        run_cond = G.split_runs(conditions, p_run)
+        run_cond = jax.tree_util.tree_map(lambda x: x[:, 0], run_cond)  # (R,): one per run
+        self._run_cond = run_cond
+        sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
+        k_cp, k_obs, k_init, k_shuf, k_phi = (sub[:, i] for i in range(5))
+        batch = c.eval_batch_size
+
+        def senders_of(params, idx: np.ndarray):
+            """(len(idx), P) senders of the runs ``idx``, from (R * P,) pairs (in a program)."""
+            return jax.tree_util.tree_map(lambda x: x[idx], G.split_runs(params.sender, p_run))
+
+        # the external observer: every run's folds and both kinds, on shared episodes
+        self.folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
+        n_folds = len(self.folds[0])
+        if any(len(f) != n_folds for f in self.folds):
+            raise ValueError("the runs of one evaluation must share observer_folds")
+        mask = np.zeros((n_runs, n_folds, p_run), dtype=bool)
+        for r, run_folds in enumerate(self.folds):
+            for f, (train, _) in enumerate(run_folds):
+                mask[r, f, train] = True
+        self.iters = np.array([observer_iterations(cfg) for cfg in configs])
+        self._obs_batch = obs_batch = configs[0].observer_batch_size
+        kinds = OBSERVER_INPUTS
+        init = {
+            kind: G.stack_trees(
+                [
+                    observer_params(
+                        jax.random.fold_in(k_init[r], i),
+                        n_folds,
+                        game.observation_size(kind),
+                        cfg.n_intents,
+                        c.hidden_size,
+                        game.n_intents,
+                    )
+                    for r, cfg in enumerate(configs)
+                ]
+            )
+            for i, kind in enumerate(kinds)
+        }
+
+        # every program is lowered here and compiled on a worker thread at once (mjcomm.programs):
+        # they are all different rollouts, each run once, so compiling dominates on a GPU
+        self._programs = programs = Programs()
+        self._matrices = programs.add(
+            jax.jit(lambda p, cnd, k: G.run_accuracy_matrices(game, p, cnd, k, batch)),
+            params_like,
+            conditions,
+            k_cp,
+        )
+
+        def on_runs(idx: np.ndarray, fn: Callable, *args) -> int:
+            """``fn(senders, *args)`` vmapped over the runs ``idx`` (``args`` with leading (R,)
+            axes), queued for the parameters."""
+            taken = jax.tree_util.tree_map(lambda x: x[idx], args)
+            program = jax.jit(lambda p, *a: jax.vmap(fn)(senders_of(p, idx), *a))
+            return programs.add(program, params_like, *taken)
+
+        def observe_run(senders, cnd, m, p, k, n_iterations):
+            sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
+            return train_observers(sample, m, p, cnd.n_intents, n_iterations, c.learning_rate, k)
+
+        # one program per observer length (e.g. 500 for N <= 5, 1000 for N = 10), so no run's
+        # observers sit out the iterations of a longer one
+        self._observers = {
+            n: on_runs(
+                idx,
+                lambda *a, n=n: observe_run(*a, n),
+                run_cond,
+                jnp.asarray(mask),
+                init,
+                k_obs,
+            )
+            for n, idx in length_groups(self.iters).items()
+        }
+
+        def shuffled_sp(p, cnd, k):
+            def one(sender, receiver, k1):
+                ki, ka, ko, kp = jax.random.split(k1, 4)
+                intents = sample_intents(ki, cnd.probs, batch)
+                episodes = G.generate(game, sender, intents, ka)
+                obs = G.receiver_view(game, episodes, ko, cnd.energy_input)
+                obs = obs[jax.random.permutation(kp, batch)]
+                logits = G.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
+                return jnp.mean(jnp.argmax(logits, -1) == intents)
+
+            return jax.vmap(one)(p.sender, p.receiver, jax.random.split(k, p_run))
+
+        self._shuffled = programs.add(
+            jax.jit(lambda p, cnd, k: jax.vmap(shuffled_sp)(G.split_runs(p, p_run), cnd, k)),
+            params_like,
+            run_cond,
+            k_shuf,
+        )
+
+        # energy diagnostics at each run's own N (one program per N), as when it is evaluated alone
+        self.n_intents = np.array([cfg.n_intents for cfg in configs])
+        self._energies = {
+            n: on_runs(
+                idx,
+                lambda senders, k, n=n: _intent_energies(
+                    game, senders, k, n, self.per_intent_of(n)
+                ),
+                k_phi,
+            )
+            for n, idx in length_groups(self.n_intents).items()
+        }
+
+    def per_intent_of(self, n: int) -> int:
+        """Episodes per intent of the energy diagnostics at N = n."""
+        return max(64, self.game.config.eval_batch_size // n)
+
+    def ready(self) -> bool:
+        """Whether every program has compiled."""
+        return all(self._programs.done(h) for h in range(len(self._programs)))
+
+    def close(self) -> None:
+        """Waits for queued compiles and stops the worker threads."""
+        self._programs.close()
+
+    def run(self, params: G.PairParams) -> list[dict]:
+        """Evaluates ``params`` (of the shapes given at construction); once per `Evaluation`.
+
+        Returns:
+            One eval dict per run (see `evaluate_population`).
+        """
+        programs, configs, kinds = self._programs, self.configs, OBSERVER_INPUTS
+        try:
+            matrices = np.asarray(programs.run(self._matrices, params))
+            observed = by_length(self.iters, lambda n, _: programs.run(self._observers[n], params))
+            receivers_shuffled = np.asarray(programs.run(self._shuffled, params))
+            phi = by_length(self.n_intents, lambda n, _: programs.run(self._energies[n], params))
+        finally:
+            self.close()
+        self.seconds = {
+            k: float(sum(t[k] for t in programs.seconds.values()))
+            for k in ("compile_wait_s", "run_s")
+        }
+        results = []
+        for r, cfg in enumerate(configs):
+            probs = np.asarray(self._run_cond.probs[r])[: cfg.n_intents]
+            observer = {
+                "folds": [{"train": tr, "test": te} for tr, te in self.folds[r]],
+                "iterations": int(self.iters[r]),
+                "batch_per_actor": self._obs_batch,
+            }
+            curves, shuffled = observed[r]
+            for kind in kinds:
+                observer[kind] = ObserverResult(np.asarray(curves[kind])).summary()
+                observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind]))
+            results.append(
+                {
+                    "majority_baseline": majority_baseline(probs),
+                    "intent_probs": probs.tolist(),
+                    "eval_batch_size": self.game.config.eval_batch_size,
+                    "accuracy_matrix": matrices[r].tolist(),
+                    **cp_stats(matrices[r]),
+                    "observer": observer,
+                    "causal": {
+                        "receivers_shuffled": receivers_shuffled[r].tolist(),
+                        "observer_shuffled": {k: observer[k]["shuffled_messages"] for k in kinds},
+                    },
+                    "energy": energy_diagnostics(np.asarray(phi[r])),
+                    "energy_episodes_per_intent": self.per_intent_of(cfg.n_intents),
+                }
+            )
+        return results
+
+
 def evaluate_runs(
     game: G.Game,
     params: G.PairParams,
@@ -255,133 +462,7 @@ def evaluate_runs(
     Returns:
         One eval dict per run (see `evaluate_population`).
     """
-    c = game.config
-    p_run, n_runs = c.population_size, len(configs)
-    run_params, run_cond = G.split_runs((params, conditions), p_run)
-    run_cond = jax.tree_util.tree_map(lambda x: x[:, 0], run_cond)  # (R,): one per run
-    sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
-    k_cp, k_obs, k_init, k_shuf, k_phi = (sub[:, i] for i in range(5))
-    batch = c.eval_batch_size
-
-    # the external observer: every run's folds and both kinds, on shared episodes
-    folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
-    n_folds = len(folds[0])
-    if any(len(f) != n_folds for f in folds):
-        raise ValueError("the runs of one evaluation must share observer_folds")
-    mask = np.zeros((n_runs, n_folds, p_run), dtype=bool)
-    for r, run_folds in enumerate(folds):
-        for f, (train, _) in enumerate(run_folds):
-            mask[r, f, train] = True
-    iters = np.array([observer_iterations(cfg) for cfg in configs])
-    obs_batch = configs[0].observer_batch_size
-    kinds = OBSERVER_INPUTS
-    init = {
-        kind: G.stack_trees(
-            [
-                observer_params(
-                    jax.random.fold_in(k_init[r], i),
-                    n_folds,
-                    game.observation_size(kind),
-                    cfg.n_intents,
-                    c.hidden_size,
-                    game.n_intents,
-                )
-                for r, cfg in enumerate(configs)
-            ]
-        )
-        for i, kind in enumerate(kinds)
-    }
-
-    # every program is lowered here and compiled on a worker thread at once (mjcomm.programs):
-    # they are all different rollouts, each run once, so compiling dominates on a GPU
-    programs = Programs()
-    matrices_program = programs.add(
-        jax.jit(lambda p, cnd, k: G.run_accuracy_matrices(game, p, cnd, k, batch)),
-        params,
-        conditions,
-        k_cp,
-    )
-
-    def on_runs(idx: np.ndarray, fn: Callable, *args) -> int:
-        """``fn`` vmapped over the runs ``idx`` of ``args`` (leading (R,) axes), queued."""
-        taken = jax.tree_util.tree_map(lambda x: x[idx], args)
-        return programs.add(jax.jit(jax.vmap(fn)), *taken)
-
-    def observe_runs(n_iterations: int, idx: np.ndarray):
-        def observe_run(senders, cnd, m, p, k):
-            sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
-            return train_observers(sample, m, p, cnd.n_intents, n_iterations, c.learning_rate, k)
-
-        args = (run_params.sender, run_cond, jnp.asarray(mask), init, k_obs)
-        return on_runs(idx, observe_run, *args)
-
-    # one program per observer length (e.g. 500 for N <= 5, 1000 for N = 10), so no run's
-    # observers sit out the iterations of a longer one
-    observer_programs = {n: observe_runs(n, idx) for n, idx in length_groups(iters).items()}
-
-    def shuffled_sp(p, cnd, k):
-        def one(sender, receiver, k1):
-            ki, ka, ko, kp = jax.random.split(k1, 4)
-            intents = sample_intents(ki, cnd.probs, batch)
-            obs = G.receiver_view(game, G.generate(game, sender, intents, ka), ko, cnd.energy_input)
-            obs = obs[jax.random.permutation(kp, batch)]
-            logits = G.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
-            return jnp.mean(jnp.argmax(logits, -1) == intents)
-
-        return jax.vmap(one)(p.sender, p.receiver, jax.random.split(k, p_run))
-
-    shuffled_program = programs.add(jax.jit(jax.vmap(shuffled_sp)), run_params, run_cond, k_shuf)
-
-    # energy diagnostics at each run's own N (one program per N), as when it is evaluated alone
-    n_runs_intents = np.array([cfg.n_intents for cfg in configs])
-
-    def per_intent_of(n: int) -> int:
-        return max(64, batch // n)  # episodes per intent
-
-    def intent_energies(n: int, idx: np.ndarray):
-        def one(senders, k):
-            return _intent_energies(game, senders, k, n, per_intent_of(n))
-
-        return on_runs(idx, one, run_params.sender, k_phi)
-
-    energy_programs = {
-        n: intent_energies(n, idx) for n, idx in length_groups(n_runs_intents).items()
-    }
-
-    with programs:
-        matrices = np.asarray(programs.run(matrices_program))
-        observed = by_length(iters, lambda n, _: programs.run(observer_programs[n]))
-        receivers_shuffled = np.asarray(programs.run(shuffled_program))
-        phi = by_length(n_runs_intents, lambda n, _: programs.run(energy_programs[n]))
-    results = []
-    for r, cfg in enumerate(configs):
-        probs = np.asarray(run_cond.probs[r])[: cfg.n_intents]
-        observer = {
-            "folds": [{"train": tr, "test": te} for tr, te in folds[r]],
-            "iterations": int(iters[r]),
-            "batch_per_actor": obs_batch,
-        }
-        curves, shuffled = observed[r]
-        for kind in kinds:
-            observer[kind] = ObserverResult(np.asarray(curves[kind])).summary()
-            observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind]))
-        results.append(
-            {
-                "majority_baseline": majority_baseline(probs),
-                "intent_probs": probs.tolist(),
-                "eval_batch_size": batch,
-                "accuracy_matrix": matrices[r].tolist(),
-                **cp_stats(matrices[r]),
-                "observer": observer,
-                "causal": {
-                    "receivers_shuffled": receivers_shuffled[r].tolist(),
-                    "observer_shuffled": {k: observer[k]["shuffled_messages"] for k in kinds},
-                },
-                "energy": energy_diagnostics(np.asarray(phi[r])),
-                "energy_episodes_per_intent": per_intent_of(cfg.n_intents),
-            }
-        )
-    return results
+    return Evaluation(game, params, conditions, configs, keys).run(params)
 
 
 def _intent_energies(game: G.Game, senders, key: jax.Array, n: int, per_intent: int) -> jax.Array:

@@ -11,6 +11,7 @@ through JAX's persistent compilation cache the same way.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
@@ -44,6 +45,14 @@ class Programs:
             b = programs.add(jax.jit(g), y, z)
             fx, gyz = programs.run(a), programs.run(b)   # host values
 
+    A program may be lowered for `jax.ShapeDtypeStruct` placeholders of some leading arguments
+    (values that do not exist yet, e.g. parameters still training) and run later on the real
+    ones: ``programs.add(jax.jit(f), x_like, y)`` then ``programs.run(handle, x)``.
+
+    Attributes:
+        seconds: {handle: {"compile_wait_s", "run_s"}} for every program run so far: seconds
+            `run` waited for its compile (0 when it was done), then ran it (outputs fetched).
+
     Args:
         workers: compile threads (default: ``MJCOMM_COMPILE_THREADS`` if set, else the
             machine's CPU count, at least 2; 1 compiles one program at a time).
@@ -54,6 +63,7 @@ class Programs:
         self._pool = ThreadPoolExecutor(max_workers=workers)
         self._compiled: list[Future] = []
         self._args: list[tuple | None] = []
+        self.seconds: dict[int, dict[str, float]] = {}
 
     def add(self, fn: Callable, *args: Any) -> int:
         """Traces and lowers ``fn`` (a `jax.jit` function) for ``args`` here, queues its compile.
@@ -66,14 +76,30 @@ class Programs:
         self._args.append(args)
         return len(self._args) - 1
 
-    def run(self, handle: int) -> Any:
-        """Waits for the program's compile, runs it on its arguments once and returns the
-        outputs on the host (numpy). The arguments are released afterwards."""
+    def __len__(self) -> int:
+        return len(self._args)
+
+    def done(self, handle: int) -> bool:
+        """Whether the program's compile has finished."""
+        return self._compiled[handle].done()
+
+    def run(self, handle: int, *leading: Any) -> Any:
+        """Waits for the program's compile, runs it once and returns the outputs on the host
+        (numpy). Its arguments are ``leading`` in place of the first ones given to `add`, then
+        the rest of those; they are released afterwards.
+
+        Raises:
+            ValueError: the program has already run.
+            TypeError: ``leading`` of other shapes or dtypes than the placeholders at `add`.
+        """
         args = self._args[handle]
         if args is None:
             raise ValueError(f"program {handle} has already run: add it again to rerun it")
+        t0 = time.perf_counter()
         compiled = self._compiled[handle].result()
-        out = jax.device_get(compiled(*args))
+        t1 = time.perf_counter()
+        out = jax.device_get(compiled(*leading, *args[len(leading) :]))
+        self.seconds[handle] = {"compile_wait_s": t1 - t0, "run_s": time.perf_counter() - t1}
         self._args[handle] = None
         return out
 

@@ -355,7 +355,7 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
             )
     timing: dict = {"runs": list(configs)}
     todo = {n: c for n, c in configs.items() if not (dirs[n] / "summary.json").is_file()}
-    grid = None
+    grid = evaluation = None
     if todo:
         gid = hashlib.sha256(",".join(todo).encode()).hexdigest()[:12]
         log(
@@ -363,6 +363,11 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
             f"{next(iter(todo.values())).population_size} pairs"
         )
         t0 = time.time()
+        grid = Gr.Grid(todo)
+        if len(todo) == len(configs):
+            # the evaluation of exactly these runs comes next: its programs compile beside
+            # the training
+            evaluation = Gr.start_evaluation(grid)
         grid = Gr.train_grid(
             todo,
             dirs,
@@ -370,16 +375,26 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
             progress=progress,
             checkpoint_every=next(iter(todo.values())).checkpoint_every,
             log=lambda line: log(f"  {line}"),
+            grid=grid,
         )
         timing["train_s"] = time.time() - t0
         timing["grid"] = grid.timing
     pending = {n: c for n, c in configs.items() if not (dirs[n] / "eval.json").is_file()}
     if pending:
-        log(f"evaluating {len(pending)} runs at once")
         t1 = time.time()
         reuse = grid if grid is not None and grid.names == list(pending) else None
-        Gr.evaluate_grid(pending, dirs, reuse)
+        if evaluation is not None and reuse is not None:
+            ready = evaluation.done() and evaluation.result().ready()
+            ahead = "compiled beside training" if ready else "still compiling"
+            log(f"evaluating {len(pending)} runs at once (programs {ahead})")
+            evaluation = evaluation.result()
+        else:
+            log(f"evaluating {len(pending)} runs at once")
+            evaluation = None
+        Gr.evaluate_grid(pending, dirs, reuse, evaluation)
         timing["eval_s"] = time.time() - t1
+        if evaluation is not None:
+            timing["eval_ahead"] = evaluation.seconds
     return timing
 
 
@@ -462,7 +477,14 @@ def format_markdown(result: dict) -> str:
                     f"{grid['first_chunk_s']:.0f} s (compiles included)"
                 )
             if "eval_s" in t:
-                parts.append(f"evaluation {t['eval_s']:.0f} s")
+                part = f"evaluation {t['eval_s']:.0f} s"
+                if "eval_ahead" in t:
+                    part += (
+                        f" (programs compiled beside training; waited "
+                        f"{t['eval_ahead']['compile_wait_s']:.0f} s for compiles, ran "
+                        f"{t['eval_ahead']['run_s']:.0f} s)"
+                    )
+                parts.append(part)
             lines.append(f"- {name}: " + ", ".join(parts))
     if any("train_s" in t or "eval_s" in t for t in timings.values()):
         lines.append("")

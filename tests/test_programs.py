@@ -42,3 +42,18 @@ def test_compile_threads_from_the_environment(monkeypatch):
         monkeypatch.setenv("MJCOMM_COMPILE_THREADS", bad)
         with pytest.raises(ConfigError, match="MJCOMM_COMPILE_THREADS"):
             compile_threads()
+
+
+def test_a_program_lowered_for_placeholders_runs_on_the_real_arguments():
+    def f(x, y):
+        return jnp.tanh(x) @ y
+
+    x = jnp.linspace(-1.0, 1.0, 12).reshape(3, 4)
+    y = jnp.arange(8.0).reshape(4, 2)
+    with Programs(workers=1) as programs:
+        a = programs.add(jax.jit(f), jax.ShapeDtypeStruct(x.shape, x.dtype), y)
+        b = programs.add(jax.jit(f), jax.ShapeDtypeStruct(x.shape, x.dtype), y)
+        np.testing.assert_array_equal(programs.run(a, x), np.asarray(jax.jit(f)(x, y)))
+        assert set(programs.seconds[a]) == {"compile_wait_s", "run_s"} and programs.done(a)
+        with pytest.raises(TypeError):
+            programs.run(b, x[:2])  # not the placeholder's shape
