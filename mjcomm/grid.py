@@ -129,7 +129,8 @@ class Grid:
 
 def start_evaluation(grid: Grid) -> Future:
     """Builds the grid's `mjcomm.metrics.Evaluation` on a thread of its own, so that its
-    programs trace and compile beside the training of the grid; pass the result to
+    programs trace and compile beside the training of the grid (start it once the training's
+    own tracing is done: both hold Python's GIL while tracing); pass the result to
     `evaluate_grid`. Values are those of an evaluation built after training."""
     from mjcomm import metrics as M
 
@@ -164,6 +165,7 @@ def train_grid(
     checkpoint_every: int = 500,
     log: Callable[[str], None] | None = None,
     grid: Grid | None = None,
+    started: Callable[[], Any] | None = None,
 ) -> Grid:
     """Trains a grid of runs (or resumes it from ``grid_dir``'s checkpoint).
 
@@ -172,7 +174,9 @@ def train_grid(
     be new or hold an unfinished run of the same config.
 
     ``log``, if given, gets one line per checkpoint (iterations done, seconds so far);
-    ``grid``, if given, is the `Grid` of ``configs`` to train (built here when None).
+    ``grid``, if given, is the `Grid` of ``configs`` to train (built here when None);
+    ``started`` is called once the first chunk is compiled and dispatched (see
+    `mjcomm.population.train`).
 
     Returns:
         The `Grid`. Its ``final_params`` attribute holds the trained, padded parameters and
@@ -252,6 +256,7 @@ def train_grid(
             checkpoint_every=checkpoint_every,
             eval_keys=grid.eval_keys,
             mesh=mesh,
+            started=started,
         )
     except Pop.NonFiniteError as e:
         raise R.TrainingDivergedError(

@@ -202,6 +202,7 @@ def train(
     checkpoint_every: int = 0,
     eval_keys: jax.Array | None = None,
     mesh: Any = None,
+    started: Callable[[], Any] | None = None,
 ) -> PopulationState:
     """Trains a population from ``keys`` (P, 2): each pair its curriculum (if any), then the
     protocol, until every pair is done.
@@ -227,6 +228,8 @@ def train(
             on fresh episodes (key fold_in(eval_keys[r], iteration)), the SP and CP curves.
         mesh: a `mjcomm.sharding.population_mesh`: the population axis is sharded over its
             devices (None: JAX's default placement, one device).
+        started: called once, as soon as the first chunk is compiled and dispatched (before
+            waiting for it), to start other work beside the training while this thread waits.
 
     Returns:
         The final `PopulationState`.
@@ -255,6 +258,8 @@ def train(
         trainer.evaluate.start(state, fold(eval_keys, 0))  # compiles beside the first chunk
     for done in range(start_iteration, total, c.log_every):
         state, metrics = trainer.step(state)
+        if started is not None and done == start_iteration:
+            started()
         metrics = S.to_host(metrics)
         if not np.all(metrics["finite"]):
             bad = np.flatnonzero(~np.asarray(metrics["finite"]))

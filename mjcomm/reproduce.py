@@ -364,10 +364,14 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
         )
         t0 = time.time()
         grid = Gr.Grid(todo)
-        if len(todo) == len(configs):
-            # the evaluation of exactly these runs comes next: its programs compile beside
-            # the training
-            evaluation = Gr.start_evaluation(grid)
+        ahead: list = []
+
+        def started() -> None:
+            # the evaluation of exactly these runs comes next: its programs trace and compile
+            # beside the training, from the moment the training's first chunk is dispatched
+            if len(todo) == len(configs):
+                ahead.append(Gr.start_evaluation(grid))
+
         grid = Gr.train_grid(
             todo,
             dirs,
@@ -376,9 +380,11 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
             checkpoint_every=next(iter(todo.values())).checkpoint_every,
             log=lambda line: log(f"  {line}"),
             grid=grid,
+            started=started,
         )
         timing["train_s"] = time.time() - t0
         timing["grid"] = grid.timing
+        evaluation = ahead[0] if ahead else None
     pending = {n: c for n, c in configs.items() if not (dirs[n] / "eval.json").is_file()}
     if pending:
         t1 = time.time()
