@@ -367,6 +367,7 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
         ahead: list = []
 
         def started() -> None:
+            log(f"  first chunk compiled and running, {time.time() - t0:.0f} s")
             # the evaluation of exactly these runs comes next: its programs trace and compile
             # beside the training, from the moment the training's first chunk is dispatched
             if len(todo) == len(configs):
