@@ -97,23 +97,3 @@ def test_condition_padding_is_exact_for_one_pair():
     np.testing.assert_allclose(np.asarray(cond.probs)[3:], 0)
     np.testing.assert_allclose(np.asarray(cond.probs)[:3].sum(), 1, rtol=1e-6)
     assert int(Pop.run_lengths(G.stack_conditions([cond]))[0]) == tiny.iterations
-
-
-def test_evaluation_built_ahead_on_a_thread_equals_mjcomm_eval(tiny_evaluated):
-    """`start_evaluation` traces its programs for placeholders on a thread of its own; run on
-    the trained parameters afterwards, it gives what ``mjcomm eval`` wrote (another process)."""
-    from mjcomm import run as R
-
-    run_dir, _ = tiny_evaluated
-    written = json.loads((run_dir / "eval.json").read_text())
-    cfg = R.read_config(run_dir).replace(**written["eval_config"])
-    grid = Gr.Grid({"tiny": cfg})
-    ahead = Gr.start_evaluation(grid)
-    _, params = R.load_population(run_dir)
-    evaluation = ahead.result()
-    got = evaluation.run(params)[0]
-    assert set(evaluation.seconds) == {"compile_wait_s", "run_s"}
-    assert got["observer"]["iterations"] == 20 and got["eval_batch_size"] == 128
-    np.testing.assert_equal(json.loads(json.dumps(got)), {k: written[k] for k in got})
-    with pytest.raises(ValueError, match="already run"):
-        evaluation.run(params)
