@@ -148,6 +148,25 @@ def start_evaluation(grid: Grid) -> Future:
     return future
 
 
+def grid_differences(recorded: dict, configs: dict, most: int = 3) -> str:
+    """Where a grid.json's ``recorded`` configs differ from ``configs`` ({run: config dict}),
+    e.g. "run 'a': linalg='xla' there, 'fused_batch_last' here"; at most ``most`` items, ""
+    when they agree (or nothing is recorded)."""
+    if not recorded:
+        return ""
+    items = []
+    for name in [n for n in recorded if n not in configs] + [
+        n for n in configs if n not in recorded
+    ]:
+        items.append(f"run {name!r} only {'there' if name in recorded else 'here'}")
+    for name, config in configs.items():
+        for key, value in config.items():
+            if name in recorded and key in recorded[name] and recorded[name][key] != value:
+                items.append(f"run {name!r}: {key}={recorded[name][key]!r} there, {value!r} here")
+    more = f"; and {len(items) - most} more" if len(items) > most else ""
+    return "; ".join(items[:most]) + more
+
+
 def _record(grid: Grid) -> dict:
     return {
         "runs": grid.names,
@@ -192,15 +211,19 @@ def train_grid(
     grid_dir.mkdir(parents=True, exist_ok=True)
     record = _record(grid)
     hashed = record["configs"]
+    earlier: dict = {}
     if (grid_dir / "grid.json").is_file():  # a grid.json of an earlier version may lack fields
         earlier = json.loads((grid_dir / "grid.json").read_text()).get("configs", {})
         hashed = {n: C.as_recorded(c, earlier.get(n, c)) for n, c in hashed.items()}
     chash = ckpt.config_hash(hashed)
+    differences = grid_differences(earlier, hashed)
     start, state = R.load_matching_checkpoint(
         grid_dir,
         grid.state_like(),
         chash,
-        f"{str(grid_dir)!r} holds the checkpoint of another grid: use a new --out or --force",
+        f"{str(grid_dir)!r} holds the checkpoint of another grid"
+        + (f" ({differences})" if differences else "")
+        + ": use a new --out or --force",
     )
     if state is None:
         ckpt.atomic_write_json(grid_dir / "grid.json", record)

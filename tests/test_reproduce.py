@@ -330,7 +330,7 @@ def checkpoint_lookup(monkeypatch):
     seen = {}
 
     def stop(path, like, chash, mismatch):
-        seen["chash"] = chash
+        seen["chash"], seen["mismatch"] = chash, mismatch
         raise RuntimeError("stopped before training")
 
     monkeypatch.setattr(Rp.R, "load_matching_checkpoint", stop)  # grid.py calls it too
@@ -370,3 +370,23 @@ def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, 
     with pytest.raises(RuntimeError, match="stopped before training"):
         Gr.train_grid(configs, {n: tmp_path / n for n in configs}, grid_dir, progress=False)
     assert checkpoint_lookup["chash"] == ckpt.config_hash(earlier)
+
+
+def test_grid_checkpoint_of_another_grid_names_what_differs(tmp_path, checkpoint_lookup):
+    """The error for a grid.json of other configs names the runs and fields that differ."""
+    from mjcomm import grid as Gr
+
+    cfg = C.load_config(Path(__file__).parent / "tiny.toml")
+    configs = {"a": cfg, "b": cfg.replace(seed=1)}
+    grid_dir = tmp_path / "grid"
+    grid_dir.mkdir()
+    earlier = {"a": cfg.replace(linalg="fused_batch_last").to_dict(), "c": cfg.to_dict()}
+    (grid_dir / "grid.json").write_text(json.dumps({"runs": ["a", "c"], "configs": earlier}))
+    with pytest.raises(RuntimeError, match="stopped before training"):
+        Gr.train_grid(configs, {n: tmp_path / n for n in configs}, grid_dir, progress=False)
+    message = checkpoint_lookup["mismatch"]
+    assert "run 'c' only there" in message and "run 'b' only here" in message
+    assert "run 'a': linalg='fused_batch_last' there, 'xla' here" in message
+    assert message.endswith(": use a new --out or --force")
+    assert Gr.grid_differences({}, {"a": cfg.to_dict()}) == ""
+    assert Gr.grid_differences({"a": cfg.to_dict()}, {"a": cfg.to_dict()}) == ""
