@@ -108,6 +108,7 @@ class Grid:
             return jax.lax.switch(jnp.argmax(match), branches, key)
 
         self.trainer = Pop.make_trainer(self.game, init_params)
+        self._state_like = None
 
     @property
     def total_iterations(self) -> int:
@@ -120,7 +121,10 @@ class Grid:
         return G.unpad_pair(self.game, mine, self.configs[r])
 
     def state_like(self):
-        return R.state_like(self.trainer, self.keys, self.conditions)
+        """The trainer's state as shapes and dtypes (traced once per grid)."""
+        if self._state_like is None:
+            self._state_like = R.state_like(self.trainer, self.keys, self.conditions)
+        return self._state_like
 
     def evaluation_keys(self) -> jax.Array:
         """(R, 2) the runs' evaluation keys, PRNGKey(seed + 2) (as `mjcomm eval` uses)."""
@@ -134,7 +138,7 @@ def start_evaluation(grid: Grid) -> Future:
     `evaluate_grid`. Values are those of an evaluation built after training."""
     from mjcomm import metrics as M
 
-    params_like = grid.state_like().params  # traced here, not beside the caller's tracing
+    params_like = grid.state_like().params  # on the caller's thread, not beside its tracing
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="evaluation")
     future = pool.submit(
         M.Evaluation,

@@ -388,7 +388,7 @@ class Evaluation:
 
     def ready(self) -> bool:
         """Whether every program has compiled."""
-        return all(self._programs.done(h) for h in range(len(self._programs)))
+        return self._programs.done()
 
     def close(self) -> None:
         """Waits for queued compiles and stops the worker threads."""

@@ -76,11 +76,10 @@ class Programs:
         self._args.append(args)
         return len(self._args) - 1
 
-    def __len__(self) -> int:
-        return len(self._args)
-
-    def done(self, handle: int) -> bool:
-        """Whether the program's compile has finished."""
+    def done(self, handle: int | None = None) -> bool:
+        """Whether the program's compile (every program's, when None) has finished."""
+        if handle is None:
+            return all(f.done() for f in self._compiled)
         return self._compiled[handle].done()
 
     def run(self, handle: int, *leading: Any) -> Any:
