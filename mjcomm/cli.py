@@ -151,13 +151,15 @@ def cmd_train(args) -> None:
         if args.config or args.set:
             _fail("--resume takes the config from DIR/config.json: drop --config/--set")
         out = Path(args.resume)
-        summary = R.train_run(None, out, resume=True, progress=not args.quiet)
+        summary = R.train_run(None, out, resume=True, progress=not args.quiet, stop=args.stop)
     else:
         if not args.out:
             _fail("train needs --out DIR (a new run) or --resume DIR (continue one)")
         out = Path(args.out)
         config = C.load_config(args.config, args.set)
-        summary = R.train_run(config, out, force=args.force, progress=not args.quiet)
+        summary = R.train_run(
+            config, out, force=args.force, progress=not args.quiet, stop=args.stop
+        )
     print_summary(summary, out)
 
 
@@ -178,6 +180,7 @@ def cmd_quickstart(args) -> None:
         force=args.force,
         resume=args.resume,
         progress=not args.quiet,
+        stop=args.stop,
     )
     print_summary(summary, out)
     print("\nevaluating (SP, CP, external observer, energy diagnostics, causal check) ...")
@@ -288,6 +291,7 @@ def cmd_reproduce(args) -> None:
             runs_from=[Path(d) for d in args.runs_from],
             progress=not args.quiet,
             command="mjcomm " + shlex.join(args.argv),
+            stop=args.stop,
         )
     except Rp.ReproduceError as e:
         _fail(str(e))
@@ -618,12 +622,15 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm.arm import ArmError
     from mjcomm.checkpoint import CheckpointError
     from mjcomm.config import ConfigError
+    from mjcomm.population import SignalStop
     from mjcomm.programs import compile_threads
     from mjcomm.render import RenderError
-    from mjcomm.run import RunDirError, TrainingDivergedError
+    from mjcomm.run import RunDirError, TrainingDivergedError, TrainingStoppedError
     from mjcomm.sharding import ShardingError, initialize
 
     _enable_compilation_cache()
+    # Ctrl-C or SIGTERM while training: checkpoint at the end of the chunk, then stop
+    args.stop = SignalStop(announce=lambda line: print(f"mjcomm: {line}", file=sys.stderr))
     try:
         compile_threads()  # a bad MJCOMM_COMPILE_THREADS fails here, before any work
         initialize()
@@ -633,6 +640,9 @@ def main(argv: list[str] | None = None) -> None:
     except TrainingDivergedError as e:
         print(f"mjcomm: error: {e}", file=sys.stderr)
         sys.exit(EXIT_DIVERGED)
+    except TrainingStoppedError as e:
+        print(f"mjcomm: {e}", file=sys.stderr)
+        sys.exit(128 + (args.stop.signum or 2))  # 130 for SIGINT, 143 for SIGTERM
     except KeyboardInterrupt:
         print("mjcomm: interrupted", file=sys.stderr)
         sys.exit(130)

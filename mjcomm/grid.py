@@ -189,6 +189,7 @@ def train_grid(
     log: Callable[[str], None] | None = None,
     grid: Grid | None = None,
     started: Callable[[], Any] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> Grid:
     """Trains a grid of runs (or resumes it from ``grid_dir``'s checkpoint).
 
@@ -198,7 +199,8 @@ def train_grid(
 
     ``log``, if given, gets one line per checkpoint (iterations done, seconds so far);
     ``grid``, if given, is the `Grid` of ``configs`` to train (built here when None);
-    ``started`` is called once the first chunk is compiled and dispatched (see
+    ``started`` is called once the first chunk is compiled and dispatched, and ``stop`` after
+    every chunk: True checkpoints and raises `mjcomm.run.TrainingStoppedError` (see
     `mjcomm.population.train`).
 
     Returns:
@@ -284,7 +286,14 @@ def train_grid(
             eval_keys=grid.eval_keys,
             mesh=mesh,
             started=started,
+            stop=stop,
         )
+    except Pop.Stopped as e:
+        raise R.TrainingStoppedError(
+            f"grid training stopped after iteration {e.iteration}/{total} on request; its "
+            f"checkpoint is in {str(grid_dir)!r}: continue it with --resume",
+            e.iteration,
+        ) from None
     except Pop.NonFiniteError as e:
         raise R.TrainingDivergedError(
             f"grid training stopped: {e}; the last good checkpoint is kept in {str(grid_dir)!r}"

@@ -9,6 +9,9 @@ logging and progress.
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -175,6 +178,60 @@ class NonFiniteError(RuntimeError):
         )
 
 
+class Stopped(Exception):
+    """Training stopped on request (``stop``) at a chunk boundary, after a checkpoint.
+
+    Attributes:
+        iteration: iterations done (curriculum included) when it stopped; the checkpoint passed
+            to ``checkpoint_fn`` holds the state after exactly these.
+    """
+
+    def __init__(self, iteration: int):
+        self.iteration = iteration
+        super().__init__(f"stopped on request after iteration {iteration}")
+
+
+class SignalStop:
+    """A ``stop`` for `train`: SIGINT (Ctrl-C) or SIGTERM (e.g. from ``timeout``) received while
+    `train` runs asks it to stop at the end of the running chunk, after a checkpoint, so a
+    resumed run loses nothing. A second signal, or one outside training, acts at once
+    (KeyboardInterrupt). Handlers are installed only while `train` runs, on the main thread.
+
+    Attributes:
+        signum: the number of the signal that asked to stop (None: none did).
+    """
+
+    def __init__(self, announce: Callable[[str], Any] | None = None):
+        self.signum: int | None = None
+        self._announce = announce
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+        if self._announce is not None:
+            self._announce(
+                f"{signal.Signals(signum).name}: stopping after this chunk, with a checkpoint "
+                "(send it again to stop at once)"
+            )
+
+    @contextlib.contextmanager
+    def armed(self):
+        """Installs the handlers for the block (on the main thread; elsewhere a no-op)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
 def init_state(
     trainer: Trainer, keys: jax.Array, conditions: G.Condition, mesh: Any = None
 ) -> PopulationState:
@@ -203,6 +260,7 @@ def train(
     eval_keys: jax.Array | None = None,
     mesh: Any = None,
     started: Callable[[], Any] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> PopulationState:
     """Trains a population from ``keys`` (P, 2): each pair its curriculum (if any), then the
     protocol, until every pair is done.
@@ -230,11 +288,15 @@ def train(
             devices (None: JAX's default placement, one device).
         started: called once, as soon as the first chunk is compiled and dispatched (before
             waiting for it), to start other work beside the training while this thread waits.
+        stop: asked after every chunk; when it answers True before the last chunk, the state
+            goes to ``checkpoint_fn`` (unless it just did) and `Stopped` is raised, so a run
+            cut short (a signal, a time limit) resumes from there without losing a chunk.
 
     Returns:
         The final `PopulationState`.
 
     Raises:
+        Stopped: ``stop`` answered True; the state was checkpointed first.
         NonFiniteError: a loss or gradient went non-finite; nothing after the last good chunk
             reaches ``callback`` or ``checkpoint_fn``.
     """
@@ -256,27 +318,32 @@ def train(
     fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
     if eval_keys is not None and start_iteration < total and hasattr(trainer.evaluate, "start"):
         trainer.evaluate.start(state, fold(eval_keys, 0))  # compiles beside the first chunk
-    for done in range(start_iteration, total, c.log_every):
-        state, metrics = trainer.step(state)
-        if started is not None and done == start_iteration:
-            started()
-        metrics = S.to_host(metrics)
-        if not np.all(metrics["finite"]):
-            bad = np.flatnonzero(~np.asarray(metrics["finite"]))
-            first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
-            phase = "curriculum" if metrics["curriculum"][bad[0]] else "protocol"
-            raise NonFiniteError(first, phase, bad.tolist())
-        done += c.log_every
-        protocol = np.asarray(metrics["active"]) & ~np.asarray(metrics["curriculum"])
-        if eval_keys is not None and np.any(protocol):
-            matrix = trainer.evaluate(state, fold(eval_keys, done))
-            metrics = dict(metrics, accuracy_matrix=S.to_host(matrix))
-        if callback is not None:
-            callback(done, metrics)
-        if checkpoint_fn is not None and (
-            done == total or (checkpoint_every and done % checkpoint_every == 0)
-        ):
-            checkpoint_fn(done, state)
+    armed = stop.armed() if isinstance(stop, SignalStop) else contextlib.nullcontext()
+    with armed:
+        for done in range(start_iteration, total, c.log_every):
+            state, metrics = trainer.step(state)
+            if started is not None and done == start_iteration:
+                started()
+            metrics = S.to_host(metrics)
+            if not np.all(metrics["finite"]):
+                bad = np.flatnonzero(~np.asarray(metrics["finite"]))
+                first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
+                phase = "curriculum" if metrics["curriculum"][bad[0]] else "protocol"
+                raise NonFiniteError(first, phase, bad.tolist())
+            done += c.log_every
+            protocol = np.asarray(metrics["active"]) & ~np.asarray(metrics["curriculum"])
+            if eval_keys is not None and np.any(protocol):
+                matrix = trainer.evaluate(state, fold(eval_keys, done))
+                metrics = dict(metrics, accuracy_matrix=S.to_host(matrix))
+            if callback is not None:
+                callback(done, metrics)
+            saved = done == total or bool(checkpoint_every and done % checkpoint_every == 0)
+            if checkpoint_fn is not None and saved:
+                checkpoint_fn(done, state)
+            if stop is not None and done < total and stop():
+                if checkpoint_fn is not None and not saved:
+                    checkpoint_fn(done, state)
+                raise Stopped(done)
     return state
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mjcomm import checkpoint as ckpt
@@ -340,7 +341,7 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
     return imported
 
 
-def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> dict:
+def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop=None) -> dict:
     """Trains (or resumes) the unfinished runs of one grid together, then evaluates every run
     without an eval.json together; returns the timings."""
     import hashlib
@@ -382,6 +383,7 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log) -> d
             log=lambda line: log(f"  {line}"),
             grid=grid,
             started=started,
+            stop=stop,
         )
         timing["train_s"] = time.time() - t0
         timing["grid"] = grid.timing
@@ -600,6 +602,7 @@ def reproduce(
     progress: bool = True,
     command: str = "mjcomm reproduce",
     log=print,
+    stop: Callable[[], bool] | None = None,
 ) -> dict:
     """Runs the selected experiments into ``out`` and writes tables, plots and a page.
 
@@ -608,7 +611,9 @@ def reproduce(
     time of all of them (``invocations``, ``total_wall_s``), not only the last one's.
     ``runs_from`` takes finished runs from earlier reproductions (`import_runs`), so a set
     reproduced in parts (``--only``) can be put together; the result lists them under
-    ``imported`` with their own wall time.
+    ``imported`` with their own wall time. ``stop`` is asked after every training chunk (see
+    `mjcomm.population.train`): True checkpoints the grid and raises
+    `mjcomm.run.TrainingStoppedError`, and ``resume`` continues from there.
     """
     names, with_discrete = select(only)
     configs = experiment_configs(names, scale, overrides or [])
@@ -638,7 +643,14 @@ def reproduce(
 
     try:
         result = _reproduce(
-            out, names, with_discrete, configs, progress=progress, log=logged, start=record.start
+            out,
+            names,
+            with_discrete,
+            configs,
+            progress=progress,
+            log=logged,
+            start=record.start,
+            stop=stop,
         )
         result.update(
             command=command,
@@ -648,6 +660,9 @@ def reproduce(
             imported=imported,
         )
         record.write("done")
+    except R.TrainingStoppedError as e:
+        record.write(f"stopped: {e}")
+        raise
     finally:
         record.close()
     result["invocations"] = read_invocations(record.path)
@@ -660,7 +675,15 @@ def reproduce(
 
 
 def _reproduce(
-    out: Path, names: list[str], with_discrete: bool, configs: dict, *, progress, log, start
+    out: Path,
+    names: list[str],
+    with_discrete: bool,
+    configs: dict,
+    *,
+    progress,
+    log,
+    start,
+    stop=None,
 ) -> dict:
     """Trains and evaluates the grids and the discrete tasks; returns the result without the
     invocation fields (which `reproduce` adds)."""
@@ -670,7 +693,7 @@ def _reproduce(
     timings = {}
     for k, group in enumerate(grid_groups(configs)):
         log(f"[grid {k + 1}] {', '.join(group)}  (+{time.time() - start:.0f} s)")
-        timings[f"grid{k + 1}"] = _run_grid(group, out, progress, log)
+        timings[f"grid{k + 1}"] = _run_grid(group, out, progress, log, stop)
     discrete_rows = []
     if with_discrete:
         for task in (1, 2):

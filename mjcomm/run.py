@@ -18,6 +18,7 @@ import json
 import math
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -302,6 +303,15 @@ class TrainingDivergedError(RuntimeError):
     """Training hit a non-finite loss or gradient; the run directory keeps its last checkpoint."""
 
 
+class TrainingStoppedError(RuntimeError):
+    """Training stopped on request (``stop``) at a chunk boundary; its checkpoint holds the
+    state after ``iteration`` iterations, so ``--resume`` continues with nothing lost."""
+
+    def __init__(self, message: str, iteration: int):
+        self.iteration = iteration
+        super().__init__(message)
+
+
 def state_like(trainer: Any, keys: jax.Array, conditions: G.Condition) -> Any:
     """Shapes and dtypes of ``trainer``'s state (a template for `checkpoint.load_checkpoint`)."""
     return jax.eval_shape(trainer.init, keys, conditions)
@@ -315,6 +325,7 @@ def train_run(
     resume: bool = False,
     progress: bool = True,
     trainer: Any = None,
+    stop: Callable[[], bool] | None = None,
 ) -> dict:
     """Trains a population into the run directory ``out``; returns its summary.
 
@@ -330,10 +341,13 @@ def train_run(
             machine.
         progress: show a tqdm progress bar.
         trainer: compiled pieces from `mjcomm.population.make_trainer` (built when None).
+        stop: asked after every chunk; True checkpoints and stops (see
+            `mjcomm.population.train`).
 
     Raises:
         RunDirError, ConfigError, ArmError, CheckpointError: bad input; nothing is written.
         TrainingDivergedError: non-finite loss or gradient; the last good checkpoint is kept.
+        TrainingStoppedError: ``stop`` answered True; the checkpoint of that iteration is kept.
     """
     from tqdm import tqdm
 
@@ -437,7 +451,14 @@ def train_run(
             checkpoint_every=config.checkpoint_every,
             eval_keys=jax.random.PRNGKey(config.seed + 1)[None],
             mesh=mesh,
+            stop=stop,
         )
+    except Pop.Stopped as e:
+        raise TrainingStoppedError(
+            f"training stopped after iteration {e.iteration}/{total} on request; its checkpoint "
+            f"is in {str(out)!r}: continue it with --resume",
+            e.iteration,
+        ) from None
     except Pop.NonFiniteError as e:
         kept = (
             ckpt.load_checkpoint(out, state_like(trainer, keys, game.conditions()))

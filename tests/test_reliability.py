@@ -75,6 +75,72 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
     assert again.returncode == 2 and "the run is complete" in again.stderr
 
 
+def test_sigterm_checkpoints_at_the_chunk_then_resume_equals_uninterrupted_run(
+    tiny_setup, tiny_run, tmp_path
+):
+    """SIGTERM (what ``timeout`` sends) while training: the run stops at the end of that chunk
+    with a checkpoint of it, though none was due (checkpoint_every=100 of 150), exits 143 with
+    one line, and ``--resume`` from there gives bit-for-bit the uninterrupted run."""
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mjcomm", "train", "--config", str(TINY), "--out", str(out)]
+        + ["--set", "checkpoint_every=100", "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    metrics = out / "metrics.jsonl"
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        if metrics.is_file() and metrics.read_text().count("\n") >= 1:  # inside the loop
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    stderr = proc.communicate(timeout=600)[1]
+    lines = stderr.strip().splitlines()
+    assert proc.returncode == 143, stderr
+    assert "SIGTERM: stopping after this chunk" in lines[0], stderr
+    assert len(lines) == 2 and "Traceback" not in stderr, stderr
+    assert lines[1].startswith("mjcomm: training stopped after iteration ") and lines[1].endswith(
+        "continue it with --resume"
+    ), stderr
+    stopped_at = int(lines[1].split("iteration ")[1].split("/")[0])
+    assert 25 <= stopped_at < 150 and stopped_at % 25 == 0, stderr
+    assert json.loads((out / "checkpoint.json").read_text())["iteration"] == stopped_at
+    assert len(R.read_metrics(out)) == stopped_at // 25  # nothing after the checkpoint
+    assert not (out / "summary.json").exists()
+    R.train_run(None, out, resume=True, progress=False, trainer=tiny_setup[2])  # compiled
+    assert json.loads((out / "config.json").read_text())["resumed"][0]["from_iteration"] == (
+        stopped_at
+    )
+    _assert_same_run(tiny_run, out)
+
+
+def test_signal_stop_is_armed_only_while_training(tiny_setup):
+    """`SignalStop` catches SIGINT only inside `Pop.train`: the state after the signalled
+    chunk is checkpointed, `Stopped` names its iteration, and the handler is restored."""
+    cfg, game, trainer = tiny_setup
+    before = signal.getsignal(signal.SIGINT)
+    stop, saved = Pop.SignalStop(), []
+
+    def callback(iteration, metrics):
+        if iteration == 2 * cfg.log_every:
+            signal.raise_signal(signal.SIGINT)  # handled here: no KeyboardInterrupt
+
+    with pytest.raises(Pop.Stopped) as stopped:
+        Pop.train(
+            game,
+            Pop.pair_keys(cfg.seed, cfg.population_size),
+            callback,
+            trainer,
+            checkpoint_fn=lambda it, st: saved.append(it),
+            checkpoint_every=100,
+            stop=stop,
+        )
+    assert stopped.value.iteration == 2 * cfg.log_every and saved == [2 * cfg.log_every]
+    assert stop.signum == signal.SIGINT and signal.getsignal(signal.SIGINT) is before
+
+
 def test_same_seed_gives_identical_runs(tiny_setup, tiny_run, tmp_path):
     """A second run of one config and seed (here in the test process, the first was the CLI's
     own process) writes an identical metrics.jsonl, parameters, optimiser states and keys."""
