@@ -541,8 +541,7 @@ def main(args) -> None:
         result = scaling(
             args.pairs, args.batch, args.horizon, args.substeps, args.iterations, args.arm
         )
-        print(format_scaling(result))
-        _write_out(args, result)
+        _record_print_write(args, result, format_scaling)
         return
     profile = args.profile
     if profile and Path(profile).exists() and any(Path(profile).iterdir()):

@@ -114,3 +114,24 @@ def test_step_with_an_unknown_linalg_is_refused(tmp_path):
     proc = mjcomm_cli("bench", "--step", "fused,lapack", "--out", out, check=False)
     assert proc.returncode != 0 and not out.exists()
     assert "'lapack' is not one of" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_scaling_out_file_records_the_command_and_provenance(tmp_path, monkeypatch):
+    """``bench --scaling --out F`` writes what every other bench JSON holds: the command and the
+    provenance (the scaling figures themselves are stubbed: this checks the record only)."""
+    import json
+
+    from mjcomm import cli
+
+    figures = {"device": "cpu", "backend": "cpu", "device_count": 1, "batch": 8, "rows": []}
+    monkeypatch.setattr(bench, "scaling", lambda *a, **k: dict(figures))
+    monkeypatch.setattr(bench, "format_scaling", lambda r: "table")
+    out = tmp_path / "scaling.json"
+    argv = ["bench", "--scaling", "--pairs", "1", "--batch", "8", "--out", str(out)]
+    args = cli.build_parser().parse_args(argv)
+    args.argv = argv
+    bench.main(args)
+    written = json.loads(out.read_text())
+    assert written["command"] == "mjcomm " + " ".join(argv)
+    assert {"commit", "versions"} <= set(written["provenance"]), written["provenance"]
+    assert written["rows"] == []
