@@ -28,6 +28,13 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+def _announce(line: str) -> None:
+    """One line on stderr, on a line of its own below any progress bar."""
+    from tqdm import tqdm
+
+    tqdm.write(f"mjcomm: {line}", file=sys.stderr)
+
+
 def _fail(message: str) -> None:
     print(f"mjcomm: error: {message}", file=sys.stderr)
     sys.exit(EXIT_USAGE)
@@ -630,7 +637,7 @@ def main(argv: list[str] | None = None) -> None:
 
     _enable_compilation_cache()
     # Ctrl-C or SIGTERM while training: checkpoint at the end of the chunk, then stop
-    args.stop = SignalStop(announce=lambda line: print(f"mjcomm: {line}", file=sys.stderr))
+    args.stop = SignalStop(announce=_announce)
     try:
         compile_threads()  # a bad MJCOMM_COMPILE_THREADS fails here, before any work
         initialize()
