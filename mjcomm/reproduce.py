@@ -101,8 +101,9 @@ def read_invocations(path: Path) -> list[dict]:
     Returns:
         one dict per invocation: ``command``, ``started_utc``, ``wall_s`` (seconds to its last
         recorded line, so a lower bound for an invocation that was cut off), ``completed``
-        (whether it logged "done"), ``devices`` and ``commit`` (None in a log written before
-        they were recorded). A torn last line (a killed write) is skipped.
+        (whether it logged "done"), ``stopped`` (whether it stopped on request, e.g. SIGTERM,
+        with a checkpoint at the end of its chunk), ``devices`` and ``commit`` (None in a log
+        written before they were recorded). A torn last line (a killed write) is skipped.
     """
     path = Path(path)
     if not path.is_file():
@@ -121,6 +122,7 @@ def read_invocations(path: Path) -> list[dict]:
                 "started_utc": rec.get("utc"),
                 "wall_s": 0.0,
                 "completed": False,
+                "stopped": False,
                 "devices": None,
                 "commit": None,
             },
@@ -131,6 +133,7 @@ def read_invocations(path: Path) -> list[dict]:
             run["started_utc"] = rec.get("utc")
         run["wall_s"] = max(run["wall_s"], float(rec.get("t_s", 0.0)))
         run["completed"] = run["completed"] or rec.get("event") == "done"
+        run["stopped"] = run["stopped"] or str(rec.get("event", "")).startswith("stopped:")
     return [runs[k] for k in sorted(runs)]
 
 
@@ -577,14 +580,25 @@ def _wall_line(result: dict) -> str:
     if len(runs) <= 1:
         text = f"Wall time: {result['wall_s']:.0f} s, compiles included"
     else:
-        each = ", ".join(
-            f"{r['wall_s']:.0f} s" + ("" if r["completed"] else " (cut off)") for r in runs
-        )
-        text = (
-            f"Wall time: {result['total_wall_s']:.0f} s over {len(runs)} invocations ({each}), "
-            "compiles included; an invocation that was cut off counts up to its last logged "
-            "line, and work after its last checkpoint was done again"
-        )
+
+        def state(r: dict) -> str:
+            if r["completed"]:
+                return ""
+            return " (stopped)" if r.get("stopped") else " (cut off)"
+
+        each = ", ".join(f"{r['wall_s']:.0f} s{state(r)}" for r in runs)
+        text = f"Wall time: {result['total_wall_s']:.0f} s over {len(runs)} invocations ({each}), "
+        text += "compiles included"
+        if any(state(r) == " (cut off)" for r in runs):
+            text += (
+                "; an invocation that was cut off counts up to its last logged line, and work "
+                "after its last checkpoint was done again"
+            )
+        if any(state(r) == " (stopped)" for r in runs):
+            text += (
+                "; one that stopped on a signal checkpointed the end of its last chunk, so "
+                "none of its training was done again"
+            )
     if result.get("earlier_invocations_unrecorded"):
         text += "; earlier invocations, from before the log was kept, are not counted"
     return text

@@ -108,9 +108,14 @@ def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
     with (tmp_path / Rp.LOG_NAME).open("a") as f:
         f.write('{"invocation": 0, "t_s": 9')  # a write torn by the kill
     second = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x --resume", ["GPU B"], "def")
-    second.write("done")
+    second.write("stopped: grid training stopped after iteration 150/2500 on request; ...")
     second.close()
+    third = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x --resume", ["GPU B"], "def")
+    third.write("done")
+    third.close()
     runs = Rp.read_invocations(tmp_path / Rp.LOG_NAME)
+    assert [r["stopped"] for r in runs] == [False, True, False]
+    runs.pop(1)
     assert [r["command"] for r in runs] == [
         "mjcomm reproduce --out x",
         "mjcomm reproduce --out x --resume",
@@ -151,6 +156,12 @@ def test_markdown_wall_time_of_several_invocations():
         "Wall time: 872 s over 2 invocations (558 s (cut off), 314 s), compiles included; an "
         "invocation that was cut off counts up to its last logged line, and work after its "
         "last checkpoint was done again"
+    )
+    result["invocations"][0]["stopped"] = True  # SIGTERM: a checkpoint at the chunk's end
+    assert Rp._wall_line(result) == (
+        "Wall time: 872 s over 2 invocations (558 s (stopped), 314 s), compiles included; one "
+        "that stopped on a signal checkpointed the end of its last chunk, so none of its "
+        "training was done again"
     )
     one = {"wall_s": 12.4, "invocations": [{"command": "a", "wall_s": 12.4, "completed": True}]}
     assert Rp._wall_line(one) == "Wall time: 12 s, compiles included"
