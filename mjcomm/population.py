@@ -232,6 +232,16 @@ class SignalStop:
                 signal.signal(s, handler)
 
 
+def _any_process(wanted: bool) -> bool:
+    """Whether any process asks to stop: in a multi-process run every process must stop after
+    the same chunk (or the others would wait in a collective for it), so they agree first."""
+    if jax.process_count() == 1:
+        return bool(wanted)
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.asarray(bool(wanted)))))
+
+
 def init_state(
     trainer: Trainer, keys: jax.Array, conditions: G.Condition, mesh: Any = None
 ) -> PopulationState:
@@ -288,9 +298,10 @@ def train(
             devices (None: JAX's default placement, one device).
         started: called once, as soon as the first chunk is compiled and dispatched (before
             waiting for it), to start other work beside the training while this thread waits.
-        stop: asked after every chunk; when it answers True before the last chunk, the state
-            goes to ``checkpoint_fn`` (unless it just did) and `Stopped` is raised, so a run
-            cut short (a signal, a time limit) resumes from there without losing a chunk.
+        stop: asked after every chunk; when it answers True before the last chunk (in any
+            process of a multi-process run: they agree, and all stop after that chunk), the
+            state goes to ``checkpoint_fn`` (unless it just did) and `Stopped` is raised, so a
+            run cut short (a signal, a time limit) resumes from there without losing a chunk.
 
     Returns:
         The final `PopulationState`.
@@ -340,7 +351,7 @@ def train(
             saved = done == total or bool(checkpoint_every and done % checkpoint_every == 0)
             if checkpoint_fn is not None and saved:
                 checkpoint_fn(done, state)
-            if stop is not None and done < total and stop():
+            if stop is not None and done < total and _any_process(stop()):
                 if checkpoint_fn is not None and not saved:
                     checkpoint_fn(done, state)
                 raise Stopped(done)

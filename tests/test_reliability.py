@@ -141,6 +141,32 @@ def test_signal_stop_is_armed_only_while_training(tiny_setup):
     assert stop.signum == signal.SIGINT and signal.getsignal(signal.SIGINT) is before
 
 
+def test_a_stop_asked_by_another_process_stops_this_one(tiny_setup, monkeypatch):
+    """In a multi-process run every process stops after the same chunk: here this process's
+    ``stop`` says no, but the (simulated) other process's says yes at the first chunk."""
+    from jax.experimental import multihost_utils
+
+    cfg, game, trainer = tiny_setup
+    gathered = []
+
+    def allgather(x, tiled=False):
+        if tiled:  # `mjcomm.sharding.to_host`: this process holds every shard here
+            return np.asarray(x)
+        gathered.append(bool(x))
+        return np.array([bool(x), True])  # the stop flags: this process, then the other one
+
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    monkeypatch.setattr(multihost_utils, "process_allgather", allgather)
+    with pytest.raises(Pop.Stopped) as stopped:
+        Pop.train(
+            game,
+            Pop.pair_keys(cfg.seed, cfg.population_size),
+            trainer=trainer,
+            stop=lambda: False,
+        )
+    assert stopped.value.iteration == cfg.log_every and gathered == [False]
+
+
 def test_same_seed_gives_identical_runs(tiny_setup, tiny_run, tmp_path):
     """A second run of one config and seed (here in the test process, the first was the CLI's
     own process) writes an identical metrics.jsonl, parameters, optimiser states and keys."""
