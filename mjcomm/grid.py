@@ -158,15 +158,13 @@ def grid_differences(recorded: dict, configs: dict, most: int = 3) -> str:
     when they agree (or nothing is recorded)."""
     if not recorded:
         return ""
-    items = []
-    for name in [n for n in recorded if n not in configs] + [
-        n for n in configs if n not in recorded
-    ]:
-        items.append(f"run {name!r} only {'there' if name in recorded else 'here'}")
+    items = [f"run {n!r} only there" for n in recorded if n not in configs]
+    items += [f"run {n!r} only here" for n in configs if n not in recorded]
     for name, config in configs.items():
+        there = recorded.get(name, {})
         for key, value in config.items():
-            if name in recorded and key in recorded[name] and recorded[name][key] != value:
-                items.append(f"run {name!r}: {key}={recorded[name][key]!r} there, {value!r} here")
+            if key in there and there[key] != value:
+                items.append(f"run {name!r}: {key}={there[key]!r} there, {value!r} here")
     more = f"; and {len(items) - most} more" if len(items) > most else ""
     return "; ".join(items[:most]) + more
 
@@ -289,11 +287,7 @@ def train_grid(
             stop=stop,
         )
     except Pop.Stopped as e:
-        raise R.TrainingStoppedError(
-            f"grid training stopped after iteration {e.iteration}/{total} on request; its "
-            f"checkpoint is in {str(grid_dir)!r}: continue it with --resume",
-            e.iteration,
-        ) from None
+        raise R.TrainingStoppedError.at("grid training", e.iteration, total, grid_dir) from None
     except Pop.NonFiniteError as e:
         raise R.TrainingDivergedError(
             f"grid training stopped: {e}; the last good checkpoint is kept in {str(grid_dir)!r}"

@@ -586,15 +586,16 @@ def _wall_line(result: dict) -> str:
                 return ""
             return " (stopped)" if r.get("stopped") else " (cut off)"
 
-        each = ", ".join(f"{r['wall_s']:.0f} s{state(r)}" for r in runs)
+        states = [state(r) for r in runs]
+        each = ", ".join(f"{r['wall_s']:.0f} s{st}" for r, st in zip(runs, states, strict=True))
         text = f"Wall time: {result['total_wall_s']:.0f} s over {len(runs)} invocations ({each}), "
         text += "compiles included"
-        if any(state(r) == " (cut off)" for r in runs):
+        if " (cut off)" in states:
             text += (
                 "; an invocation that was cut off counts up to its last logged line, and work "
                 "after its last checkpoint was done again"
             )
-        if any(state(r) == " (stopped)" for r in runs):
+        if " (stopped)" in states:
             text += (
                 "; one that stopped on a signal checkpointed the end of its last chunk, so "
                 "none of its training was done again"

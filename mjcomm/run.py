@@ -311,6 +311,16 @@ class TrainingStoppedError(RuntimeError):
         self.iteration = iteration
         super().__init__(message)
 
+    @classmethod
+    def at(cls, what: str, iteration: int, total: int, where: Path) -> TrainingStoppedError:
+        """The error for ``what`` ("training", "grid training") stopped after ``iteration`` of
+        ``total``, its checkpoint in ``where``."""
+        return cls(
+            f"{what} stopped after iteration {iteration}/{total} on request; its checkpoint "
+            f"is in {str(where)!r}: continue it with --resume",
+            iteration,
+        )
+
 
 def state_like(trainer: Any, keys: jax.Array, conditions: G.Condition) -> Any:
     """Shapes and dtypes of ``trainer``'s state (a template for `checkpoint.load_checkpoint`)."""
@@ -454,11 +464,7 @@ def train_run(
             stop=stop,
         )
     except Pop.Stopped as e:
-        raise TrainingStoppedError(
-            f"training stopped after iteration {e.iteration}/{total} on request; its checkpoint "
-            f"is in {str(out)!r}: continue it with --resume",
-            e.iteration,
-        ) from None
+        raise TrainingStoppedError.at("training", e.iteration, total, out) from None
     except Pop.NonFiniteError as e:
         kept = (
             ckpt.load_checkpoint(out, state_like(trainer, keys, game.conditions()))
