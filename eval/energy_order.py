@@ -20,7 +20,7 @@ Usage:
     python eval/energy_order.py --out DIR [--pairs 10] [--batch 128] [--iterations 100]
 
 It writes each variant's run directory under ``DIR/runs`` and ``DIR/energy_order.json`` (the
-table, the command and the provenance); an existing ``DIR`` is refused.
+table's rows, the settings, the command and the provenance); an existing ``DIR`` is refused.
 """
 
 from __future__ import annotations
@@ -111,14 +111,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, required=True, help="a new directory")
     parser.add_argument("--pairs", type=int, default=10, help="pairs per variant (paper: 10)")
     parser.add_argument("--batch", type=int, default=128, help="episodes per iteration")
-    parser.add_argument("--iterations", type=int, default=100, help="a multiple of 10")
+    parser.add_argument("--iterations", type=int, default=100, help="a positive multiple of 10")
     args = parser.parse_args(argv)
     if args.out.exists():
         sys.exit(f"energy_order: --out {str(args.out)!r} exists: choose a new directory")
     if args.pairs < 1 or args.batch < 1 or args.iterations < 10 or args.iterations % 10:
         sys.exit(
             f"energy_order: --pairs {args.pairs} --batch {args.batch} --iterations "
-            f"{args.iterations}: use pairs >= 1, batch >= 1 and iterations a multiple of 10"
+            f"{args.iterations}: use pairs >= 1, batch >= 1 and iterations a positive "
+            "multiple of 10"
         )
 
     from mjcomm import checkpoint as ckpt
