@@ -40,53 +40,44 @@ VARIANTS = {
 BASE = "paper_n2_energy_nocurr"
 
 
-def rows(run_dir: Path, n_pairs: int) -> list[dict]:
+def _row(iteration: int, energy: np.ndarray, sp: float | None) -> dict:
+    """One table row from every pair's mean Phi per intent, ``energy`` (P, 2)."""
+    return {
+        "iteration": iteration,
+        "energy_per_intent": np.round(energy.mean(axis=0), 2).tolist(),
+        "pairs_intent0_dearer": int(np.sum(energy[:, 0] > energy[:, 1])),
+        "pairs": int(energy.shape[0]),
+        "sp_accuracy": sp,
+    }
+
+
+def rows(run_dir: Path) -> list[dict]:
     """One row per logged iteration of a run: energy per intent, pairs with intent 0 dearer, SP."""
     from mjcomm import run as R
 
-    out = []
-    for line in R.read_metrics(run_dir):
-        energy = np.asarray(line["energy_per_intent"], dtype=float)  # (P, N)
-        out.append(
-            {
-                "iteration": line["iteration"],
-                "energy_per_intent": np.round(energy.mean(axis=0), 2).tolist(),
-                "pairs_intent0_dearer": int(np.sum(energy[:, 0] > energy[:, 1])),
-                "pairs": n_pairs,
-                "sp_accuracy": round(float(np.mean(line["sp_accuracy"])), 3),
-            }
+    return [
+        _row(
+            line["iteration"],
+            np.asarray(line["energy_per_intent"], dtype=float),
+            round(float(np.mean(line["sp_accuracy"])), 3),
         )
-    return out
+        for line in R.read_metrics(run_dir)
+    ]
 
 
 def initial_rows(grid, batch: int) -> list[dict]:
     """Iteration-0 rows of every run of ``grid``: its senders as `mjcomm.grid` draws them,
     ``batch`` episodes per intent each (SP: None, the receivers are untrained)."""
     import jax
-    import jax.numpy as jnp
 
-    from mjcomm import game as G
+    from mjcomm import metrics as M
+    from mjcomm import population as Pop
 
-    state = grid.trainer.init(grid.keys, grid.conditions)
-    intents = jnp.repeat(jnp.arange(2, dtype=jnp.int32), batch)
-
-    def per_intent(sender, key):
-        phi = G.generate(grid.game, sender, intents, key).energy
-        return phi.reshape(2, batch).mean(axis=1)
-
-    keys = jax.random.split(jax.random.PRNGKey(0), grid.keys.shape[0])
-    energy = np.asarray(jax.jit(jax.vmap(per_intent))(state.params.sender, keys))
-    energy = energy.reshape(len(grid.names), grid.p_run, 2)
-    return [
-        {
-            "iteration": 0,
-            "energy_per_intent": np.round(e.mean(axis=0), 2).tolist(),
-            "pairs_intent0_dearer": int(np.sum(e[:, 0] > e[:, 1])),
-            "pairs": grid.p_run,
-            "sp_accuracy": None,
-        }
-        for e in energy
-    ]
+    senders = Pop.init_state(grid.trainer, grid.keys, grid.conditions).params.sender
+    energies = jax.jit(lambda s, k: M.intent_energies(grid.game, s, k, 2, batch))
+    energy = np.asarray(energies(senders, jax.random.PRNGKey(0)))
+    energy = energy.mean(axis=-1).reshape(len(grid.names), grid.p_run, 2)
+    return [_row(0, e, None) for e in energy]
 
 
 def table(result: dict) -> str:
@@ -143,9 +134,7 @@ def main(argv: list[str] | None = None) -> None:
     Gr.train_grid(configs, dirs, args.out / "grid", progress=False, grid=grid)
     result = {
         "base_config": BASE,
-        "variants": {
-            name: [initial[r]] + rows(dirs[name], args.pairs) for r, name in enumerate(configs)
-        },
+        "variants": {name: [initial[r]] + rows(dirs[name]) for r, name in enumerate(configs)},
         "settings": {name: VARIANTS[name] | common for name in configs},
         "command": " ".join(["python eval/energy_order.py", *(argv or sys.argv[1:])]),
         "provenance": ckpt.provenance(),

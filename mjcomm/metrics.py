@@ -374,9 +374,7 @@ class Evaluation:
         self._energies = {
             n: on_runs(
                 idx,
-                lambda senders, k, n=n: _intent_energies(
-                    game, senders, k, n, self.per_intent_of(n)
-                ),
+                lambda senders, k, n=n: intent_energies(game, senders, k, n, self.per_intent_of(n)),
                 k_phi,
             )
             for n, idx in length_groups(self.n_intents).items()
@@ -465,8 +463,9 @@ def evaluate_runs(
     return Evaluation(game, params, conditions, configs, keys).run(params)
 
 
-def _intent_energies(game: G.Game, senders, key: jax.Array, n: int, per_intent: int) -> jax.Array:
-    """Phi of ``per_intent`` fresh episodes of each intent 0..n-1 for every sender: (P, n, M)."""
+def intent_energies(game: G.Game, senders, key: jax.Array, n: int, per_intent: int) -> jax.Array:
+    """Phi of ``per_intent`` fresh episodes of each intent 0..n-1 for every sender: (P, n, M)
+    (sender p's episodes drawn with the p-th key of ``jax.random.split(key, P)``)."""
     intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), per_intent)
     n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
     phi = jax.vmap(lambda s, k: G.generate(game, s, intents, k).energy)(

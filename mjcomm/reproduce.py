@@ -53,6 +53,8 @@ ALL = ["curves", "observer", "discrete"]
 
 
 LOG_NAME = "reproduce.log.jsonl"
+STOPPED = "stopped: "
+"""How the log line of an invocation stopped on request (a signal) begins."""
 
 
 class InvocationLog:
@@ -133,7 +135,7 @@ def read_invocations(path: Path) -> list[dict]:
             run["started_utc"] = rec.get("utc")
         run["wall_s"] = max(run["wall_s"], float(rec.get("t_s", 0.0)))
         run["completed"] = run["completed"] or rec.get("event") == "done"
-        run["stopped"] = run["stopped"] or str(rec.get("event", "")).startswith("stopped:")
+        run["stopped"] = run["stopped"] or str(rec.get("event", "")).startswith(STOPPED)
     return [runs[k] for k in sorted(runs)]
 
 
@@ -676,7 +678,7 @@ def reproduce(
         )
         record.write("done")
     except R.TrainingStoppedError as e:
-        record.write(f"stopped: {e}")
+        record.write(f"{STOPPED}{e}")
         raise
     finally:
         record.close()

@@ -26,7 +26,7 @@ def test_rows_average_the_pairs_and_count_those_whose_intent_0_costs_more(tmp_pa
         },
     ]
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
-    rows = energy_order.rows(tmp_path, 3)
+    rows = energy_order.rows(tmp_path)
     assert [r["iteration"] for r in rows] == [10, 20]
     assert rows[0]["energy_per_intent"] == [43.0, 23.0]
     assert rows[0]["pairs_intent0_dearer"] == 2 and rows[1]["pairs_intent0_dearer"] == 0
