@@ -25,27 +25,48 @@ class ConfigError(ValueError):
     """A bad configuration value; the message names the value and the fix."""
 
 
-def _f(default: Any, help: str) -> Any:
-    return field(default=default, metadata={"help": help})
+ROLES = ("condition", "experiment", "computation", "logging", "evaluation")
+"""What a config field is to an experiment (``metadata["role"]`` of each `Config` field):
+
+- ``condition``: the experimental condition, held per pair as data (`mjcomm.game.Condition`),
+  so the runs of one grid may differ in it;
+- ``experiment``: the rest of what defines the experiment (arm, episode, noise, networks,
+  optimiser), shared by the runs of a grid;
+- ``computation``: how the run is computed, never what it computes (the numbers agree up to
+  float rounding, and a checkpoint's schedule changes nothing);
+- ``logging``: how often training is logged (the metrics.jsonl lines, not the training);
+- ``evaluation``: read only by the evaluation (`mjcomm eval --set` may change them).
+"""
+
+
+def _f(default: Any, help: str, role: str = "experiment") -> Any:
+    assert role in ROLES, role
+    return field(default=default, metadata={"help": help, "role": role})
 
 
 @dataclass(frozen=True)
 class Config:
     """Configuration of one population run (the embodied referential game)."""
 
-    seed: int = _f(0, "Run seed; pair i's seed is fold_in(PRNGKey(seed), i).")
+    seed: int = _f(0, "Run seed; pair i's seed is fold_in(PRNGKey(seed), i).", role="condition")
     arm: str = _f("arm4", "Bundled arm name ('arm4') or a path to an MJCF file.")
-    n_intents: int = _f(5, "N, the number of intents (>= 2).")
-    distribution: str = _f("zipf", "Intent distribution: 'zipf' or 'uniform'.")
-    zipf_exponent: float = _f(1.0, "Zipf exponent s: p_i proportional to 1/(i+1)^s.")
+    n_intents: int = _f(5, "N, the number of intents (>= 2).", role="condition")
+    distribution: str = _f("zipf", "Intent distribution: 'zipf' or 'uniform'.", role="condition")
+    zipf_exponent: float = _f(
+        1.0, "Zipf exponent s: p_i proportional to 1/(i+1)^s.", role="condition"
+    )
     energy_weight: float = _f(
-        0.0, "lambda: loss = cross-entropy + lambda * Phi / Phi_unit (0: no energy penalty)."
+        0.0,
+        "lambda: loss = cross-entropy + lambda * Phi / Phi_unit (0: no energy penalty).",
+        role="condition",
     )
     energy_kind: str = _f(
         "torque_sq", "Phi: 'torque_sq' (sum tau^2 dt) or 'work' (sum |tau omega| dt)."
     )
     receiver_input: str = _f(
-        "trajectory", "What receivers read: 'trajectory' (noisy joint states) or 'energy' (Phi)."
+        "trajectory",
+        "What receivers read: 'trajectory' (noisy joint states) or 'energy' (Phi).",
+        role="condition",
     )
     horizon: int = _f(5, "T, policy steps per episode.")
     substeps: int = _f(6, "k, physics steps each policy command is held for.")
@@ -58,6 +79,7 @@ class Config:
         True,
         "Rematerialise every physics step in the backward pass (less memory and memory "
         "traffic, one more forward step); the numbers are the same either way.",
+        role="computation",
     )
     linalg: str = _f(
         "xla",
@@ -67,35 +89,50 @@ class Config:
         "too) or 'fused_batch_last' (fused, run with the batch as the last axis of every "
         "intermediate, mjcomm.batchlast; it always recomputes the step in reverse mode); the "
         "numbers are the same up to float rounding.",
+        role="computation",
     )
     hidden_size: int = _f(128, "Width of the two hidden layers of every MLP.")
     population_size: int = _f(10, "P, independently trained sender-receiver pairs.")
     batch_size: int = _f(1024, "Intents (episodes) per pair per iteration.")
     learning_rate: float = _f(1e-3, "Adam learning rate (sender and receiver).")
-    iterations: int = _f(2000, "Protocol-training iterations.")
+    iterations: int = _f(2000, "Protocol-training iterations.", role="condition")
     curriculum_iterations: int = _f(
-        0, "Torque curriculum: iterations of pre-training senders to minimise energy (0: off)."
+        0,
+        "Torque curriculum: iterations of pre-training senders to minimise energy (0: off).",
+        role="condition",
     )
-    log_every: int = _f(50, "Log metrics every this many iterations (divides both phases).")
+    log_every: int = _f(
+        50, "Log metrics every this many iterations (divides both phases).", role="logging"
+    )
     devices: int = _f(
         0,
         "Devices to shard the population over (0: every visible device whose count divides "
         "population_size). Results do not depend on it beyond float rounding.",
+        role="computation",
     )
     checkpoint_every: int = _f(
         500,
         "Save a resumable checkpoint every this many iterations (a multiple of log_every; "
         "0: only at the end). The last one is always saved.",
+        role="computation",
     )
-    eval_batch_size: int = _f(4096, "Episodes per pair for end-of-run evaluation.")
+    eval_batch_size: int = _f(
+        4096, "Episodes per pair for end-of-run evaluation.", role="evaluation"
+    )
     observer_iterations: int = _f(
-        0, "External observer: training iterations (0: the paper's 500 for N <= 5, else 1000)."
+        0,
+        "External observer: training iterations (0: the paper's 500 for N <= 5, else 1000).",
+        role="evaluation",
     )
     observer_batch_size: int = _f(
-        1024, "External observer: episodes each actor generates per iteration (paper: 1024)."
+        1024,
+        "External observer: episodes each actor generates per iteration (paper: 1024).",
+        role="evaluation",
     )
     observer_folds: int = _f(
-        5, "External observer: folds of the population split (5: 80/20, each actor tested once)."
+        5,
+        "External observer: folds of the population split (5: 80/20, each actor tested once).",
+        role="evaluation",
     )
 
     def replace(self, **changes: Any) -> Config:
@@ -120,8 +157,23 @@ def as_recorded(values: dict[str, Any], recorded: Iterable[str]) -> dict[str, An
     return {k: v for k, v in values.items() if k in recorded or v != FIELDS[k].default}
 
 
-EVAL_KEYS = ("eval_batch_size", "observer_iterations", "observer_batch_size", "observer_folds")
+def keys_of(*roles: str) -> frozenset[str]:
+    """The config keys whose role (see `ROLES`) is one of ``roles``."""
+    unknown = set(roles) - set(ROLES)
+    assert not unknown, unknown
+    return frozenset(n for n, f in FIELDS.items() if f.metadata["role"] in roles)
+
+
+EVAL_KEYS = tuple(n for n in FIELDS if FIELDS[n].metadata["role"] == "evaluation")
 """Config keys that only the evaluation reads (``mjcomm eval --set`` may change them)."""
+
+COMPUTATION_KEYS = keys_of("computation")
+"""Config keys that change how a run is computed, not its results: two runs that differ only
+in them are the same experiment and the same run (``mjcomm reproduce --runs-from``)."""
+
+NOT_EXPERIMENT_KEYS = keys_of("computation", "logging", "evaluation") | {"seed"}
+"""Config keys that do not change which experiment a run is (a paper experiment is run with any
+seed, logging, evaluation and computation)."""
 
 
 def config_reference() -> str:

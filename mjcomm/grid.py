@@ -32,21 +32,10 @@ from mjcomm import population as Pop
 from mjcomm import run as R
 from mjcomm.arm import load_arm
 
-CONDITION_FIELDS = frozenset(
-    {
-        "seed",
-        "n_intents",
-        "distribution",
-        "zipf_exponent",
-        "energy_weight",
-        "receiver_input",
-        "curriculum_iterations",
-        "iterations",
-        "observer_iterations",
-        "checkpoint_every",
-    }
-)
-"""Config fields the runs of a grid may differ in; every other field must agree."""
+CONDITION_FIELDS = C.keys_of("condition") | {"checkpoint_every", "observer_iterations"}
+"""Config fields the runs of a grid may differ in; every other field must agree: the
+conditions (per-pair data), how often each run would checkpoint alone (a grid checkpoints on
+its own schedule) and the observer's iterations (evaluated run by run)."""
 
 
 class GridError(ValueError):

@@ -112,30 +112,20 @@ def tables_json(tables: dict) -> list[dict]:
     ]
 
 
-NOT_EXPERIMENT_KEYS = frozenset(
-    {
-        "seed",
-        "log_every",
-        "checkpoint_every",
-        "devices",
-        "eval_batch_size",
-        "observer_iterations",
-        "observer_batch_size",
-        "observer_folds",
-    }
-)
-"""Config keys that do not change which experiment a run is (logging, evaluation, placement)."""
-
-
 def paper_experiment(config: dict) -> str | None:
     """The name of the bundled paper config that ``config`` runs (keys outside
-    `NOT_EXPERIMENT_KEYS` equal), or None."""
+    `mjcomm.config.NOT_EXPERIMENT_KEYS` equal; a key the record lacks, being older than the key,
+    counts as its default), or None."""
     from mjcomm import config as C
 
     folder = C.bundled_config_path("quick").parent
     for path in sorted(folder.glob("paper_*.toml")):
         theirs = C.load_config(path).to_dict()
-        if all(config.get(k) == v for k, v in theirs.items() if k not in NOT_EXPERIMENT_KEYS):
+        if all(
+            config.get(k, C.FIELDS[k].default) == v
+            for k, v in theirs.items()
+            if k not in C.NOT_EXPERIMENT_KEYS
+        ):
             return path.stem
     return None
 

@@ -237,11 +237,11 @@ def grid_groups(configs: dict[str, C.Config]) -> list[dict[str, C.Config]]:
     return list(groups.values())
 
 
-BOOKKEEPING_FIELDS = ("checkpoint_every", "remat", "linalg")
-"""Config keys that change no figure of a run (how often it saves; whether the backward pass
-rematerialises physics steps, which trades memory for time; how the physics step's small
-linear solves run, which changes float rounding only), left out when a run
-directory found in ``OUT`` or imported with ``--runs-from`` is matched to its experiment."""
+BOOKKEEPING_FIELDS = C.COMPUTATION_KEYS
+"""Config keys that change no figure of a run (`mjcomm.config.COMPUTATION_KEYS`: how often it
+saves, whether the backward pass rematerialises physics steps, how the physics step's small
+linear algebra runs, how many devices share the population), left out when a run directory
+found in ``OUT`` or imported with ``--runs-from`` is matched to its experiment."""
 
 IMPORTED_NAME = "imported.json"
 

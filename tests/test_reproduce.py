@@ -101,6 +101,26 @@ def test_paper_figures_only_for_paper_experiments():
     assert paper.paper_experiment(quick) is None
 
 
+def test_the_keys_that_do_not_change_an_experiment_are_one_list():
+    """A paper run computed another way (linalg, remat, devices) or recorded before those keys
+    existed is still that paper experiment, in the report as in reproduce's run matching."""
+    from mjcomm import grid as Gr
+    from mjcomm import paper
+
+    cfg = C.load_config(C.bundled_config_path("paper_n2_traj_nocurr"))
+    other_way = cfg.replace(linalg="xla", remat=False, devices=2, checkpoint_every=100)
+    assert paper.paper_experiment(other_way.to_dict()) == "paper_n2_traj_nocurr"
+    assert paper.paper_cell(other_way.to_dict(), "energy") == 0.97
+    old_record = {k: v for k, v in cfg.to_dict().items() if k not in ("linalg", "remat")}
+    assert paper.paper_experiment(old_record) == "paper_n2_traj_nocurr"
+    assert Rp.config_differences(other_way, cfg) == []
+    assert Rp.config_differences(cfg.replace(sigma_action=0.1), cfg) == ["sigma_action"]
+    # a grid shares one program: its runs may not differ in how it is computed
+    with pytest.raises(Gr.GridError, match="linalg"):
+        Gr.check_grid({"a": cfg, "b": cfg.replace(linalg="xla")})
+    Gr.check_grid({"a": cfg, "b": cfg.replace(seed=1, checkpoint_every=100, n_intents=5)})
+
+
 def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
     first = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x", ["GPU A"], "abc")
     first.write("  iteration 100/2500, 199 s")
