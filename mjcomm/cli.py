@@ -113,12 +113,11 @@ def format_eval(ev: dict, title: str) -> str:
 
 
 def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> dict:
-    import jax
-
     from mjcomm import config as C
     from mjcomm import game as G
     from mjcomm import metrics as M
     from mjcomm import run as R
+    from mjcomm import seeds
 
     run_dir = Path(run_dir)
     target = run_dir / "eval.json"
@@ -135,7 +134,9 @@ def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> 
     if target.exists() and not force:
         raise R.RunDirError(f"{str(target)!r} exists: pass --force to evaluate again")
     lines = R.read_metrics(run_dir)
-    ev = M.evaluate_population(game, params, jax.random.PRNGKey(game.config.seed + 2), lines)
+    ev = M.evaluate_population(
+        game, params, seeds.stream_key(game.config.seed, "evaluation"), lines
+    )
     R.write_eval(run_dir, ev, game.config)
     return ev
 
@@ -228,7 +229,7 @@ def _size(text: str) -> tuple[int, int]:
 def cmd_render(args) -> None:
     import jax
 
-    from mjcomm import render
+    from mjcomm import render, seeds
     from mjcomm import run as R
 
     run_dir = Path(args.run_dir)
@@ -247,7 +248,11 @@ def cmd_render(args) -> None:
         pairs if pairs is not None else list(range(c.population_size)),
         intents if intents is not None else list(range(c.n_intents)),
         out,
-        key=jax.random.PRNGKey(args.seed if args.seed is not None else c.seed + 3),
+        key=(
+            jax.random.PRNGKey(args.seed)
+            if args.seed is not None
+            else seeds.stream_key(c.seed, "render")
+        ),
         width=width,
         height=height,
         camera=args.camera,
@@ -448,7 +453,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="320x240", help="clip size WxH (default: %(default)s)")
     p.add_argument("--camera", default="front", help="MJCF camera (default: %(default)s)")
     p.add_argument("--fps", type=float, help="frame rate (default: real time, 1/timestep)")
-    p.add_argument("--seed", type=int, help="action-noise seed (default: the run's seed + 3)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        help="action-noise seed (default: the run's render key stream, see mjcomm.seeds)",
+    )
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.set_defaults(func=cmd_render)
 

@@ -30,6 +30,7 @@ from mjcomm import config as C
 from mjcomm import game as G
 from mjcomm import population as Pop
 from mjcomm import run as R
+from mjcomm import seeds
 from mjcomm.arm import load_arm
 
 CONDITION_FIELDS = C.keys_of("condition") | {"checkpoint_every", "observer_iterations"}
@@ -64,7 +65,7 @@ class Grid:
         game: the shared game (shapes fit every run).
         conditions: (R * P,) `Condition` of every pair.
         keys: (R * P, 2) each pair's key, fold_in(PRNGKey(run seed), i).
-        eval_keys: (R, 2) PRNGKey(run seed + 1), the runs' training-time evaluation keys.
+        eval_keys: (R, 2) the runs' training-time evaluation keys (stream ``training_eval``).
         trainer: the jitted `mjcomm.population.Trainer`.
     """
 
@@ -79,7 +80,9 @@ class Grid:
             [self.game.condition(cfg) for cfg in self.configs for _ in range(self.p_run)]
         )
         self.keys = jnp.concatenate([Pop.pair_keys(cfg.seed, self.p_run) for cfg in self.configs])
-        self.eval_keys = jnp.stack([jax.random.PRNGKey(cfg.seed + 1) for cfg in self.configs])
+        self.eval_keys = jnp.stack(
+            [seeds.stream_key(c.seed, "training_eval") for c in self.configs]
+        )
         # each run's pairs are drawn at the run's own shapes, then padded
         shapes = sorted({(cfg.n_intents, cfg.receiver_input) for cfg in self.configs})
         by_shape = {
@@ -116,8 +119,9 @@ class Grid:
         return self._state_like
 
     def evaluation_keys(self) -> jax.Array:
-        """(R, 2) the runs' evaluation keys, PRNGKey(seed + 2) (as `mjcomm eval` uses)."""
-        return jnp.stack([jax.random.PRNGKey(cfg.seed + 2) for cfg in self.configs])
+        """(R, 2) the runs' evaluation keys (stream ``evaluation`` of `mjcomm.seeds`, as `mjcomm
+        eval` uses)."""
+        return jnp.stack([seeds.stream_key(c.seed, "evaluation") for c in self.configs])
 
 
 def start_evaluation(grid: Grid) -> Future:
@@ -309,7 +313,7 @@ def train_grid(
         summary["notes"] = (
             "trained in a grid of runs (one population, see mjcomm.grid); train_seconds is the "
             "whole grid's; sp_accuracy and accuracy_matrix come from fresh episodes "
-            "(eval_batch_size per sender, eval key PRNGKey(seed + 1))."
+            "(eval_batch_size per sender, key stream training_eval, see mjcomm.seeds)."
         )
         ckpt.atomic_write_json(out / "summary.json", summary)
     grid.final_params = params
@@ -331,7 +335,7 @@ def evaluate_grid(
     """Evaluates every run of a trained grid at once and writes each run's eval.json.
 
     The same evaluation as `mjcomm eval` (`mjcomm.metrics.evaluate_runs`), with run r's key
-    PRNGKey(seed + 2).
+    stream ``evaluation`` (`mjcomm.seeds`).
 
     Args:
         configs, run_dirs: the runs and their directories.

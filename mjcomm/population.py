@@ -21,6 +21,7 @@ import numpy as np
 import optax
 
 from mjcomm import game as G
+from mjcomm import seeds
 from mjcomm.programs import AheadOfTime
 
 PHASES = ("curriculum", "protocol")
@@ -65,10 +66,7 @@ class Trainer(NamedTuple):
     evaluate: Callable[[PopulationState, jax.Array], jax.Array]
 
 
-def pair_keys(seed: int, population_size: int) -> jax.Array:
-    """(P, 2) keys: pair i gets fold_in(PRNGKey(seed), i)."""
-    root = jax.random.PRNGKey(seed)
-    return jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.arange(population_size))
+pair_keys = seeds.pair_keys
 
 
 def _all_finite(tree: Any) -> jax.Array:

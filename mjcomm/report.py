@@ -15,9 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import jax
-
-from mjcomm import paper, plots
+from mjcomm import paper, plots, seeds
 from mjcomm import run as R
 
 STYLE = """
@@ -144,7 +142,7 @@ def write_report(
                 pairs,
                 intents,
                 tmp / "clips",
-                key=jax.random.PRNGKey(config["seed"] + 3),
+                key=seeds.stream_key(config["seed"], "render"),
                 width=clip_size[0],
                 height=clip_size[1],
                 camera=camera,

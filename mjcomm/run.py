@@ -28,6 +28,7 @@ import numpy as np
 from mjcomm import checkpoint as ckpt
 from mjcomm import config as C
 from mjcomm import game as G
+from mjcomm import seeds
 from mjcomm.arm import load_arm
 
 
@@ -248,8 +249,8 @@ def summary_record(
         "processes": jax.process_count(),
         "resumed_from_iteration": resumed_from,
         "notes": "sp_accuracy and accuracy_matrix come from fresh episodes (eval_batch_size per "
-        "sender, eval key PRNGKey(seed + 1)); energy_per_intent is from the last logged batch; "
-        "train_seconds counts this process only.",
+        "sender, key stream training_eval, see mjcomm.seeds); energy_per_intent is from the "
+        "last logged batch; train_seconds counts this process only.",
     }
 
 
@@ -459,7 +460,7 @@ def train_run(
             start_iteration=start,
             checkpoint_fn=checkpoint_fn,
             checkpoint_every=config.checkpoint_every,
-            eval_keys=jax.random.PRNGKey(config.seed + 1)[None],
+            eval_keys=seeds.stream_key(config.seed, "training_eval")[None],
             mesh=mesh,
             stop=stop,
         )
@@ -486,7 +487,7 @@ def train_run(
             log.close()
     train_seconds = time.time() - t0
     params = S.to_host(state.params)
-    eval_keys = jax.random.PRNGKey(config.seed + 1)[None]
+    eval_keys = seeds.stream_key(config.seed, "training_eval")[None]
     matrix = np.asarray(S.to_host(trainer.evaluate(state, eval_keys)))[0]
     summary = summary_record(
         config,

@@ -97,3 +97,16 @@ def test_condition_padding_is_exact_for_one_pair():
     np.testing.assert_allclose(np.asarray(cond.probs)[3:], 0)
     np.testing.assert_allclose(np.asarray(cond.probs)[:3].sum(), 1, rtol=1e-6)
     assert int(Pop.run_lengths(G.stack_conditions([cond]))[0]) == tiny.iterations
+
+
+def test_evaluation_keys_repeat_no_training_key_of_any_run():
+    """The keys a grid evaluates with (and their per-iteration fold-ins) are none of the pair
+    keys of its own or another run's seed (PRNGKey(seed + 1) was the root of seed + 1)."""
+    tiny = C.load_config(TINY)
+    grid = Gr.Grid({f"seed{s}": tiny.replace(seed=s) for s in range(3)})
+    trained = {tuple(np.asarray(k).tolist()) for s in range(4) for k in Pop.pair_keys(s, 64)}
+    streams = np.concatenate([np.asarray(grid.eval_keys), np.asarray(grid.evaluation_keys())])
+    drawn = {
+        tuple(np.asarray(jax.random.fold_in(k, i)).tolist()) for k in streams for i in range(64)
+    }
+    assert len(drawn) == 6 * 64 and not trained & drawn
