@@ -88,7 +88,7 @@ def format_eval(ev: dict, title: str) -> str:
         o = obs[kind]
         lines.append(
             f"  input {kind:<10}: final {f3(o['final_mean'])} ± {f3(o['final_std'])}, "
-            f"best {f3(o['best_mean'])} ± {f3(o['best_std'])}, fold 0 (80/20) "
+            f"fold 0 (80/20) "
             f"{f3(o['fold0_final'])}   vs baseline {f3(base)}"
         )
     cz = ev["causal"]

@@ -36,12 +36,39 @@ from mjcomm.programs import Programs
 OBSERVER_INPUTS = ("trajectory", "energy")
 
 
+def cp_mean(matrix: np.ndarray) -> float:
+    """Mean of the off-diagonal entries of a (P, P) matrix (NaN when P < 2)."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    off = matrix[~np.eye(matrix.shape[0], dtype=bool)]
+    return float(off.mean()) if off.size else float("nan")
+
+
+def cp_jackknife_sem(matrix: np.ndarray) -> float:
+    """Standard error of `cp_mean`, by the delete-one-pair jackknife (NaN when P < 3).
+
+    The P(P-1) cross-play entries are not independent: entry (i, j) shares sender i with its
+    row and receiver j with its column, and pair k's sender and receiver were trained together.
+    So each replicate leaves out one whole pair, row k and column k, and
+    ``sem = sqrt((P-1)/P * sum_k (cp_(k) - mean_k cp_(k))^2)``. The cross-play mean is a
+    U-statistic of order 2 over pairs, for which this estimator is consistent; where only the
+    sender matters (entry (i, j) = a_i) it equals the usual standard error of the mean of the
+    a_i, std(a, ddof=1) / sqrt(P).
+    """
+    matrix = np.asarray(matrix, dtype=np.float64)
+    p = matrix.shape[0]
+    if p < 3:
+        return float("nan")
+    replicates = np.array([cp_mean(np.delete(np.delete(matrix, k, 0), k, 1)) for k in range(p)])
+    return float(np.sqrt((p - 1) / p * np.sum((replicates - replicates.mean()) ** 2)))
+
+
 def cp_stats(matrix: np.ndarray) -> dict:
     """SP per pair and CP summary of a (P, P) accuracy matrix (sender i, receiver j).
 
     Returns:
-        sp (P,), sp_mean, cp_mean, cp_std (over the P(P-1) off-diagonal entries), cp_sem
-        (cp_std / sqrt(P(P-1))).
+        sp (P,), sp_mean, cp_mean and cp_std over the P(P-1) off-diagonal entries, cp_sem the
+        standard error of cp_mean by the delete-one-pair jackknife (`cp_jackknife_sem`), which
+        respects that the entries share senders and receivers.
     """
     matrix = np.asarray(matrix, dtype=np.float64)
     p = matrix.shape[0]
@@ -49,9 +76,10 @@ def cp_stats(matrix: np.ndarray) -> dict:
     return {
         "sp": np.diag(matrix).tolist(),
         "sp_mean": float(np.mean(np.diag(matrix))),
-        "cp_mean": float(off.mean()) if off.size else float("nan"),
+        "cp_mean": cp_mean(matrix),
         "cp_std": float(off.std()) if off.size else float("nan"),
-        "cp_sem": float(off.std() / np.sqrt(off.size)) if off.size else float("nan"),
+        "cp_sem": cp_jackknife_sem(matrix),
+        "cp_sem_method": "delete-one-pair jackknife",
     }
 
 
@@ -77,15 +105,13 @@ class ObserverResult(NamedTuple):
     curve: np.ndarray
 
     def summary(self) -> dict:
+        """The test accuracy after the last iteration (no figure is chosen on the test curve:
+        its maximum would be selected on the test set)."""
         final = self.curve[-1]
-        best = self.curve.max(axis=0)
         return {
             "final_per_fold": final.tolist(),
-            "best_per_fold": best.tolist(),
             "final_mean": float(final.mean()),
             "final_std": float(final.std()),
-            "best_mean": float(best.mean()),
-            "best_std": float(best.std()),
             "fold0_final": float(final[0]),
             "curve_mean": self.curve.mean(axis=1).tolist(),
         }

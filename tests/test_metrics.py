@@ -16,9 +16,24 @@ def test_cp_stats_known_matrix():
     assert s["sp"] == [1.0, 0.9, 0.8]
     assert_allclose(s["cp_mean"], off.mean())
     assert_allclose(s["cp_std"], off.std())
-    assert_allclose(s["cp_sem"], off.std() / np.sqrt(6))
+    # jackknife by hand: leaving out pair 0, 1, 2 leaves CP 0.2, 0.4, 0.1 (mean 0.7 / 3)
+    reps = np.array([0.2, 0.4, 0.1])
+    assert_allclose(s["cp_sem"], np.sqrt(2 / 3 * np.sum((reps - reps.mean()) ** 2)))
+    assert_allclose(s["cp_sem"], 0.176383, atol=1e-6)
     perm = M.cp_stats(np.eye(2))  # two pairs with permuted protocols
     assert perm["sp_mean"] == 1.0 and perm["cp_mean"] == 0.0
+
+
+def test_cp_sem_counts_senders_not_entries():
+    """Where only the sender matters (entry (i, j) = a_i), the P(P-1) entries carry P values:
+    the standard error is that of the mean of P senders, std(a, ddof=1) / sqrt(P), not
+    std / sqrt(P(P-1)) as if the entries were independent."""
+    a = np.array([0.1, 0.5, 0.3, 0.9, 0.2, 0.6])
+    m = np.repeat(a[:, None], 6, axis=1)
+    s = M.cp_stats(m)
+    assert_allclose(s["cp_mean"], a.mean())
+    assert_allclose(s["cp_sem"], a.std(ddof=1) / np.sqrt(6), rtol=1e-12)
+    assert np.isnan(M.cp_stats(np.eye(2))["cp_sem"])  # two pairs: no jackknife
 
 
 @pytest.mark.parametrize("n_actors, n_folds", [(10, 5), (4, 5), (7, 3)])
@@ -63,6 +78,18 @@ def test_observer_reaches_bayes_accuracy_on_synthetic_energies():
     final = result.curve[-10:].mean(axis=0)
     assert_allclose(final, bayes, atol=0.03)
     assert np.all(shuffled <= 2 / 3 + 0.04)
+
+
+def test_observer_summary_selects_nothing_on_the_test_curve():
+    """A test curve that peaks early by chance: the summary reports where it ends, and no
+    figure taken at the curve's maximum (which would be chosen on the test set)."""
+    curve = np.array([[0.5, 0.6], [0.9, 0.95], [0.7, 0.65]])  # (iterations, folds)
+    s = M.ObserverResult(curve).summary()
+    assert s["final_per_fold"] == [0.7, 0.65] and s["fold0_final"] == 0.7
+    assert_allclose(s["final_mean"], 0.675)
+    reported = [v for k, v in s.items() if k != "curve_mean"]
+    assert not any(np.isclose(v, 0.95) or np.isclose(v, 0.925) for v in reported if np.isscalar(v))
+    assert all(0.95 not in v for v in reported if isinstance(v, list))
 
 
 def test_energy_diagnostics_on_known_orderings():
