@@ -274,3 +274,12 @@ def provenance() -> dict[str, Any]:
         "jax_backend": jax.default_backend(),
         "devices": [d.device_kind for d in devices],
     }
+
+
+def read_manifest(directory: Path) -> dict | None:
+    """The manifest of the latest checkpoint in ``directory`` (None if there is none or it is
+    unreadable), without loading its arrays."""
+    try:
+        return json.loads((Path(directory) / CHECKPOINT).read_text())
+    except (OSError, ValueError):
+        return None

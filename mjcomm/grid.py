@@ -15,7 +15,6 @@ eval`, `render` and `report` read like any other.
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -199,13 +198,11 @@ def train_grid(
         ``timing`` the wall-clock figures: ``first_chunk_s`` (compiles included),
         ``iterations_per_s`` after the first chunk, ``iterations`` trained in this call.
     """
-    from tqdm import tqdm
-
     from mjcomm import sharding as S
 
     grid = grid or Grid(configs)
     grid_dir = Path(grid_dir)
-    grid_dir.mkdir(parents=True, exist_ok=True)
+    primary = S.is_primary()
     record = _record(grid)
     hashed = record["configs"]
     earlier: dict = {}
@@ -222,107 +219,45 @@ def train_grid(
         + (f" ({differences})" if differences else "")
         + ": use a new --out or --force",
     )
-    if state is None:
+    if primary and state is None:
+        grid_dir.mkdir(parents=True, exist_ok=True)
         ckpt.atomic_write_json(grid_dir / "grid.json", record)
-    logs = {}
     for name, cfg in zip(grid.names, grid.configs, strict=True):
         out = Path(run_dirs[name])
-        if start == 0:
+        if primary and start == 0:
             out = R.prepare_out_dir(out, force=R.is_run(out) and R.read_config(out) == cfg)
             R.write_record(out, cfg)
-        logs[name] = R.MetricsLog(out, keep_through=start if start else None)
 
-    n_devices = S.device_count(grid.configs[0].devices, len(grid.names) * grid.p_run)
-    mesh = S.population_mesh(n_devices)
-    total = grid.total_iterations
-    bar = tqdm(
-        total=total,
-        initial=start,
+    timing = R.drive(
+        R.Training(grid.game, grid.keys, grid.trainer, grid.conditions, grid.eval_keys),
+        [
+            R.RunSlot(cfg, Path(run_dirs[name]), lambda params, r=r: grid.run_params(params, r))
+            for r, (name, cfg) in enumerate(zip(grid.names, grid.configs, strict=True))
+        ],
+        grid_dir,
+        chash,
+        start,
+        state,
+        what="grid training",
+        n_devices=S.device_count(grid.configs[0].devices, len(grid.names) * grid.p_run),
+        checkpoint_every=checkpoint_every,
+        resumed=bool(start),
+        progress=progress,
         desc="training grid",
-        unit="it",
-        disable=not progress,
-        dynamic_ncols=True,
+        summary_extra=lambda r: {
+            "grid": {"runs": grid.names, "index": r},
+            "notes": "trained in a grid of runs (one population, see mjcomm.grid); "
+            "train_seconds is the whole grid's; sp_accuracy and accuracy_matrix come from "
+            "fresh episodes (eval_batch_size per sender, key stream training_eval, see "
+            "mjcomm.seeds).",
+        },
+        on_checkpoint=log,
+        started=started,
+        stop=stop,
     )
-    last = {}
-
-    def callback(iteration, metrics):
-        for r, (name, cfg) in enumerate(zip(grid.names, grid.configs, strict=True)):
-            split = R.run_metrics(metrics, r, grid.p_run, cfg.n_intents)
-            if split is not None:
-                last[name] = R.metrics_record(split[0], iteration, split[1])
-                logs[name].write(last[name])
-        bar.update(grid.configs[0].log_every)
-        clock.append((iteration, time.time()))
-
-    def checkpoint_fn(iteration, st):
-        ckpt.save_checkpoint(
-            grid_dir, iteration, S.to_host(st), {"config_hash": chash, "total": total}
-        )
-        if log is not None:
-            log(f"iteration {iteration}/{total}, {time.time() - t0:.0f} s")
-
-    t0 = time.time()
-    clock: list[tuple[int, float]] = []
-    try:
-        state = Pop.train(
-            grid.game,
-            grid.keys,
-            callback,
-            grid.trainer,
-            conditions=grid.conditions,
-            state=state,
-            start_iteration=start,
-            checkpoint_fn=checkpoint_fn,
-            checkpoint_every=checkpoint_every,
-            eval_keys=grid.eval_keys,
-            mesh=mesh,
-            started=started,
-            stop=stop,
-        )
-    except Pop.Stopped as e:
-        raise R.TrainingStoppedError.at("grid training", e.iteration, total, grid_dir) from None
-    except Pop.NonFiniteError as e:
-        raise R.TrainingDivergedError(
-            f"grid training stopped: {e}; the last good checkpoint is kept in {str(grid_dir)!r}"
-        ) from None
-    finally:
-        bar.close()
-        for log in logs.values():
-            log.close()
-    train_seconds = time.time() - t0
-    matrices = np.asarray(S.to_host(grid.trainer.evaluate(state, grid.eval_keys)))
-    params = S.to_host(state.params)
-    for r, (name, cfg) in enumerate(zip(grid.names, grid.configs, strict=True)):
-        out = Path(run_dirs[name])
-        if not last.get(name):
-            lines = R.read_metrics(out)
-            last[name] = lines[-1] if lines else {}
-        R.save_population(out, cfg, grid.run_params(params, r))
-        probs = np.asarray(grid.conditions.probs[r * grid.p_run])[: cfg.n_intents]
-        summary = R.summary_record(
-            cfg,
-            matrices[r],
-            probs,
-            last[name],
-            grid.game.energy_unit,
-            train_seconds,
-            n_devices,
-            start or None,
-        )
-        summary["grid"] = {"runs": grid.names, "index": r}
-        summary["notes"] = (
-            "trained in a grid of runs (one population, see mjcomm.grid); train_seconds is the "
-            "whole grid's; sp_accuracy and accuracy_matrix come from fresh episodes "
-            "(eval_batch_size per sender, key stream training_eval, see mjcomm.seeds)."
-        )
-        ckpt.atomic_write_json(out / "summary.json", summary)
-    grid.final_params = params
-    grid.timing = {"iterations": total - start, "train_s": train_seconds}
-    if clock:
-        grid.timing["first_chunk_s"] = clock[0][1] - t0
-    if len(clock) > 1:
-        (i0, c0), (i1, c1) = clock[0], clock[-1]
-        grid.timing["iterations_per_s"] = (i1 - i0) / (c1 - c0)
+    grid.final_params = timing.pop("final_params")
+    timing.pop("summaries")
+    grid.timing = timing
     return grid
 
 

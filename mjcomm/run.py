@@ -20,7 +20,7 @@ import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -360,8 +360,6 @@ def train_run(
         TrainingDivergedError: non-finite loss or gradient; the last good checkpoint is kept.
         TrainingStoppedError: ``stop`` answered True; the checkpoint of that iteration is kept.
     """
-    from tqdm import tqdm
-
     from mjcomm import arm as A
     from mjcomm import population as Pop
     from mjcomm import sharding as S
@@ -380,8 +378,8 @@ def train_run(
             )
         config = read_config(out)
         stored = json.loads((out / "config.json").read_text())
-        for pattern in (".*.tmp", ".*.npz"):  # temporary files of a killed process
-            for f in out.glob(pattern):
+        for pattern in (".*.tmp", ".*.npz") if S.is_primary() else ():
+            for f in out.glob(pattern):  # temporary files of a killed process
                 f.unlink(missing_ok=True)
     else:
         arm_path = A.resolve_arm_path(config.arm)
@@ -389,7 +387,6 @@ def train_run(
             config = config.replace(arm=str(arm_path.resolve()))
     game = G.make_game(load_arm(config.arm), config)  # validates before anything is written
     n_devices = S.device_count(config.devices, config.population_size)
-    mesh = S.population_mesh(n_devices)
     primary = S.is_primary()
     trainer = trainer or Pop.make_trainer(game)
     keys = Pop.pair_keys(config.seed, config.population_size)
@@ -418,88 +415,209 @@ def train_run(
         out = prepare_out_dir(out, force, resume_hint=True)
         write_record(out, config)
 
-    log = MetricsLog(out, keep_through=start if resume else None) if primary else None
-    last: dict = dict(log.kept[-1]) if log.kept else {}
-    total = Pop.total_iterations(game)
-    bar = tqdm(
-        total=total,
-        initial=start,
+    done = drive(
+        Training(game, keys, trainer, None, seeds.stream_key(config.seed, "training_eval")[None]),
+        [RunSlot(config, out, lambda params: params)],
+        out,
+        chash,
+        start,
+        state,
+        what="training",
+        n_devices=n_devices,
+        checkpoint_every=config.checkpoint_every,
+        resumed=resume,
+        progress=progress,
         desc="training",
-        unit="it",
-        disable=not progress,
-        dynamic_ncols=True,
+        stop=stop,
+    )
+    return done["summaries"][0]
+
+
+class Training(NamedTuple):
+    """What `drive` trains: a population and how it is evaluated during training.
+
+    Attributes:
+        game: the (shared) game.
+        keys: (P_total, 2) every pair's key.
+        trainer: the jitted `mjcomm.population.Trainer`.
+        conditions: (P_total,) `Condition` of every pair (None: the game's own).
+        eval_keys: (R, 2) the runs' training-time evaluation keys.
+    """
+
+    game: G.Game
+    keys: jax.Array
+    trainer: Any
+    conditions: G.Condition | None
+    eval_keys: jax.Array
+
+
+class RunSlot(NamedTuple):
+    """One run of a trained population: its config, its run directory, and how its own pairs'
+    parameters are cut from the population's (host arrays, leading (P_total,) axis) ."""
+
+    config: C.Config
+    out: Path
+    own_params: Callable[[G.PairParams], G.PairParams]
+
+
+def drive(
+    training: Training,
+    runs: list[RunSlot],
+    checkpoint_dir: Path,
+    chash: str,
+    start: int,
+    state: Any,
+    *,
+    what: str,
+    n_devices: int,
+    checkpoint_every: int,
+    resumed: bool,
+    progress: bool = True,
+    desc: str = "training",
+    summary_extra: Callable[[int], dict] | None = None,
+    on_checkpoint: Callable[[str], None] | None = None,
+    started: Callable[[], Any] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> dict:
+    """The one training loop of a run and of a grid: trains ``training``'s population (runs of
+    consecutive blocks of pairs) and writes every run's metrics.jsonl as it goes, the
+    checkpoint into ``checkpoint_dir``, then each run's population and summary.json.
+
+    Only the primary process writes (`mjcomm.sharding.is_primary`); every process computes.
+
+    Args:
+        training: the population (see `Training`).
+        runs: the runs, in the population's order (see `RunSlot`).
+        checkpoint_dir: where the resumable checkpoint lives.
+        chash: the config hash the checkpoint is written with.
+        start, state: the iteration and state to continue from (0, None: a fresh start).
+        what: "training" or "grid training" (in the stop and divergence messages).
+        n_devices: devices the population is sharded over.
+        checkpoint_every: iterations between checkpoints (0: only at the end).
+        resumed: a continued run (recorded in each summary.json).
+        progress: show a tqdm progress bar with the title ``desc``.
+        summary_extra: run index -> entries added to that run's summary.json.
+        on_checkpoint: gets one line per checkpoint (iterations done, seconds so far).
+        started, stop: see `mjcomm.population.train`.
+
+    Returns:
+        Timings: ``iterations`` trained here, ``train_s``, ``first_chunk_s`` (compiles
+        included) and ``iterations_per_s`` after the first chunk (when measured); and
+        ``final_params``, the trained population's parameters on the host, and ``summaries``,
+        every run's summary.json record (also in processes that write nothing).
+
+    Raises:
+        TrainingStoppedError: ``stop`` answered True; the checkpoint of that iteration is kept.
+        TrainingDivergedError: non-finite loss or gradient; the last good checkpoint is kept.
+    """
+    from tqdm import tqdm
+
+    from mjcomm import intents as I
+    from mjcomm import population as Pop
+    from mjcomm import sharding as S
+
+    primary = S.is_primary()
+    p_run = runs[0].config.population_size
+    logs = (
+        [MetricsLog(r.out, keep_through=start if start or resumed else None) for r in runs]
+        if primary
+        else []
+    )
+    last: list[dict] = [{} for _ in runs]
+    total = max(r.config.curriculum_iterations + r.config.iterations for r in runs)
+    bar = tqdm(
+        total=total, initial=start, desc=desc, unit="it", disable=not progress, dynamic_ncols=True
     )
     t0 = time.time()
+    clock: list[tuple[int, float]] = []
 
     def callback(iteration, population_metrics):
-        phase, metrics = run_metrics(
-            population_metrics, 0, config.population_size, config.n_intents
-        )
-        last.clear()
-        last.update(metrics_record(phase, iteration, metrics))
-        if log is not None:
-            log.write(last)
-        acc = np.asarray(metrics["accuracy"], dtype=np.float64)  # NaN in the curriculum
-        sp = f"{np.mean(acc):.3f}" if np.all(np.isfinite(acc)) else "-"
-        phi = np.mean(metrics["energy"])
-        bar.set_postfix(phase=phase, sp=sp, energy=f"{phi:.3g}", refresh=False)
-        bar.update(config.log_every)
+        for r, run in enumerate(runs):
+            split = run_metrics(population_metrics, r, p_run, run.config.n_intents)
+            if split is not None:
+                last[r] = metrics_record(split[0], iteration, split[1])
+                if primary:
+                    logs[r].write(last[r])
+        acc = np.asarray(population_metrics["accuracy"], dtype=np.float64)  # NaN: curriculum
+        sp = f"{np.nanmean(acc):.3f}" if np.any(np.isfinite(acc)) else "-"
+        phi = np.mean(population_metrics["energy"])
+        bar.set_postfix(sp=sp, energy=f"{phi:.3g}", refresh=False)
+        bar.update(runs[0].config.log_every)
+        clock.append((iteration, time.time()))
 
     def checkpoint_fn(iteration, st):
         host = S.to_host(st)  # every process takes part in gathering a multi-host state
         if primary:
-            ckpt.save_checkpoint(out, iteration, host, {"config_hash": chash, "total": total})
+            ckpt.save_checkpoint(
+                checkpoint_dir, iteration, host, {"config_hash": chash, "total": total}
+            )
+            if on_checkpoint is not None:
+                on_checkpoint(f"iteration {iteration}/{total}, {time.time() - t0:.0f} s")
 
     try:
         state = Pop.train(
-            game,
-            keys,
+            training.game,
+            training.keys,
             callback,
-            trainer,
+            training.trainer,
+            conditions=training.conditions,
             state=state,
             start_iteration=start,
             checkpoint_fn=checkpoint_fn,
-            checkpoint_every=config.checkpoint_every,
-            eval_keys=seeds.stream_key(config.seed, "training_eval")[None],
-            mesh=mesh,
+            checkpoint_every=checkpoint_every,
+            eval_keys=training.eval_keys,
+            mesh=S.population_mesh(n_devices),
+            started=started,
             stop=stop,
         )
     except Pop.Stopped as e:
-        raise TrainingStoppedError.at("training", e.iteration, total, out) from None
+        raise TrainingStoppedError.at(what, e.iteration, total, checkpoint_dir) from None
     except Pop.NonFiniteError as e:
-        kept = (
-            ckpt.load_checkpoint(out, state_like(trainer, keys, game.conditions()))
-            if primary
-            else None
-        )
+        kept = ckpt.read_manifest(checkpoint_dir) if primary else None
         where = (
-            f"the last good checkpoint (iteration {kept[1]['iteration']}) is kept in {str(out)!r}"
+            f"the last good checkpoint (iteration {kept['iteration']}) is kept in "
+            f"{str(checkpoint_dir)!r}"
             if kept
             else "no checkpoint was reached"
         )
         raise TrainingDivergedError(
-            f"training stopped: {e}; {where}; lower learning_rate or the noise and retrain "
+            f"{what} stopped: {e}; {where}; lower learning_rate or the noise and retrain "
             "with --force"
         ) from None
     finally:
         bar.close()
-        if log is not None:
+        for log in logs:
             log.close()
     train_seconds = time.time() - t0
+    matrices = np.asarray(S.to_host(training.trainer.evaluate(state, training.eval_keys)))
     params = S.to_host(state.params)
-    eval_keys = seeds.stream_key(config.seed, "training_eval")[None]
-    matrix = np.asarray(S.to_host(trainer.evaluate(state, eval_keys)))[0]
-    summary = summary_record(
-        config,
-        matrix,
-        game.probs,
-        last,
-        game.energy_unit,
-        train_seconds,
-        n_devices,
-        start if resume else None,
-    )
-    if primary:
-        save_population(out, config, params)
-        ckpt.atomic_write_json(out / "summary.json", summary)
-    return summary
+    summaries = []
+    for r, run in enumerate(runs):
+        if not last[r]:  # resumed at the end: the log's last line
+            lines = read_metrics(run.out)
+            last[r] = lines[-1] if lines else {}
+        cfg = run.config
+        probs = I.intent_probs(cfg.n_intents, cfg.distribution, cfg.zipf_exponent)
+        summary = summary_record(
+            run.config,
+            matrices[r],
+            probs,
+            last[r],
+            training.game.energy_unit,
+            train_seconds,
+            n_devices,
+            start if resumed or start else None,
+        )
+        summary.update(summary_extra(r) if summary_extra else {})
+        summaries.append(summary)
+        if primary:
+            save_population(run.out, run.config, run.own_params(params))
+            ckpt.atomic_write_json(run.out / "summary.json", summary)
+    timing: dict = {"iterations": total - start, "train_s": train_seconds}
+    timing["final_params"], timing["summaries"] = params, summaries
+    if clock:
+        timing["first_chunk_s"] = clock[0][1] - t0
+    if len(clock) > 1:
+        (i0, c0), (i1, c1) = clock[0], clock[-1]
+        timing["iterations_per_s"] = (i1 - i0) / (c1 - c0)
+    return timing

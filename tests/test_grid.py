@@ -74,6 +74,25 @@ def test_padded_weights_stay_zero(grid_run):
     np.testing.assert_array_equal(np.asarray(params.receiver["layers"][0]["w"])[energy_rows, 1:], 0)
 
 
+def test_a_grid_in_a_process_other_than_the_primary_writes_nothing(grid_run, tmp_path, monkeypatch):
+    """Every process of a multi-process grid trains; only process 0 writes (here this process
+    is told it is not): no grid.json, checkpoint, run directory or summary."""
+    from mjcomm import sharding as S
+
+    trained, _ = grid_run
+    names, cfgs = trained.names, trained.configs
+    configs = {n: c.replace(iterations=50) for n, c in zip(names, cfgs, strict=True)}
+    short = Gr.Grid(configs)
+    short.trainer = trained.trainer  # the same shapes: its compiled step
+    monkeypatch.setattr(S, "is_primary", lambda: False)
+    dirs = {n: tmp_path / n for n in configs}
+    done = Gr.train_grid(
+        configs, dirs, tmp_path / "_grid", progress=False, grid=short, checkpoint_every=25
+    )
+    assert list(tmp_path.iterdir()) == []
+    assert done.timing["iterations"] == 75 and done.final_params is not None
+
+
 def test_runs_that_differ_in_a_shared_field_cannot_share_a_grid():
     tiny = C.load_config(TINY)
     with pytest.raises(Gr.GridError, match="batch_size=32"):

@@ -175,6 +175,20 @@ def test_same_seed_gives_identical_runs(tiny_setup, tiny_run, tmp_path):
     _assert_same_run(tiny_run, tmp_path / "again")
 
 
+def test_a_process_other_than_the_primary_writes_nothing(tiny_setup, tmp_path, monkeypatch):
+    """In a multi-process run every process trains, and only process 0 writes (here this
+    process is told it is not process 0): no file, no directory, the same summary."""
+    from mjcomm import sharding as S
+
+    cfg, _, trainer = tiny_setup
+    monkeypatch.setattr(S, "is_primary", lambda: False)
+    summary = R.train_run(
+        cfg.replace(iterations=50), tmp_path / "run", progress=False, trainer=trainer
+    )
+    assert list(tmp_path.iterdir()) == []
+    assert len(summary["sp_accuracy"]) == cfg.population_size
+
+
 def _unfinished_copy(tiny_run, dst):
     """A run killed after its last checkpoint: everything but population and summary."""
     dst.mkdir()
