@@ -307,6 +307,10 @@ def cmd_reproduce(args) -> None:
         )
     except Rp.ReproduceError as e:
         _fail(str(e))
+    from mjcomm import sharding as S
+
+    if not S.is_primary():  # process 0 reports
+        return
     print(Rp.format_markdown(result))
     print(f"written to {args.out}: tables.md, reproduce.json, index.html, runs/")
 

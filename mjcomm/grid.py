@@ -281,6 +281,7 @@ def evaluate_grid(
             waiting for compiles and running.
     """
     from mjcomm import metrics as M
+    from mjcomm import sharding as S
 
     grid = grid or Grid(configs)
     params = getattr(grid, "final_params", None)
@@ -298,5 +299,6 @@ def evaluate_grid(
         out = Path(run_dirs[name])
         ev["energy_over_training"] = M.energy_over_training(R.read_metrics(out))
         ev["grid"] = {"runs": grid.names}
-        R.write_eval(out, ev, cfg)
+        if S.is_primary():
+            R.write_eval(out, ev, cfg)
     return results

@@ -97,6 +97,19 @@ class InvocationLog:
         self._file.close()
 
 
+class _NoLog:
+    """`InvocationLog`'s stand-in in a process that writes nothing."""
+
+    def __init__(self):
+        self.start = time.time()
+
+    def write(self, event: str, **extra) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def read_invocations(path: Path) -> list[dict]:
     """The invocations recorded in a ``reproduce.log.jsonl``, oldest first.
 
@@ -632,9 +645,12 @@ def reproduce(
     `mjcomm.population.train`): True checkpoints the grid and raises
     `mjcomm.run.TrainingStoppedError`, and ``resume`` continues from there.
     """
+    from mjcomm import sharding as S
+
     names, with_discrete = select(only)
     configs = experiment_configs(names, scale, overrides or [])
     out = Path(out)
+    primary = S.is_primary()  # every process trains and evaluates; only process 0 writes
     used = out.is_dir() and any(out.iterdir())
     if used and not resume and not force:
         raise R.RunDirError(
@@ -643,16 +659,19 @@ def reproduce(
         )
     # every check before anything is written or removed
     plan = plan_imports(out, configs, list(runs_from or []), fresh=not resume)
-    if used and not resume:
-        import shutil
-
-        shutil.rmtree(out)
     # a resumed OUT written before the invocation log was kept
     earlier_unrecorded = used and resume and not (out / LOG_NAME).is_file()
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    imported = import_runs(out, plan, log)
+    imported: dict = {}
+    if primary:
+        if used and not resume:
+            import shutil
+
+            shutil.rmtree(out)
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+        imported = import_runs(out, plan, log)
+    S.barrier("mjcomm reproduce: runs taken in")  # all processes see the same finished runs
     prov = ckpt.provenance()
-    record = InvocationLog(out, command, prov["devices"], prov["commit"])
+    record = InvocationLog(out, command, prov["devices"], prov["commit"]) if primary else _NoLog()
 
     def logged(line: str) -> None:
         record.write(line)
@@ -668,6 +687,7 @@ def reproduce(
             log=logged,
             start=record.start,
             stop=stop,
+            primary=primary,
         )
         result.update(
             command=command,
@@ -682,6 +702,8 @@ def reproduce(
         raise
     finally:
         record.close()
+    if not primary:
+        return result
     result["invocations"] = read_invocations(record.path)
     result["total_wall_s"] = sum(r["wall_s"] for r in result["invocations"])
     ckpt.atomic_write_json(out / "reproduce.json", result)
@@ -701,9 +723,11 @@ def _reproduce(
     log,
     start,
     stop=None,
+    primary: bool = True,
 ) -> dict:
     """Trains and evaluates the grids and the discrete tasks; returns the result without the
-    invocation fields (which `reproduce` adds)."""
+    invocation fields (which `reproduce` adds). Outside the ``primary`` process only the grids
+    run (they are computed by every process), and nothing is written."""
     from mjcomm import discrete as D
     from mjcomm import paper, plots
 
@@ -712,7 +736,7 @@ def _reproduce(
         log(f"[grid {k + 1}] {', '.join(group)}  (+{time.time() - start:.0f} s)")
         timings[f"grid{k + 1}"] = _run_grid(group, out, progress, log, stop)
     discrete_rows = []
-    if with_discrete:
+    if with_discrete and primary:
         for task in (1, 2):
             log(f"discrete task {task}  (+{time.time() - start:.0f} s)")
             path = out / f"discrete_task{task}.json"
@@ -738,7 +762,7 @@ def _reproduce(
             discrete_rows.append({"task": task, "conditions": rows})
     observer_runs = [out / "runs" / n for n in names if n in OBSERVER]
     tables = paper.tables_json(paper.collect(observer_runs)) if observer_runs else []
-    figure = learning_curves_figure(out, names)
+    figure = learning_curves_figure(out, names) if primary else None
     return {
         "experiments": names + (["discrete"] if with_discrete else []),
         "configs": {n: c.to_dict() for n, c in configs.items()},

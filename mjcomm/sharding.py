@@ -55,6 +55,14 @@ def is_primary() -> bool:
     return jax.process_index() == 0
 
 
+def barrier(name: str) -> None:
+    """Waits until every process of a multi-process run reaches ``name`` (no-op alone)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
 def device_count(requested: int, population_size: int) -> int:
     """How many devices to shard ``population_size`` pairs over.
 

@@ -121,6 +121,21 @@ def test_the_keys_that_do_not_change_an_experiment_are_one_list():
     Gr.check_grid({"a": cfg, "b": cfg.replace(seed=1, checkpoint_every=100, n_intents=5)})
 
 
+def test_a_reproduction_in_a_process_other_than_the_primary_writes_nothing(tmp_path, monkeypatch):
+    """Every process of a multi-process reproduction trains and evaluates the grids; only
+    process 0 writes (here this process is told it is not): no log, table or discrete result,
+    and a --force start over leaves what is there alone."""
+    from mjcomm import sharding as S
+
+    monkeypatch.setattr(S, "is_primary", lambda: False)
+    Rp.reproduce(tmp_path / "new", only=["discrete"], command="c", progress=False, log=print)
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "keep.txt").write_text("x")
+    Rp.reproduce(tmp_path / "old", only=["discrete"], force=True, progress=False, log=print)
+    assert [p.name for p in (tmp_path / "old").iterdir()] == ["keep.txt"]
+
+
 def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
     first = Rp.InvocationLog(tmp_path, "mjcomm reproduce --out x", ["GPU A"], "abc")
     first.write("  iteration 100/2500, 199 s")
