@@ -291,12 +291,13 @@ def plan_imports(
     """
     check_sources(sources)
     plan = []
+    have = {} if fresh else run_dirs(out, list(configs))
     for name, cfg in configs.items():
         target = Path(out) / "runs" / name
-        if not fresh and (target / "eval.json").is_file():
+        if not fresh and (have[name] / "eval.json").is_file():
             continue
         for source in map(Path, sources):
-            src = source / "runs" / name
+            src = run_dirs(source, [name])[name]
             if not ((src / "summary.json").is_file() and (src / "eval.json").is_file()):
                 continue
             differ = config_differences(R.read_config(src), cfg)
@@ -317,36 +318,36 @@ def plan_imports(
 
 
 def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
-    """Copies the planned runs (`plan_imports`) into ``out/runs`` (``--runs-from``).
+    """Records the planned runs (`plan_imports`) in ``out/imported.json`` (``--runs-from``);
+    nothing is copied: `run_dirs` finds each run in its source.
 
-    Each run directory is copied whole, through a temporary folder, so no half copy is left.
-    Each import is recorded in ``out/imported.json``, which later invocations keep: the
-    source's path, commit, devices, command, the runs taken and its wall time.
+    ``imported.json``, which later invocations keep, holds per source its path as given and
+    from ``out`` (``path_from_out``), its commit, devices, command and wall time, the runs
+    taken and each one's directory relative to ``out`` (``run_dirs``: where the source itself
+    took a run from elsewhere, that place).
 
     Args:
-        out: the reproduction's output directory (``out/runs`` exists).
+        out: the reproduction's output directory.
         plan: (experiment name, source folder) pairs.
         log: prints one line per run taken.
 
     Returns:
         the contents of ``out/imported.json``: {source path: record}.
     """
-    import shutil
+    import os
 
-    path = Path(out) / IMPORTED_NAME
+    out = Path(out)
+    path = out / IMPORTED_NAME
     imported = json.loads(path.read_text()) if path.is_file() else {}
     for name, source in plan:
-        target = Path(out) / "runs" / name
-        tmp = target.with_name(f".{name}.importing")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        shutil.copytree(source / "runs" / name, tmp)
-        tmp.rename(target)
-        log(f"{name}: taken from {source}")
+        where = run_dirs(source, [name])[name]
+        log(f"{name}: taken from {source} (recorded in {IMPORTED_NAME}, not copied)")
         if str(source) not in imported:
             record = json.loads((source / "reproduce.json").read_text())
             imported[str(source)] = {
+                "path_from_out": os.path.relpath(source.resolve(), out.resolve()),
                 "runs": [],
+                "run_dirs": {},
                 "command": record.get("command"),
                 "commit": describe_per_invocation(per_invocation(record, "commit")),
                 "devices": describe_per_invocation(per_invocation(record, "devices")),
@@ -355,8 +356,47 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
                 and not record.get("earlier_invocations_unrecorded", False),
             }
         imported[str(source)]["runs"].append(name)
+        run_dir = os.path.relpath(where.resolve(), out.resolve())
+        imported[str(source)].setdefault("run_dirs", {})[name] = run_dir
         ckpt.atomic_write_json(path, imported)
     return imported
+
+
+def run_dirs(out: Path, names: list[str]) -> dict[str, Path]:
+    """Where each run of the reproduction in ``out`` is: ``out/runs/NAME`` if it is there, else
+    the directory ``out/imported.json`` records for it (``--runs-from``), else
+    ``out/runs/NAME`` (a run still to train)."""
+    out = Path(out)
+    path = out / IMPORTED_NAME
+    recorded: dict[str, str] = {}
+    if path.is_file():
+        for entry in json.loads(path.read_text()).values():
+            recorded.update(entry.get("run_dirs", {}))
+    found = {}
+    for name in names:
+        own = out / "runs" / name
+        found[name] = own if own.exists() or name not in recorded else out / recorded[name]
+    return found
+
+
+def imported_figure(out: Path, names: list[str], figure: str) -> str | None:
+    """``figure``'s path from ``out`` when a source of ``--runs-from`` holds that figure and
+    its runs ``names`` are the very run directories of this reproduction's (so the figure,
+    drawn from them, is the same), else None."""
+    import os
+
+    path = Path(out) / IMPORTED_NAME
+    if not names or not path.is_file():
+        return None
+    ours = {n: d.resolve() for n, d in run_dirs(out, names).items()}
+    for entry in json.loads(path.read_text()).values():
+        if "path_from_out" not in entry:
+            continue
+        source = Path(out) / entry["path_from_out"]
+        theirs = {n: d.resolve() for n, d in run_dirs(source, names).items()}
+        if theirs == ours and (source / figure).is_file():
+            return os.path.relpath((source / figure).resolve(), Path(out).resolve())
+    return None
 
 
 def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop=None) -> dict:
@@ -366,7 +406,7 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop
 
     from mjcomm import grid as Gr
 
-    dirs = {n: out / "runs" / n for n in configs}
+    dirs = run_dirs(out, list(configs))
     for name, cfg in configs.items():
         if R.is_run(dirs[name]) and config_differences(R.read_config(dirs[name]), cfg):
             raise R.RunDirError(
@@ -428,14 +468,14 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop
 def learning_curves_figure(out: Path, names: list[str]) -> str | None:
     from mjcomm import plots
 
-    runs = {}
-    for name in names:
-        if name not in CURVES:
-            continue
-        run_dir = out / "runs" / name
-        runs[CURVES[name]] = R.read_metrics(run_dir)
-    if not runs:
+    curves = [n for n in names if n in CURVES]
+    if not curves:
         return None
+    theirs = imported_figure(out, curves, "learning_curves.png")
+    if theirs is not None:
+        return theirs  # the same runs' figure, where they were taken from
+    dirs = run_dirs(out, curves)
+    runs = {CURVES[name]: R.read_metrics(dirs[name]) for name in curves}
     # no one baseline line: the conditions' intent distributions differ
     plots.learning_curves(runs, None, out / "learning_curves.png")
     return "learning_curves.png"
@@ -446,7 +486,7 @@ def curves_table(out: Path, names: list[str]) -> list[dict]:
     for name in names:
         if name not in CURVES:
             continue
-        ev = json.loads((out / "runs" / name / "eval.json").read_text())
+        ev = json.loads((run_dirs(out, [name])[name] / "eval.json").read_text())
         rows.append(
             {
                 "condition": CURVES[name],
@@ -519,8 +559,9 @@ def format_markdown(result: dict) -> str:
         lines += [
             "## The four conditions, N = 10 (end of training, fresh episodes)",
             "",
-            "The paper shows these as learning curves only (no numbers to quote); "
-            "see learning_curves.png.",
+            "The paper shows these as learning curves only (no numbers to quote); see "
+            + (", ".join(f"[{Path(f).name}]({f})" for f in result.get("figures", [])) or "-")
+            + ".",
             "",
             "| condition | SP | CP (mean ± std over sender-receiver pairs) | majority baseline |",
             "| --- | --- | --- | --- |",
@@ -760,7 +801,7 @@ def _reproduce(
                     "paper": f"{p[0]} ± {p[1]}" if p else "-",
                 }
             discrete_rows.append({"task": task, "conditions": rows})
-    observer_runs = [out / "runs" / n for n in names if n in OBSERVER]
+    observer_runs = list(run_dirs(out, [n for n in names if n in OBSERVER]).values())
     tables = paper.tables_json(paper.collect(observer_runs)) if observer_runs else []
     figure = learning_curves_figure(out, names) if primary else None
     return {

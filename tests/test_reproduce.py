@@ -298,6 +298,7 @@ def test_runs_from_puts_a_reproduction_together_from_its_parts(tmp_path):
         }
 
     ours = cells(result["observer_tables"])
+    assert not any((out / "runs").iterdir())  # recorded in imported.json, not copied
     assert len(ours) == 8 and ours == cells(theirs["observer_tables"])
     assert result["curves"] == theirs["curves"]
     entry = result["imported"][str(COMMITTED_N10)]
@@ -311,6 +312,23 @@ def test_runs_from_puts_a_reproduction_together_from_its_parts(tmp_path):
     # a later invocation keeps the record of what was taken
     again = Rp.reproduce(out, only=["n10"], resume=True, command="c2", progress=False, log=print)
     assert again["imported"] == result["imported"]
+
+
+def test_runs_from_links_the_figure_of_the_same_runs_instead_of_drawing_it_again(tmp_path):
+    """The committed curves part took one of its runs from the N = 10 part: a reproduction
+    that takes the four runs from both parts has the very same runs, so it links that part's
+    figure (one copy of each result) and copies nothing."""
+    parts = [COMMITTED_N10, COMMITTED_N10.parent / "reproduce_h100_curves"]
+    out = tmp_path / "curves"
+    result = Rp.reproduce(out, only=["curves"], runs_from=parts, progress=False, log=print)
+    (figure,) = result["figures"]
+    assert (out / figure).resolve() == (parts[1] / "learning_curves.png").resolve()
+    assert not (out / "learning_curves.png").exists() and not any((out / "runs").iterdir())
+    assert f"[learning_curves.png]({figure})" in (out / "tables.md").read_text()
+    assert [c["cp_mean"] for c in result["curves"]] == [
+        json.loads((d / "eval.json").read_text())["cp_mean"]
+        for d in Rp.run_dirs(out, [n for n in Rp.GROUPS["curves"]]).values()
+    ]
 
 
 def _fake_source(root: Path, name: str, **overrides) -> Path:
@@ -349,8 +367,10 @@ def test_runs_from_refuses_other_experiments_and_unfinished_targets(tmp_path):
     imported = Rp.import_runs(out, Rp.plan_imports(out, configs, [same]), log=print)
     assert imported[str(same)]["runs"] == [name]
     assert imported[str(same)]["wall_s"] == 7.0 and imported[str(same)]["wall_of_every_invocation"]
-    assert (out / "runs" / name / "eval.json").is_file()
-    assert not list((out / "runs").glob(".*"))  # no temporary folder left
+    assert not (out / "runs" / name).exists()  # recorded, not copied
+    assert Rp.run_dirs(out, [name])[name].resolve() == (same / "runs" / name).resolve()
+    assert imported[str(same)]["path_from_out"] == "../same"
+    assert Rp.plan_imports(out, configs, [same]) == []  # taken: nothing more to take
 
 
 def test_a_record_of_an_earlier_version_still_matches_its_hash():
