@@ -270,10 +270,11 @@ def config_differences(a: C.Config, b: C.Config) -> list[str]:
 def check_sources(sources: list[Path]) -> None:
     """Raises `ReproduceError` for a ``--runs-from`` folder that no reproduction wrote."""
     for source in map(Path, sources):
-        if not (source / "reproduce.json").is_file() or not (source / "runs").is_dir():
+        has_runs = (source / "runs").is_dir() or (source / IMPORTED_NAME).is_file()
+        if not (source / "reproduce.json").is_file() or not has_runs:
             raise ReproduceError(
                 f"--runs-from {str(source)!r}: not the output of mjcomm reproduce (it needs "
-                "reproduce.json and runs/)"
+                f"reproduce.json and runs/ or {IMPORTED_NAME})"
             )
 
 
