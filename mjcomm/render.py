@@ -137,10 +137,26 @@ def _tmp_like(path: Path) -> Path:
     return Path(tmp)
 
 
-def write_mp4(path: Path, frames: np.ndarray, fps: float) -> None:
-    """(F, H, W, 3) uint8 to an H.264 MP4 (imageio-ffmpeg), written atomically; H, W even."""
+VIDEO_CODECS = {
+    ".mp4": {"codec": "libx264", "quality": 8},
+    ".webm": {
+        "codec": "libvpx-vp9",
+        "quality": None,
+        "output_params": ["-b:v", "0", "-crf", "31", "-deadline", "good", "-cpu-used", "5"],
+    },
+}
+"""How each video kind is encoded (imageio-ffmpeg's own ffmpeg): H.264 MP4, which most players
+show, and VP9 WebM, which every Chromium build plays (Debian's has no H.264 decoder)."""
+
+
+def write_video(path: Path, frames: np.ndarray, fps: float) -> None:
+    """(F, H, W, 3) uint8 to an MP4 (H.264) or WebM (VP9) by the suffix of ``path``
+    (`VIDEO_CODECS`), through imageio-ffmpeg, written atomically; H, W even."""
     import imageio.v2 as iio
 
+    path = Path(path)
+    if path.suffix not in VIDEO_CODECS:
+        raise ValueError(f"{str(path)!r}: write a video as one of {sorted(VIDEO_CODECS)}")
     path, tmp = Path(path), _tmp_like(Path(path))
     try:
         with warnings.catch_warnings():
@@ -150,10 +166,9 @@ def write_mp4(path: Path, frames: np.ndarray, fps: float) -> None:
                 tmp,
                 format="FFMPEG",
                 fps=fps,
-                codec="libx264",
                 pixelformat="yuv420p",
                 macro_block_size=2,
-                quality=8,
+                **VIDEO_CODECS[path.suffix],
             )
             with writer:
                 for frame in frames:
@@ -207,10 +222,10 @@ def render_population(
 ) -> dict:
     """Renders every chosen pair's sender for every chosen intent into ``out``.
 
-    Writes per (pair p, intent i) ``pair{p}_intent{i}.mp4`` and ``.gif``; ``grid.mp4`` and
-    ``grid.gif`` (rows: pairs, columns: intents, half-size labelled cells); per pair
-    ``strip_pair{p}.png`` (rows: intents, columns: frames `STRIP_FRAMES` of a 30-frame
-    resampling of the clip, the paper's snapshot strip).
+    Writes per (pair p, intent i) ``pair{p}_intent{i}.mp4``, ``.webm`` and ``.gif``;
+    ``grid.mp4``, ``grid.webm`` and ``grid.gif`` (rows: pairs, columns: intents, half-size
+    labelled cells); per pair ``strip_pair{p}.png`` (rows: intents, columns: frames
+    `STRIP_FRAMES` of a 30-frame resampling of the clip, the paper's snapshot strip).
 
     Args:
         sender: sender parameters of the whole population (leading (P,) axis).
@@ -238,9 +253,10 @@ def render_population(
                 text = f"pair {p} intent {i}  energy {phi[a, b]:.3g}"
                 clip = np.stack([label(f, text) for f in frames])
                 stem = f"pair{p}_intent{i}"
-                write_mp4(out / f"{stem}.mp4", clip, fps)
+                for suffix in VIDEO_CODECS:
+                    write_video(out / f"{stem}{suffix}", clip, fps)
                 write_gif(out / f"{stem}.gif", clip, fps)
-                files += [f"{stem}.mp4", f"{stem}.gif"]
+                files += [f"{stem}{suffix}" for suffix in VIDEO_CODECS] + [f"{stem}.gif"]
             strip_rows = []
             for i in intents:
                 thirty = np.stack(
@@ -261,9 +277,10 @@ def render_population(
             rows.append(np.concatenate(row, axis=1))
         grid.append(np.concatenate(rows, axis=0))
     grid = np.stack(grid)
-    write_mp4(out / "grid.mp4", grid, fps)
+    for suffix in VIDEO_CODECS:
+        write_video(out / f"grid{suffix}", grid, fps)
     write_gif(out / "grid.gif", grid, fps)
-    files += ["grid.mp4", "grid.gif"]
+    files += [f"grid{suffix}" for suffix in VIDEO_CODECS] + ["grid.gif"]
     manifest = {
         "pairs": list(pairs),
         "intents": list(intents),

@@ -207,8 +207,10 @@ def _page(run_dir, record, summary, ev, config, figures, clips) -> str:
             f"{clips['fps']:.0f} fps, camera '{html.escape(clips['camera'])}'.</p>"
         )
         parts.append(
-            "<p><video src='clips/grid.mp4' controls autoplay loop muted playsinline "
-            "width='100%'></video><br><span class='note'>rows: pairs, columns: intents "
+            "<p><video controls autoplay loop muted playsinline width='100%'>"
+            "<source src='clips/grid.webm' type='video/webm'>"
+            "<source src='clips/grid.mp4' type='video/mp4'></video><br>"
+            "<span class='note'>rows: pairs, columns: intents "
             "(<a href='clips/grid.gif'>GIF</a>)</span></p>"
         )
         rows = []
@@ -217,7 +219,7 @@ def _page(run_dir, record, summary, ev, config, figures, clips) -> str:
             for b, i in enumerate(clips["intents"]):
                 stem = f"clips/pair{p}_intent{i}"
                 cells.append(
-                    f"<td><a href='{stem}.mp4'><img src='{stem}.gif' alt='pair {p} intent {i}'>"
+                    f"<td><a href='{stem}.webm'><img src='{stem}.gif' alt='pair {p} intent {i}'>"
                     f"</a>Φ {clips['energy'][a][b]:.3g}</td>"
                 )
             rows.append("<tr>" + "".join(cells) + "</tr>")

@@ -1,8 +1,10 @@
 """Headless rendering, clip files, plots and the HTML report (checked in headless Chromium)."""
 
+import html
 import html.parser
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -64,13 +66,16 @@ def test_clips_decode_with_the_expected_frames_and_size(rendered):
         for i in range(3):
             gif = iio.imread(out / f"pair{p}_intent{i}.gif", index=None)
             assert gif.shape[:3] == (30, 120, 160)
-            reader = iio2.get_reader(out / f"pair{p}_intent{i}.mp4")
-            assert reader.count_frames() == 30 and reader.get_meta_data()["size"] == (160, 120)
-            frames = np.stack([f for f in reader])
-            reader.close()
-            assert frames.std() > 20
-            # a moving sender: the first and last states differ on screen
-            assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.3
+            for suffix in (".mp4", ".webm"):
+                reader = iio2.get_reader(out / f"pair{p}_intent{i}{suffix}")
+                assert reader.count_frames() == 30 and reader.get_meta_data()["size"] == (160, 120)
+                frames = np.stack([f for f in reader])
+                reader.close()
+                assert frames.std() > 20
+                # a moving sender: the first and last states differ on screen
+                assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.3
+                # the same clip in both codecs, up to compression
+                np.testing.assert_allclose(frames.mean(), gif.mean(), atol=8)
     grid = iio.imread(out / "grid.gif", index=None)
     assert grid.shape[:3] == (30, 2 * 60, 3 * 80)
     strip = iio.imread(out / "strip_pair0.png")
@@ -111,6 +116,41 @@ def _chromium() -> str:
     return path
 
 
+def _headless(profile: Path, *args: str) -> subprocess.CompletedProcess:
+    """Headless Chromium as the machine's notes start it (no network, a fresh profile)."""
+    return subprocess.run(
+        [
+            _chromium(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={profile}",
+            "--autoplay-policy=no-user-gesture-required",
+            "--virtual-time-budget=5000",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=dict(os.environ),
+    )
+
+
+VIDEO_PROBE = """<script>
+setTimeout(() => {
+  const v = document.querySelector('video');
+  document.body.setAttribute('data-video', JSON.stringify({
+    src: v.currentSrc, duration: v.duration, ready: v.readyState, width: v.videoWidth,
+    played: v.played.length, error: v.error && v.error.code}));
+}, 1500);
+</script>"""
+
+
 def test_report_opens_in_headless_chromium(tiny_evaluated, tmp_path, capsys):
     run_dir, _ = tiny_evaluated
     cli.main(["report", str(run_dir), "--pairs", "0,1", "--force"])
@@ -135,34 +175,31 @@ def test_report_opens_in_headless_chromium(tiny_evaluated, tmp_path, capsys):
         if ref.endswith((".png", ".gif")):
             assert iio.imread(target, index=None).size > 0
     shot = tmp_path / "shot.png"
-    proc = subprocess.run(
-        [
-            _chromium(),
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            f"--user-data-dir={tmp_path / 'profile'}",
-            "--hide-scrollbars",
-            "--window-size=1200,1600",
-            "--virtual-time-budget=5000",
-            f"--screenshot={shot}",
-            index.resolve().as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=180,
-        env=dict(os.environ),
+    proc = _headless(
+        tmp_path / "profile",
+        "--hide-scrollbars",
+        "--window-size=1200,1600",
+        f"--screenshot={shot}",
+        index.resolve().as_uri(),
     )
     assert shot.is_file(), proc.stderr[-2000:]
     img = iio.imread(shot)[..., :3]
     assert img.shape[0] >= 1000 and img.std() > 10  # not a blank page
     # the page's images were decoded by the browser: the top of the page is not only background
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 200
+    # the page's gesture video plays: its first source (VP9 WebM) is decoded, frames and all
+    probe = index.with_name("probe.html")
+    probe.write_text(page.replace("</body>", VIDEO_PROBE + "</body>"))
+    dom = _headless(tmp_path / "profile2", "--dump-dom", probe.resolve().as_uri()).stdout
+    probe.unlink()
+    found = re.search(r'data-video="([^"]*)"', dom)
+    assert found, dom[-2000:]
+    video = json.loads(html.unescape(found.group(1)))
+    clips = json.loads((index.parent / "clips" / "render.json").read_text())
+    assert video["src"].endswith("clips/grid.webm") and video["error"] is None, video
+    assert video["ready"] >= 2 and video["played"] >= 1, video  # a frame decoded, playing
+    assert video["width"] == clips["grid_size"][0], video
+    np.testing.assert_allclose(video["duration"], clips["frames"] / clips["fps"], rtol=0.05)
 
 
 def test_report_needs_a_finished_run(tmp_path, tiny_run, capsys):
