@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from jax.extend import core
 
-from mjcomm.linalg import _bind
+from mjcomm.jaxprs import bind
 
 _ELEMENTWISE = frozenset(
     """abs acos acosh add and asin asinh atan atan2 atanh cbrt ceil convert_element_type cos
@@ -114,7 +114,7 @@ def _fallback(eqn, invals: list, size: int) -> list:
     values = [x.value if b else x for x, b in zip(invals, batched, strict=True)]
 
     def one(*args):
-        return _bind(eqn, list(args))
+        return bind(eqn, list(args))
 
     outs = jax.vmap(one, in_axes=[-1 if b else None for b in batched], out_axes=-1)(*values)
     return [_Batched(o) for o in outs]
@@ -134,7 +134,7 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, size: int) -> list:
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
         if not any(isinstance(x, _Batched) for x in invals):
-            outs = _bind(eqn, invals)
+            outs = bind(eqn, invals)
         elif eqn.primitive.name in ("jit", "pjit"):
             inner = eqn.params["jaxpr"]
             outs = _evaluate(inner.jaxpr, list(inner.consts), invals, size)

@@ -316,21 +316,15 @@ def cmd_reproduce(args) -> None:
 
 
 def cmd_discrete(args) -> None:
+    import dataclasses
+
     from mjcomm import checkpoint as ckpt
     from mjcomm import discrete as D
     from mjcomm import plots
     from mjcomm.run import prepare_out_dir
 
     cfg = D.DiscreteConfig(
-        task=args.task,
-        pairs=args.pairs,
-        seeds=args.seeds,
-        seed=args.seed,
-        energy_weight=args.energy_weight,
-        iterations=args.iterations,
-        learning_rate=args.learning_rate,
-        init_scale=args.init_scale,
-        anneal_from=args.anneal_from,
+        **{f.name: getattr(args, f.name) for f in dataclasses.fields(D.DiscreteConfig)}
     )
     try:
         D.validate(cfg)
@@ -379,16 +373,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from mjcomm import config as C
-    from mjcomm.linalg import LINALG_KINDS
-
-    parser = argparse.ArgumentParser(
-        prog="mjcomm",
-        description="Zero-shot emergent communication grounded in physics (MuJoCo MJX).",
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _add_train(sub) -> None:
+    """The ``mjcomm train`` subcommand."""
     p = sub.add_parser(
         "train",
         help="train a population of sender-receiver pairs",
@@ -409,6 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.set_defaults(func=cmd_train)
 
+
+def _add_quickstart(sub) -> None:
+    """The ``mjcomm quickstart`` subcommand."""
     p = sub.add_parser(
         "quickstart",
         help="train the bundled quick config and print a summary",
@@ -422,6 +411,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_run_options(p)
     p.set_defaults(func=cmd_quickstart)
+
+
+def _add_eval(sub) -> None:
+    """The ``mjcomm eval`` subcommand."""
+    from mjcomm import config as C
 
     p = sub.add_parser(
         "eval",
@@ -442,6 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_eval)
 
+
+def _add_render(sub) -> None:
+    """The ``mjcomm render`` subcommand."""
     p = sub.add_parser(
         "render",
         help="render gesture clips of a trained population (MP4, GIF, grid, snapshot strips)",
@@ -465,6 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.set_defaults(func=cmd_render)
 
+
+def _add_report(sub) -> None:
+    """The ``mjcomm report`` subcommand."""
     p = sub.add_parser(
         "report",
         help="write a static HTML report of a run (results, plots, gesture clips)",
@@ -480,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing report")
     p.set_defaults(func=cmd_report)
 
+
+def _add_reproduce(sub) -> None:
+    """The ``mjcomm reproduce`` subcommand."""
     p = sub.add_parser(
         "reproduce",
         help="re-run the paper's experiments and put mjcomm's figures beside the paper's",
@@ -513,9 +516,60 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.set_defaults(func=cmd_reproduce)
 
+
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """{field: the docstring written under it} of a dataclass, whitespace collapsed."""
+    import ast
+    import inspect
+    import textwrap
+
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    docs = {}
+    for field, doc in zip(body, body[1:], strict=False):
+        if isinstance(field, ast.AnnAssign) and isinstance(doc, ast.Expr):
+            if isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str):
+                docs[field.target.id] = " ".join(doc.value.value.split())
+    return docs
+
+
+def _add_dataclass_flags(p: argparse.ArgumentParser, cls: type) -> None:
+    """One ``--field-name`` flag per field of the dataclass ``cls``: its type, its default
+    and its docstring as the help, so the flags cannot drift from the dataclass."""
+    import dataclasses
+
+    docs = _attribute_docs(cls)
+    types = {"int": int, "float": float, "str": str}
+    for f in dataclasses.fields(cls):
+        kind = types[f.type if isinstance(f.type, str) else f.type.__name__]
+        p.add_argument(
+            "--" + f.name.replace("_", "-"),
+            type=kind,
+            default=f.default,
+            help=docs[f.name].replace("%", "%%") + " (default %(default)s)",
+        )
+
+
+def _config_flag(p: argparse.ArgumentParser, name: str, **kwargs) -> None:
+    """``--name`` for the config key ``name``: its type, default and help from `Config`."""
+    from mjcomm import config as C
+
+    f = C.FIELDS[name]
+    kind = {"int": int, "float": float, "str": str}[f.type]
+    p.add_argument(
+        "--" + name.replace("_", "-"),
+        type=kind,
+        default=f.default,
+        help=f"config key {name}: " + f.metadata["help"].replace("%", "%%") + " (default "
+        "%(default)s)",
+        **kwargs,
+    )
+
+
+def _add_discrete(sub) -> None:
+    """The ``mjcomm discrete`` subcommand: one flag per `mjcomm.discrete.DiscreteConfig`
+    field."""
     from mjcomm.discrete import DiscreteConfig
 
-    d = DiscreteConfig()
     p = sub.add_parser(
         "discrete",
         help="the discrete-channel domain (the paper's Task 1 and Task 2)",
@@ -523,47 +577,15 @@ def build_parser() -> argparse.ArgumentParser:
         "the exact expected loss, in two conditions (Zipf only; Zipf + energy), and write "
         "discrete.json and the policy / confusion figures to --out. Seconds on a CPU.",
     )
-    p.add_argument(
-        "--task",
-        type=int,
-        default=d.task,
-        help="1 (10 actions, Phi(a) = a + 1 for "
-        "a = 0..9) or 2 (17 actions with degenerate energies); default %(default)s",
-    )
     p.add_argument("--out", required=True, help="output directory (must be new or empty)")
-    p.add_argument(
-        "--pairs", type=int, default=d.pairs, help="pairs per seed (default %(default)s)"
-    )
-    p.add_argument(
-        "--seeds",
-        type=int,
-        default=d.seeds,
-        help="independent populations; mean ± std over them (default %(default)s)",
-    )
-    p.add_argument("--seed", type=int, default=d.seed, help="root seed (default %(default)s)")
-    p.add_argument(
-        "--energy-weight",
-        type=float,
-        default=d.energy_weight,
-        help="lambda of the Zipf + energy condition (default %(default)s)",
-    )
-    p.add_argument("--iterations", type=int, default=d.iterations, help="Adam steps")
-    p.add_argument("--learning-rate", type=float, default=d.learning_rate, help="Adam step size")
-    p.add_argument(
-        "--init-scale",
-        type=float,
-        default=d.init_scale,
-        help="std of the initial logits (default %(default)s; 1.0 = plain random start)",
-    )
-    p.add_argument(
-        "--anneal-from",
-        type=float,
-        default=d.anneal_from,
-        help="energy curriculum: start lambda here and decay it geometrically over "
-        "the first half of training (default %(default)s: off)",
-    )
+    _add_dataclass_flags(p, DiscreteConfig)
     p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     p.set_defaults(func=cmd_discrete)
+
+
+def _add_bench(sub) -> None:
+    """The ``mjcomm bench`` subcommand."""
+    from mjcomm.linalg import LINALG_KINDS
 
     p = sub.add_parser(
         "bench",
@@ -577,15 +599,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--batch", type=int, default=128, help="episodes per pair (default: %(default)s)"
     )
-    p.add_argument("--horizon", type=int, default=5, help="policy steps T (default: %(default)s)")
-    p.add_argument("--substeps", type=int, default=6, help="physics steps per policy step")
+    _config_flag(p, "horizon")
+    _config_flag(p, "substeps")
     p.add_argument(
         "--iterations",
         type=int,
         default=5,
         help="timed iterations per measurement (default: %(default)s)",
     )
-    p.add_argument("--arm", default="arm4", help="bundled arm name or MJCF path")
+    _config_flag(p, "arm")
     p.add_argument(
         "--skip-sequential",
         action="store_true",
@@ -603,13 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep every intermediate of mjx.step for the backward pass instead of "
         "rematerialising each physics step (config key remat)",
     )
-    p.add_argument(
-        "--linalg",
-        default="xla",
-        choices=LINALG_KINDS,
-        help="how mjx.step's Cholesky factorisations, solves and matrix products run (config "
-        "key linalg; default: %(default)s)",
-    )
+    _config_flag(p, "linalg", choices=LINALG_KINDS)
     p.add_argument(
         "--step",
         metavar="KINDS",
@@ -631,6 +647,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="also write the figures as JSON to this file")
     p.set_defaults(func=cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mjcomm`` command line: one subcommand per `_add_*` function."""
+    parser = argparse.ArgumentParser(
+        prog="mjcomm",
+        description="Zero-shot emergent communication grounded in physics (MuJoCo MJX).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in (
+        _add_train,
+        _add_quickstart,
+        _add_eval,
+        _add_render,
+        _add_report,
+        _add_reproduce,
+        _add_discrete,
+        _add_bench,
+    ):
+        add(sub)
     return parser
 
 

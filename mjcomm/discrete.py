@@ -52,7 +52,8 @@ class DiscreteConfig:
     """Configuration of the discrete-channel experiment."""
 
     task: int = 1
-    """1 or 2 (see `task_energies`)."""
+    """1 (10 actions, Phi(a) = a + 1 for a = 0..9) or 2 (17 actions: one of energy 1, four
+    each of energies 2 to 5); see `task_energies`."""
     n_intents: int = 5
     """N intents, Zipf distributed."""
     zipf_exponent: float = 1.0

@@ -42,6 +42,9 @@ import numpy as np
 from jax.extend import core
 from jax.extend.core import primitives
 
+from mjcomm.batchlast import batch_last
+from mjcomm.jaxprs import bind, bind_params
+
 LINALG_KINDS = ("xla", "unrolled", "fused", "fused_batch_last")
 
 
@@ -305,7 +308,7 @@ def _fold(eqn, invals: list) -> list:
         if out is not None and out.shape == aval.shape and out.dtype == aval.dtype:
             return [out]
     with jax.ensure_compile_time_eval(), _on_host():
-        return _bind(eqn, invals)
+        return bind(eqn, invals)
 
 
 _TARGETS = (primitives.cholesky_p, primitives.triangular_solve_p)
@@ -324,22 +327,6 @@ def _contains_target(jaxpr: core.Jaxpr, targets: tuple) -> bool:
         ):
             return True
     return False
-
-
-def _bind_params(eqn) -> dict:
-    params = eqn.primitive.get_bind_params(eqn.params)
-    return params[1] if isinstance(params, tuple) else params  # older JAX: (subfuns, params)
-
-
-def _bind(eqn, invals: list) -> list:
-    """The equation's primitive applied to ``invals``, as a list of outputs."""
-    params = eqn.primitive.get_bind_params(eqn.params)
-    subfuns = ()
-    if isinstance(params, tuple):  # older JAX: (subfuns, params)
-        subfuns, params = params
-    with eqn.ctx.manager:
-        outs = eqn.primitive.bind(*subfuns, *invals, **params)
-    return outs if eqn.primitive.multiple_results else [outs]
 
 
 _MAX_CELLS = 1024
@@ -434,9 +421,9 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
             written = grids[eqn.invars[0]].slice(invals[0], p["start_indices"], p["limit_indices"])
         if indexing and prim in _INDEXING and not _is_traced(invals[1]):
             if prim is primitives.gather_p:
-                written = _gather_as_pieces(invals[0], invals[1], _bind_params(eqn))
+                written = _gather_as_pieces(invals[0], invals[1], bind_params(eqn))
             else:
-                written = _scatter_as_one_hot(prim, *invals, _bind_params(eqn))
+                written = _scatter_as_one_hot(prim, *invals, bind_params(eqn))
         if written is not None:
             outs = [written]
         elif prim is primitives.cholesky_p:
@@ -455,7 +442,7 @@ def _evaluate(jaxpr: core.Jaxpr, consts: list, args: list, targets: tuple) -> li
             # that gathers and scatters see concrete indices
             outs = _fold(eqn, invals)
         else:
-            outs = _bind(eqn, invals)
+            outs = bind(eqn, invals)
         env.update(zip(eqn.outvars, outs, strict=True))
     return [read(v) for v in jaxpr.outvars]
 
@@ -485,7 +472,5 @@ def with_linalg(fn: Callable, kind: str) -> Callable:
     if kind in ("unrolled", "fused"):
         return unrolled(fn, fused=kind == "fused")
     if kind == "fused_batch_last":
-        from mjcomm.batchlast import batch_last
-
         return batch_last(unrolled(fn, fused=True))
     raise ValueError(f"unknown linalg {kind!r}: use one of {', '.join(LINALG_KINDS)}")

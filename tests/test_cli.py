@@ -120,3 +120,22 @@ def test_evaluation_built_ahead_on_a_thread_equals_mjcomm_eval(tiny_evaluated):
     np.testing.assert_equal(json.loads(json.dumps(got)), {k: written[k] for k in got})
     with pytest.raises(ValueError, match="already run"):
         evaluation.run(params)
+
+
+def test_flags_of_discrete_and_bench_come_from_their_dataclasses():
+    """`mjcomm discrete` has one flag per DiscreteConfig field, with its default; `mjcomm bench`
+    takes its physics flags' defaults and help from Config: neither can drift by hand."""
+    import dataclasses
+
+    from mjcomm import cli
+    from mjcomm import config as C
+    from mjcomm.discrete import DiscreteConfig
+
+    parser = cli.build_parser()
+    args = parser.parse_args(["discrete", "--out", "x", "--anneal-fraction", "0.25"])
+    for f in dataclasses.fields(DiscreteConfig):
+        expected = 0.25 if f.name == "anneal_fraction" else f.default
+        assert getattr(args, f.name) == expected, f.name
+    bench = parser.parse_args(["bench"])
+    for name in ("horizon", "substeps", "arm", "linalg"):
+        assert getattr(bench, name) == C.FIELDS[name].default, name

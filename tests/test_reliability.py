@@ -1,6 +1,7 @@
 """Reliability: exact resume after SIGKILL, determinism, the NaN guard and one-line errors."""
 
 import json
+import os
 import random
 import shutil
 import signal
@@ -43,9 +44,16 @@ def _assert_same_run(a, b):
 
 def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
     """SIGKILL the training process at a random point after a random number of logged chunks,
-    resume it, and get bit-for-bit the run that was never interrupted."""
-    lines_before_kill = random.randint(1, 4)  # of 6 chunks; checkpoints every chunk
-    delay = random.uniform(0.0, 0.3)
+    resume it, and get bit-for-bit the run that was never interrupted.
+
+    The kill point comes from a seed that is printed (shown with a failure) and named in every
+    assertion: ``MJCOMM_KILL_SEED=SEED python -m pytest -k sigkill`` replays it."""
+    seed = int(os.environ.get("MJCOMM_KILL_SEED") or random.SystemRandom().randrange(2**32))
+    print(f"kill point seed: MJCOMM_KILL_SEED={seed}")
+    rng = random.Random(seed)
+    lines_before_kill = rng.randint(1, 4)  # of 6 chunks; checkpoints every chunk
+    delay = rng.uniform(0.0, 0.3)
+    replay = f"replay with MJCOMM_KILL_SEED={seed} ({lines_before_kill} lines, {delay:.3f} s)"
     out = tmp_path / "killed"
     proc = subprocess.Popen(
         [sys.executable, "-m", "mjcomm", "train", "--config", str(TINY), "--out", str(out)],
@@ -61,15 +69,18 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
     time.sleep(delay)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert not (out / "summary.json").exists(), "the run finished before it was killed"
+    assert not (out / "summary.json").exists(), "the run finished before it was killed; " + replay
     # killed between a metrics line and its checkpoint, there may be no checkpoint yet:
     # the resume then starts again from iteration 0 (and drops the orphaned lines)
     manifest = out / "checkpoint.json"
     kept = json.loads(manifest.read_text())["iteration"] if manifest.is_file() else 0
     mjcomm_cli("train", "--resume", out, "--quiet")
-    _assert_same_run(tiny_run, out)
+    try:
+        _assert_same_run(tiny_run, out)
+    except AssertionError as e:
+        raise AssertionError(f"{e}; {replay}") from None
     record = json.loads((out / "config.json").read_text())
-    assert record["resumed"][0]["from_iteration"] == kept, (lines_before_kill, delay)
+    assert record["resumed"][0]["from_iteration"] == kept, replay
     # a complete run is not resumed again
     again = mjcomm_cli("train", "--resume", out, check=False)
     assert again.returncode == 2 and "the run is complete" in again.stderr

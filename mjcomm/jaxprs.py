@@ -1,0 +1,21 @@
+"""Evaluating a jaxpr's equations one by one: what `mjcomm.linalg` (which rewrites some of
+them) and `mjcomm.batchlast` (which runs them batch-last) share."""
+
+from __future__ import annotations
+
+
+def bind_params(eqn) -> dict:
+    """The parameters ``eqn``'s primitive is bound with."""
+    params = eqn.primitive.get_bind_params(eqn.params)
+    return params[1] if isinstance(params, tuple) else params  # older JAX: (subfuns, params)
+
+
+def bind(eqn, invals: list) -> list:
+    """The equation's primitive applied to ``invals``, as a list of outputs."""
+    params = eqn.primitive.get_bind_params(eqn.params)
+    subfuns = ()
+    if isinstance(params, tuple):  # older JAX: (subfuns, params)
+        subfuns, params = params
+    with eqn.ctx.manager:
+        outs = eqn.primitive.bind(*subfuns, *invals, **params)
+    return outs if eqn.primitive.multiple_results else [outs]
