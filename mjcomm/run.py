@@ -433,6 +433,38 @@ def train_run(
     return done["summaries"][0]
 
 
+def _finish_run(
+    run: RunSlot,
+    matrix: np.ndarray,
+    params: G.PairParams,
+    last: dict,
+    energy_unit: float,
+    train_seconds: float,
+    n_devices: int,
+    resumed_from: int | None,
+    extra: dict,
+    primary: bool,
+) -> dict:
+    """One trained run's summary.json record (``matrix`` (P, P) on fresh episodes, ``last`` its
+    last metrics line, or the log's when empty); the primary process also writes it and the
+    run's own pairs of ``params``."""
+    from mjcomm import intents as I
+
+    if not last:  # resumed at the end: the log's last line
+        lines = read_metrics(run.out)
+        last = lines[-1] if lines else {}
+    cfg = run.config
+    probs = I.intent_probs(cfg.n_intents, cfg.distribution, cfg.zipf_exponent)
+    summary = summary_record(
+        cfg, matrix, probs, last, energy_unit, train_seconds, n_devices, resumed_from
+    )
+    summary.update(extra)
+    if primary:
+        save_population(run.out, cfg, run.own_params(params))
+        ckpt.atomic_write_json(run.out / "summary.json", summary)
+    return summary
+
+
 class Training(NamedTuple):
     """What `drive` trains: a population and how it is evaluated during training.
 
@@ -512,7 +544,6 @@ def drive(
     """
     from tqdm import tqdm
 
-    from mjcomm import intents as I
     from mjcomm import population as Pop
     from mjcomm import sharding as S
 
@@ -591,28 +622,22 @@ def drive(
     train_seconds = time.time() - t0
     matrices = np.asarray(S.to_host(training.trainer.evaluate(state, training.eval_keys)))
     params = S.to_host(state.params)
-    summaries = []
-    for r, run in enumerate(runs):
-        if not last[r]:  # resumed at the end: the log's last line
-            lines = read_metrics(run.out)
-            last[r] = lines[-1] if lines else {}
-        cfg = run.config
-        probs = I.intent_probs(cfg.n_intents, cfg.distribution, cfg.zipf_exponent)
-        summary = summary_record(
-            run.config,
+    resumed_from = start if resumed or start else None
+    summaries = [
+        _finish_run(
+            run,
             matrices[r],
-            probs,
+            params,
             last[r],
             training.game.energy_unit,
             train_seconds,
             n_devices,
-            start if resumed or start else None,
+            resumed_from,
+            summary_extra(r) if summary_extra else {},
+            primary,
         )
-        summary.update(summary_extra(r) if summary_extra else {})
-        summaries.append(summary)
-        if primary:
-            save_population(run.out, run.config, run.own_params(params))
-            ckpt.atomic_write_json(run.out / "summary.json", summary)
+        for r, run in enumerate(runs)
+    ]
     timing: dict = {"iterations": total - start, "train_s": train_seconds}
     timing["final_params"], timing["summaries"] = params, summaries
     if clock:
