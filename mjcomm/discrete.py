@@ -80,6 +80,29 @@ class DiscreteConfig:
     (0: constant lambda, plain exact-gradient training)."""
     anneal_fraction: float = 0.5
     """Share of the iterations over which lambda is annealed."""
+    intent_curriculum: str = "none"
+    """'none', or 'frequency': training runs in N equal stages, and stage k draws only the k
+    most frequent intents (Zipf renormalised over them; receivers' logits masked to them), so
+    each new intent must find an action the earlier ones left free (see `stage_intents`)."""
+
+
+INTENT_CURRICULA = ("none", "frequency")
+
+
+def stage_intents(cfg: DiscreteConfig, t: jax.Array) -> jax.Array:
+    """How many of the most frequent intents iteration ``t`` trains on: all N without a
+    curriculum; with ``intent_curriculum = 'frequency'``, k = 1 + t // ceil(iterations / N),
+    at most N (N stages of equal length, the last one with every intent)."""
+    if cfg.intent_curriculum == "none":
+        return jnp.asarray(cfg.n_intents)
+    stage = -(-cfg.iterations // cfg.n_intents)
+    return jnp.minimum(1 + t // stage, cfg.n_intents)
+
+
+def staged_probs(probs: jax.Array, k: jax.Array) -> jax.Array:
+    """(N,) ``probs`` restricted to the first ``k`` intents and renormalised over them."""
+    kept = jnp.where(jnp.arange(probs.shape[0]) < k, probs, 0.0)
+    return kept / kept.sum()
 
 
 class DiscretePair(NamedTuple):
@@ -93,12 +116,22 @@ class DiscretePair(NamedTuple):
 
 
 def expected_loss(
-    pair: DiscretePair, probs: jax.Array, energies: jax.Array, energy_weight: float
+    pair: DiscretePair,
+    probs: jax.Array,
+    energies: jax.Array,
+    energy_weight: float,
+    n_active: jax.Array | None = None,
 ) -> jax.Array:
-    """Exact expected loss sum_i p(i) sum_a pi(a|i) [-log rho(i|a) + lambda Phi(a)]."""
+    """Exact expected loss sum_i p(i) sum_a pi(a|i) [-log rho(i|a) + lambda Phi(a)].
+
+    ``n_active``: the receiver's softmax runs over the first ``n_active`` intents only (the
+    others' logits masked); None: over all. Intents with p(i) = 0 add nothing."""
     pi = jax.nn.softmax(pair.sender, axis=-1)  # (N, A)
-    log_rho = jax.nn.log_softmax(pair.receiver, axis=-1)  # (A, N)
-    ce = -jnp.sum(probs[:, None] * pi * log_rho.T)
+    logits = pair.receiver
+    if n_active is not None:
+        logits = jnp.where(jnp.arange(logits.shape[-1]) < n_active, logits, -1e9)
+    log_rho = jax.nn.log_softmax(logits, axis=-1)  # (A, N)
+    ce = -jnp.sum(jnp.where(probs[:, None] > 0, probs[:, None] * pi * log_rho.T, 0.0))
     energy = jnp.sum(probs[:, None] * pi * energies[None, :])
     return ce + energy_weight * energy
 
@@ -168,11 +201,16 @@ def train_population(cfg: DiscreteConfig, energy_weight: float) -> DiscretePair:
             cfg.init_scale * jax.random.normal(ks, (cfg.n_intents, n_actions)),
             cfg.init_scale * jax.random.normal(kr, (n_actions, cfg.n_intents)),
         )
-        grad_fn = jax.grad(lambda p, lam: expected_loss(p, probs, energies, lam))
+
+        def loss(p, t):
+            k = stage_intents(cfg, t)
+            return expected_loss(p, staged_probs(probs, k), energies, weight_at(t), k)
+
+        grad_fn = jax.grad(loss)
 
         def step(carry, t):
             p, opt_state = carry
-            updates, opt_state = optimizer.update(grad_fn(p, weight_at(t)), opt_state, p)
+            updates, opt_state = optimizer.update(grad_fn(p, t), opt_state, p)
             return (optax.apply_updates(p, updates), opt_state), None
 
         steps = jnp.arange(cfg.iterations)
@@ -273,6 +311,10 @@ def validate(cfg: DiscreteConfig) -> None:
             raise ValueError(f"--{name.replace('_', '-')} {getattr(cfg, name)}: must be >= 0")
     if cfg.learning_rate <= 0:
         raise ValueError(f"--learning-rate {cfg.learning_rate}: must be > 0")
+    if cfg.intent_curriculum not in INTENT_CURRICULA:
+        raise ValueError(
+            f"--intent-curriculum {cfg.intent_curriculum!r}: use one of {INTENT_CURRICULA}"
+        )
 
 
 def format_result(result: dict) -> str:

@@ -131,3 +131,36 @@ def test_cli_bad_task_is_one_line(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == "mjcomm: error: --task 3: use 1 or 2"
     assert not (tmp_path / "x").exists()
+
+
+def test_frequency_curriculum_stages_draw_and_mask_the_most_frequent_intents():
+    """N = 5 over 100 iterations: 5 stages of 20; stage k draws intents 0..k-1 only, with the
+    Zipf probabilities renormalised over them, and the receiver's softmax covers only them."""
+    cfg = D.DiscreteConfig(n_intents=5, iterations=100, intent_curriculum="frequency")
+    probs = jnp.asarray(intent_probs(5, "zipf", 1.0))
+    expected_k = {0: 1, 19: 1, 20: 2, 39: 2, 40: 3, 79: 4, 80: 5, 99: 5, 150: 5}
+    for t, k in expected_k.items():
+        assert int(D.stage_intents(cfg, jnp.asarray(t))) == k, t
+    p2 = np.asarray(D.staged_probs(probs, jnp.asarray(2)))
+    assert_allclose(p2, [2 / 3, 1 / 3, 0, 0, 0], rtol=1e-6)  # 1 : 1/2, renormalised
+    assert int(D.stage_intents(D.DiscreteConfig(n_intents=5), jnp.asarray(0))) == 5  # "none"
+    # masked: a receiver that would put all its mass on intent 4 may only choose among 0, 1
+    energies = jnp.asarray(D.task_energies(1))
+    sender = deterministic([0, 1, 2, 3, 4], 10)
+    receiver = jnp.zeros((10, 5)).at[:, 4].set(BIG)
+    pair = D.DiscretePair(sender, receiver)
+    loss = float(D.expected_loss(pair, jnp.asarray(p2), energies, 0.0, jnp.asarray(2)))
+    assert_allclose(loss, np.log(2), rtol=1e-5)  # uniform over the two active intents
+    with pytest.raises(ValueError, match="intent-curriculum"):
+        D.validate(D.DiscreteConfig(intent_curriculum="alphabetical"))
+
+
+def test_frequency_curriculum_beats_plain_training_in_cross_play():
+    """Task 1, 2 seeds x 3 pairs, 1000 steps, Zipf + energy: independently trained pairs
+    understand each other far better when intents enter in order of frequency."""
+    small = dict(task=1, seeds=2, pairs=3, iterations=1000)
+    plain = D.run_experiment(D.DiscreteConfig(**small))["conditions"]["zipf_energy"]
+    staged = D.run_experiment(D.DiscreteConfig(**small, intent_curriculum="frequency"))
+    staged = staged["conditions"]["zipf_energy"]
+    assert staged["sp_mean"] > 0.95
+    assert staged["cp_mean"] > plain["cp_mean"] + 0.3, (staged["cp_mean"], plain["cp_mean"])
