@@ -14,7 +14,7 @@ Usage:
     python eval/discrete_curriculum.py --out DIR
 
 It writes ``DIR/discrete_curriculum.json`` (the rows, the command and the provenance) and
-``DIR/table.md``; an existing ``DIR`` is refused. About a minute on 2 CPU cores.
+``DIR/table.md``; an existing ``DIR`` is refused. About a minute and a half on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -23,32 +23,20 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 CURRICULA = ("none", "frequency")
 INIT_SCALES = (0.01, 0.3, 1.0)
 
 
-def shared_protocols(senders: np.ndarray) -> int:
-    """How many populations (leading axis S of ``senders`` (S, P, N, A) logits) have every
-    pair on one protocol (the same argmax action per intent)."""
-    protocols = np.argmax(senders, axis=-1)  # (S, P, N)
-    return int(np.sum(np.all(protocols == protocols[:, :1], axis=(1, 2))))
-
-
 def cell(task: int, curriculum: str, init_scale: float) -> list[dict]:
     """Both conditions of one (task, curriculum, init scale) cell, one row each."""
-    import jax
-
     from mjcomm import discrete as D
 
     cfg = D.DiscreteConfig(task=task, intent_curriculum=curriculum, init_scale=init_scale)
     D.validate(cfg)
     result = D.run_experiment(cfg)
     rows = []
-    for name, weight in (("zipf", 0.0), ("zipf_energy", cfg.energy_weight)):
+    for name in ("zipf", "zipf_energy"):
         c = result["conditions"][name]
-        senders = np.asarray(jax.device_get(D.train_population(cfg, weight).sender))
         rows.append(
             {
                 "task": task,
@@ -61,7 +49,7 @@ def cell(task: int, curriculum: str, init_scale: float) -> list[dict]:
                 "cp_std_over_seeds": c["cp_std_over_seeds"],
                 "optimal_protocol_found": c["optimal_protocol_found"],
                 "senders": c["senders"],
-                "seeds_with_one_protocol": shared_protocols(senders),
+                "seeds_with_one_protocol": c["seeds_with_one_protocol"],
                 "seeds": cfg.seeds,
                 "majority_baseline": result["majority_baseline"],
             }

@@ -262,6 +262,8 @@ def run_experiment(cfg: DiscreteConfig) -> dict:
             for s in range(cfg.seeds)
             for i in range(cfg.pairs)
         )
+        protocols = np.argmax(np.asarray(pairs.sender), axis=-1)  # (S, P, N)
+        shared = int(np.sum(np.all(protocols == protocols[:, :1], axis=(1, 2))))
         seed0 = DiscretePair(pairs.sender[0], pairs.receiver[0])
         out["conditions"][name] = {
             "energy_weight": weight,
@@ -272,6 +274,7 @@ def run_experiment(cfg: DiscreteConfig) -> dict:
             "cp_std_within_seed_mean": float(np.mean([r["cp_std"] for r in per_seed])),
             "optimal_protocol_found": int(found),
             "senders": cfg.seeds * cfg.pairs,
+            "seeds_with_one_protocol": shared,
             "per_seed": per_seed,
             "seed0": _pair_views(seed0, cfg.pairs),
         }

@@ -163,4 +163,5 @@ def test_frequency_curriculum_beats_plain_training_in_cross_play():
     staged = D.run_experiment(D.DiscreteConfig(**small, intent_curriculum="frequency"))
     staged = staged["conditions"]["zipf_energy"]
     assert staged["sp_mean"] > 0.95
+    assert staged["seeds_with_one_protocol"] == 2 and plain["seeds_with_one_protocol"] == 0
     assert staged["cp_mean"] > plain["cp_mean"] + 0.3, (staged["cp_mean"], plain["cp_mean"])
