@@ -101,10 +101,6 @@ class Grid:
         self.trainer = Pop.make_trainer(self.game, init_params)
         self._state_like = None
 
-    @property
-    def total_iterations(self) -> int:
-        return int(np.max(Pop.run_lengths(self.conditions)))
-
     def run_params(self, params: G.PairParams, r: int) -> G.PairParams:
         """Run r's pairs (P,), at the run's own shapes."""
         rows = slice(r * self.p_run, (r + 1) * self.p_run)

@@ -139,11 +139,6 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
     )
 
 
-def total_iterations(game: G.Game) -> int:
-    """Curriculum plus protocol iterations of the game's config."""
-    return game.config.curriculum_iterations + game.config.iterations
-
-
 def run_lengths(conditions: G.Condition) -> np.ndarray:
     """(P,) total iterations (curriculum plus protocol) of every pair."""
     return np.asarray(conditions.curriculum_iterations) + np.asarray(conditions.iterations)

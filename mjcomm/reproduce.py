@@ -484,10 +484,9 @@ def learning_curves_figure(out: Path, names: list[str]) -> str | None:
 
 def curves_table(out: Path, names: list[str]) -> list[dict]:
     rows = []
-    for name in names:
-        if name not in CURVES:
-            continue
-        ev = json.loads((run_dirs(out, [name])[name] / "eval.json").read_text())
+    dirs = run_dirs(out, [n for n in names if n in CURVES])
+    for name in dirs:
+        ev = json.loads((dirs[name] / "eval.json").read_text())
         rows.append(
             {
                 "condition": CURVES[name],

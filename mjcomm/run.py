@@ -555,7 +555,10 @@ def drive(
         else []
     )
     last: list[dict] = [{} for _ in runs]
-    total = max(r.config.curriculum_iterations + r.config.iterations for r in runs)
+    conditions = training.conditions
+    if conditions is None:
+        conditions = training.game.conditions(training.keys.shape[0])
+    total = int(np.max(Pop.run_lengths(conditions)))  # as `population.train` counts its chunks
     bar = tqdm(
         total=total, initial=start, desc=desc, unit="it", disable=not progress, dynamic_ncols=True
     )
