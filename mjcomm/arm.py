@@ -76,6 +76,30 @@ class Arm:
     def nv(self) -> int:
         return int(self.mj_model.nv)
 
+    def actuator_moment(self) -> np.ndarray:
+        """(nu, nv) the generalized force each unit of actuator force exerts (gear on the
+        actuator's degree of freedom), for arms whose actuators drive hinge or slide joints.
+
+        Raises:
+            ArmError: an actuator with another transmission (tendon, site, ball joint).
+        """
+        m = self.mj_model
+        moment = np.zeros((m.nu, m.nv))
+        for a in range(m.nu):
+            joint = int(m.actuator_trnid[a, 0])
+            ok = int(m.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT) and int(
+                m.jnt_type[joint]
+            ) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+            if not ok:
+                name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+                raise ArmError(
+                    f"actuator {name!r} does not drive a hinge or slide joint, so "
+                    "action_noise='disturbance' cannot apply its noise as a joint force; use "
+                    "action_noise='command'"
+                )
+            moment[a, m.jnt_dofadr[joint]] = m.actuator_gear[a, 0]
+        return moment
+
     def init_data(self) -> mjx.Data:
         """The reference pose (qpos0, at rest) as MJX data with kinematics computed."""
         return mjx.kinematics(self.model, mjx.make_data(self.model))
@@ -232,11 +256,12 @@ qvel (nv,), ctrl (nu,). Noise, intents and parameters live in the closure."""
 
 def physics_step_fn(arm: Arm, d0: mjx.Data) -> Callable:
     """One `mjx.step` of ``arm`` from ``d0`` with its state and command replaced, as the
-    function ``(qpos (nq,), qvel (nv,), ctrl (nu,)) -> (qpos, qvel, actuator_force (nu,),
-    actuator_velocity (nu,))`` of one example (rad, rad/s, N m)."""
+    function ``(qpos (nq,), qvel (nv,), ctrl (nu,), qfrc (nv,)) -> (qpos, qvel,
+    actuator_force (nu,), actuator_velocity (nu,))`` of one example (rad, rad/s, N m); ``qfrc``
+    is an applied generalized force (a disturbance that no actuator exerts, N m)."""
 
-    def physics(qpos, qvel, ctrl):
-        d = mjx.step(arm.model, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+    def physics(qpos, qvel, ctrl, qfrc):
+        d = mjx.step(arm.model, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl, qfrc_applied=qfrc))
         impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
         return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
 
@@ -262,6 +287,7 @@ def rollout(
     data0: mjx.Data | None = None,
     remat: bool = True,
     linalg: str = "xla",
+    disturbance: jax.Array | None = None,
 ) -> Trajectory:
     """Rolls out a closed-loop torque controller from the rest pose (or ``data0``).
 
@@ -287,6 +313,9 @@ def rollout(
         data0: starting state; the rest pose when None.
         remat: rematerialise every physics step in reverse mode.
         linalg: one of `mjcomm.linalg.LINALG_KINDS` (see `mjcomm.linalg`).
+        disturbance: (T, nv) generalized forces (N m) applied to the joints during each policy
+            step, beside the actuators (``qfrc_applied``); the actuators' forces, and so the
+            energy, do not include them. None: no disturbance.
 
     Returns:
         A `Trajectory` for one episode (no batch axis; vmap for a batch).
@@ -305,16 +334,19 @@ def rollout(
         physics = rollout_step_fn(arm, d0, remat, linalg)
     body_ids = jnp.asarray(arm.joint_body_ids)
 
+    if disturbance is None:
+        disturbance = jnp.zeros((horizon, m.nv), d0.qpos.dtype)
+
     def physics_step(carry, _):
-        qpos, qvel, ctrl = carry
-        qpos, qvel, force, velocity = physics(qpos, qvel, ctrl)
-        return (qpos, qvel, ctrl), (force, velocity, qpos)
+        qpos, qvel, ctrl, qfrc = carry
+        qpos, qvel, force, velocity = physics(qpos, qvel, ctrl, qfrc)
+        return (qpos, qvel, ctrl, qfrc), (force, velocity, qpos)
 
     def policy_step(carry, t):
         qpos, qvel = carry
         ctrl = controller(t, qpos, qvel)
-        (qpos, qvel, _), (force, velocity, sub_qpos) = jax.lax.scan(
-            physics_step, (qpos, qvel, ctrl), None, length=substeps
+        (qpos, qvel, _, _), (force, velocity, sub_qpos) = jax.lax.scan(
+            physics_step, (qpos, qvel, ctrl, disturbance[t]), None, length=substeps
         )
         # world poses of the new state (mjx.step leaves xpos/xquat at the pre-step pose)
         d = mjx.kinematics(m, d0.replace(qpos=qpos, qvel=qvel))

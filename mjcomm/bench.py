@@ -365,7 +365,8 @@ def step_timing(arm_name: str, examples: int, kinds: list[str], iterations: int)
     qpos = qpos + 0.1 * jax.random.normal(k[0], (examples, arm.nq))
     qvel = jax.random.normal(k[1], (examples, arm.nv))
     ctrl = jax.random.normal(k[2], (examples, arm.nu))
-    args = (qpos, qvel, ctrl)
+    qfrc = jnp.zeros((examples, arm.nv))
+    args = (qpos, qvel, ctrl, qfrc)
 
     def median_s(fn) -> float:
         jax.block_until_ready(fn(*args))

@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from mjcomm.arm import ENERGY_KINDS, bundled_file
-from mjcomm.intents import DISTRIBUTIONS
+from mjcomm.intents import DISTRIBUTIONS, INTENT_CURRICULA
 from mjcomm.linalg import LINALG_KINDS
 
 RECEIVER_INPUTS = ("trajectory", "energy")
+ACTION_NOISES = ("command", "disturbance")
 
 
 class ConfigError(ValueError):
@@ -76,7 +77,22 @@ class Config:
     )
     horizon: int = _f(5, "T, policy steps per episode.")
     substeps: int = _f(6, "k, physics steps each policy command is held for.")
-    sigma_action: float = _f(0.3, "sigma_a, std of Gaussian action noise (pre-squash units).")
+    sigma_action: float = _f(
+        0.3,
+        "sigma_a, std of the Gaussian action noise: in pre-squash units of the command "
+        "(action_noise='command'), or as a fraction of each actuator's half range of the "
+        "disturbance torque (action_noise='disturbance'); the two agree near zero torque.",
+        role="condition",
+    )
+    action_noise: str = _f(
+        "command",
+        "Where the action noise enters: 'command' (added to the sender's command before the "
+        "tanh squash, so the motors exert it and the energy charges it; saturated commands "
+        "carry none; the paper's method) or 'disturbance' (a joint torque applied beside the "
+        "motors, which perturbs the motion but is not the sender's effort, so the energy "
+        "charges only what the sender commands).",
+        role="condition",
+    )
     sigma_pos: float = _f(
         0.6096, "sigma_p, std of noise on observed joint positions, metres (paper: 2 ft)."
     )
@@ -102,6 +118,13 @@ class Config:
     batch_size: int = _f(1024, "Intents (episodes) per pair per iteration.")
     learning_rate: float = _f(1e-3, "Adam learning rate (sender and receiver).")
     iterations: int = _f(2000, "Protocol-training iterations.", role="condition")
+    intent_curriculum: str = _f(
+        "none",
+        "Intent curriculum of protocol training: 'none', or 'frequency' (N stages of equal "
+        "length; stage k draws only the k most frequent intents, Zipf renormalised over "
+        "them, and receivers' logits are masked to them; mjcomm.intents.curriculum_stage).",
+        role="condition",
+    )
     curriculum_iterations: int = _f(
         0,
         "Torque curriculum: iterations of pre-training senders to minimise energy (0: off).",
@@ -309,6 +332,14 @@ def validate(cfg: Config) -> None:
         cfg.remat or cfg.linalg != "fused_batch_last",
         "remat=false with linalg='fused_batch_last': that linalg always recomputes the step in "
         "reverse mode; set remat=true or another linalg",
+    )
+    need(
+        cfg.action_noise in ACTION_NOISES,
+        f"action_noise={cfg.action_noise!r}: use one of {ACTION_NOISES}",
+    )
+    need(
+        cfg.intent_curriculum in INTENT_CURRICULA,
+        f"intent_curriculum={cfg.intent_curriculum!r}: use one of {INTENT_CURRICULA}",
     )
     need(
         cfg.receiver_input in RECEIVER_INPUTS,

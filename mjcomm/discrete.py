@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjcomm.intents import intent_probs
+from mjcomm.intents import INTENT_CURRICULA, curriculum_stage, intent_probs, staged_probs
 
 PAPER = {
     1: {"sp": (0.97, 0.97), "cp_zipf": (0.15, 0.12), "cp_energy": (0.58, 0.22), "majority": 0.44},
@@ -86,23 +86,13 @@ class DiscreteConfig:
     each new intent must find an action the earlier ones left free (see `stage_intents`)."""
 
 
-INTENT_CURRICULA = ("none", "frequency")
-
-
 def stage_intents(cfg: DiscreteConfig, t: jax.Array) -> jax.Array:
     """How many of the most frequent intents iteration ``t`` trains on: all N without a
-    curriculum; with ``intent_curriculum = 'frequency'``, k = 1 + t // ceil(iterations / N),
-    at most N (N stages of equal length, the last one with every intent)."""
+    curriculum; with ``intent_curriculum = 'frequency'``, `mjcomm.intents.curriculum_stage`
+    (N stages of equal length, the last one with every intent)."""
     if cfg.intent_curriculum == "none":
         return jnp.asarray(cfg.n_intents)
-    stage = -(-cfg.iterations // cfg.n_intents)
-    return jnp.minimum(1 + t // stage, cfg.n_intents)
-
-
-def staged_probs(probs: jax.Array, k: jax.Array) -> jax.Array:
-    """(N,) ``probs`` restricted to the first ``k`` intents and renormalised over them."""
-    kept = jnp.where(jnp.arange(probs.shape[0]) < k, probs, 0.0)
-    return kept / kept.sum()
+    return curriculum_stage(t, cfg.iterations, cfg.n_intents)
 
 
 class DiscretePair(NamedTuple):

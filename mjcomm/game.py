@@ -20,7 +20,7 @@ import numpy as np
 from mjcomm import agents
 from mjcomm.arm import Arm, Trajectory, energy, energy_scale, rollout
 from mjcomm.config import Config
-from mjcomm.intents import intent_probs, sample_intents
+from mjcomm.intents import curriculum_stage, intent_probs, sample_intents, staged_probs
 
 
 class Condition(NamedTuple):
@@ -36,6 +36,11 @@ class Condition(NamedTuple):
         energy_input: () bool, the receiver reads Phi / Phi_unit instead of the trajectory.
         curriculum_iterations: () int32 torque-curriculum iterations before protocol training.
         iterations: () int32 protocol-training iterations.
+        sigma_action: () sigma_a, the action noise's std (see `generate`).
+        noise_disturbance: () bool, the action noise is a joint disturbance the energy does not
+            charge (``action_noise='disturbance'``) instead of part of the command.
+        intent_curriculum: () bool, protocol training follows the frequency curriculum
+            (`mjcomm.intents.curriculum_stage`).
     """
 
     probs: jax.Array
@@ -44,6 +49,9 @@ class Condition(NamedTuple):
     energy_input: jax.Array
     curriculum_iterations: jax.Array
     iterations: jax.Array
+    sigma_action: jax.Array
+    noise_disturbance: jax.Array
+    intent_curriculum: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -59,6 +67,8 @@ class Game:
             else 1. Energy receivers of a mixed grid read Phi / Phi_unit padded with zeros.
         energy_unit: Phi_unit (see `mjcomm.arm.energy_scale`), in the units of Phi.
         probs: (N,) intent probabilities of ``config`` (its own N).
+        disturbs: whether any run applies its action noise as a joint disturbance (only then
+            do rollouts carry one).
     """
 
     arm: Arm
@@ -67,6 +77,7 @@ class Game:
     receiver_size: int
     energy_unit: float
     probs: np.ndarray
+    disturbs: bool = False
 
     def observation_size(self, kind: str) -> int:
         """Size of an observation of one kind: T*J*6 for 'trajectory', 1 for 'energy'."""
@@ -96,6 +107,9 @@ def make_condition(config: Config, n_max: int) -> Condition:
         energy_input=jnp.asarray(config.receiver_input == "energy"),
         curriculum_iterations=jnp.asarray(config.curriculum_iterations, jnp.int32),
         iterations=jnp.asarray(config.iterations, jnp.int32),
+        sigma_action=jnp.asarray(config.sigma_action, jnp.float32),
+        noise_disturbance=jnp.asarray(config.action_noise == "disturbance"),
+        intent_curriculum=jnp.asarray(config.intent_curriculum == "frequency"),
     )
 
 
@@ -127,8 +141,17 @@ def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> 
     size = config.horizon * arm.n_joints * 6 if "trajectory" in kinds else 1
     probs = intent_probs(config.n_intents, config.distribution, config.zipf_exponent)
     unit = energy_scale(arm, config.horizon, config.substeps, config.energy_kind)
+    disturbs = any(c.action_noise == "disturbance" for c in configs)
+    if disturbs:
+        arm.actuator_moment()  # raises ArmError for an arm whose actuators cannot be disturbed
     return Game(
-        arm=arm, config=config, n_intents=n_max, receiver_size=size, energy_unit=unit, probs=probs
+        arm=arm,
+        config=config,
+        n_intents=n_max,
+        receiver_size=size,
+        energy_unit=unit,
+        probs=probs,
+        disturbs=disturbs,
     )
 
 
@@ -210,23 +233,51 @@ def unpad_pair(game: Game, params: PairParams, config: Config) -> PairParams:
     return _reshape_pair(params, n_in, size, config.n_intents)
 
 
-def generate(game: Game, sender: agents.Params, intents: jax.Array, key: jax.Array) -> Episodes:
-    """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``."""
-    c, arm = game.config, game.arm
-    noise = c.sigma_action * jax.random.normal(key, (intents.shape[0], c.horizon, arm.nu))
-    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+def generate(
+    game: Game,
+    sender: agents.Params,
+    intents: jax.Array,
+    key: jax.Array,
+    condition: Condition | None = None,
+) -> Episodes:
+    """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``.
 
-    def one(intent, eps):
+    The noise eps ~ N(0, sigma_a^2) per actuator and policy step enters as ``condition`` (default:
+    the game's own) says: added to the command before the squash (tau = mid + half *
+    tanh(z + eps)), or as a joint disturbance half * eps applied beside the motors (tau = mid +
+    half * tanh(z)), which the energy, computed from the actuator forces, does not include.
+    """
+    c, arm = game.config, game.arm
+    cond = game.condition() if condition is None else condition
+    eps = cond.sigma_action * jax.random.normal(key, (intents.shape[0], c.horizon, arm.nu))
+    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+    in_command = jnp.where(cond.noise_disturbance, 0.0, eps)
+    if game.disturbs:
+        moment = jnp.asarray(arm.actuator_moment(), eps.dtype)  # (nu, nv)
+        scale = jnp.where(cond.noise_disturbance, 0.5 * (high - low), 0.0).astype(eps.dtype)
+        disturbance = (eps * scale) @ moment  # (B, T, nv), N m
+    else:
+        disturbance = jnp.zeros((intents.shape[0], c.horizon, arm.nv), eps.dtype)
+
+    def one(intent, noise, push):
         onehot = jax.nn.one_hot(intent, game.n_intents)
 
         def controller(t, qpos, qvel):
             progress = t.astype(qpos.dtype) / c.horizon
-            return agents.sender_torque(sender, qpos, qvel, progress, onehot, eps[t], low, high)
+            return agents.sender_torque(sender, qpos, qvel, progress, onehot, noise[t], low, high)
 
-        traj = rollout(arm, controller, c.horizon, c.substeps, remat=c.remat, linalg=c.linalg)
+        traj = rollout(
+            arm,
+            controller,
+            c.horizon,
+            c.substeps,
+            remat=c.remat,
+            linalg=c.linalg,
+            disturbance=push if game.disturbs else None,
+        )
         return traj, energy(traj, arm.timestep, c.energy_kind)
 
-    traj, phi = jax.vmap(one)(intents, noise)
+    traj, phi = jax.vmap(one)(intents, in_command, disturbance)
     return Episodes(intents, traj, phi)
 
 
@@ -285,25 +336,30 @@ def pair_loss(
     condition: Condition,
     key: jax.Array,
     curriculum: jax.Array | bool = False,
+    step: jax.Array | int = 0,
 ) -> tuple[jax.Array, dict]:
     """One iteration's loss for one pair on a fresh batch, and its metrics.
 
     Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
-    mean(Phi) / Phi_unit. Torque curriculum (``curriculum`` true): intents uniform over the
-    pair's N, loss = mean(Phi) / Phi_unit (the receiver gets no gradient).
+    mean(Phi) / Phi_unit; with the frequency curriculum, protocol step ``step`` (0-based) draws
+    only the k most frequent intents (`active_intents`), Zipf renormalised over them, and the
+    receiver's logits are masked to them. Torque curriculum (``curriculum`` true): intents
+    uniform over the pair's N, loss = mean(Phi) / Phi_unit (the receiver gets no gradient).
 
     Returns:
         loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
-        (mean Phi), energy_per_intent (N_max,).
+        (mean Phi), energy_per_intent (N_max,), active_intents (k).
     """
     c = game.config
     ki, ka, ko = jax.random.split(key, 3)
+    k = active_intents(condition, step)
     uniform = (jnp.arange(game.n_intents) < condition.n_intents) / condition.n_intents
-    probs = jnp.where(curriculum, uniform, condition.probs)
+    probs = jnp.where(curriculum, uniform, staged_probs(condition.probs, k))
+    k = jnp.where(curriculum, condition.n_intents, k)
     intents = sample_intents(ki, probs, c.batch_size)
-    episodes = generate(game, params.sender, intents, ka)
+    episodes = generate(game, params.sender, intents, ka, condition)
     obs = receiver_view(game, episodes, ko, condition.energy_input)
-    logits = mask_logits(agents.receiver_logits(params.receiver, obs), condition.n_intents)
+    logits = mask_logits(agents.receiver_logits(params.receiver, obs), k)
     ce = jnp.mean(cross_entropy(logits, intents))
     phi = jnp.mean(episodes.energy) / game.energy_unit
     loss = jnp.where(curriculum, phi, ce + condition.energy_weight * phi)
@@ -314,8 +370,16 @@ def pair_loss(
         "cross_entropy": jnp.where(curriculum, jnp.nan, ce),
         "energy": jnp.mean(episodes.energy),
         "energy_per_intent": energy_per_intent(game, episodes),
+        "active_intents": k,
     }
     return loss, metrics
+
+
+def active_intents(condition: Condition, step: jax.Array | int) -> jax.Array:
+    """() int32 k: how many of the most frequent intents protocol step ``step`` (0-based) trains
+    on: the pair's N, or with the frequency curriculum `mjcomm.intents.curriculum_stage`."""
+    staged = curriculum_stage(jnp.asarray(step), condition.iterations, condition.n_intents)
+    return jnp.where(condition.intent_curriculum, staged, condition.n_intents).astype(jnp.int32)
 
 
 def accuracy_matrix(
@@ -339,7 +403,7 @@ def accuracy_matrix(
     def per_sender(sender, k):
         ki, ka, ko = jax.random.split(k, 3)
         intents = sample_intents(ki, cond.probs, batch_size)
-        episodes = generate(game, sender, intents, ka)
+        episodes = generate(game, sender, intents, ka, cond)
         obs = receiver_view(game, episodes, ko, cond.energy_input)
         logits = jax.vmap(agents.receiver_logits, in_axes=(0, None))(receivers, obs)
         logits = mask_logits(logits, cond.n_intents)

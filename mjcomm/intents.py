@@ -8,6 +8,11 @@ import numpy as np
 
 DISTRIBUTIONS = ("uniform", "zipf")
 
+INTENT_CURRICULA = ("none", "frequency")
+"""``intent_curriculum``: ``none`` trains on every intent throughout; ``frequency`` trains in
+N stages of equal length, stage k (1-based) on the k most frequent intents only (see
+`curriculum_stage`)."""
+
 
 def intent_probs(n_intents: int, distribution: str = "zipf", exponent: float = 1.0) -> np.ndarray:
     """Probabilities (N,) of intents 0..N-1.
@@ -38,3 +43,17 @@ def sample_intents(key: jax.Array, probs: jax.Array, batch_size: int) -> jax.Arr
     u = jax.random.uniform(key, (batch_size,), dtype=cdf.dtype) * cdf[-1]
     last = jnp.max(jnp.nonzero(probs > 0, size=probs.shape[0], fill_value=0)[0])
     return jnp.minimum(jnp.searchsorted(cdf, u, side="right"), last).astype(jnp.int32)
+
+
+def curriculum_stage(step: jax.Array, iterations: jax.Array, n_intents: jax.Array) -> jax.Array:
+    """How many of the most frequent intents training step ``step`` (0-based) of the frequency
+    curriculum draws: k = min(1 + step // ceil(iterations / N), N), N stages of equal length,
+    the last one with every intent. Works on Python ints and traced int arrays alike."""
+    stage = (iterations + n_intents - 1) // n_intents
+    return jnp.minimum(1 + step // stage, n_intents)
+
+
+def staged_probs(probs: jax.Array, k: jax.Array) -> jax.Array:
+    """(N,) ``probs`` restricted to the first ``k`` intents and renormalised over them."""
+    kept = jnp.where(jnp.arange(probs.shape[-1]) < k, probs, 0.0)
+    return kept / kept.sum(-1, keepdims=True)

@@ -234,7 +234,7 @@ def episode_sampler(
         def one(sender, k):
             ki, ka, ko = jax.random.split(k, 3)
             intents = sample_intents(ki, condition.probs, batch)
-            episodes = G.generate(game, sender, intents, ka)
+            episodes = G.generate(game, sender, intents, ka, condition)
             return {kind: G.observe(game, episodes, ko, kind) for kind in kinds}, intents
 
         return jax.vmap(one)(senders, jax.random.split(key, n_actors))
@@ -380,7 +380,7 @@ class Evaluation:
             def one(sender, receiver, k1):
                 ki, ka, ko, kp = jax.random.split(k1, 4)
                 intents = sample_intents(ki, cnd.probs, batch)
-                episodes = G.generate(game, sender, intents, ka)
+                episodes = G.generate(game, sender, intents, ka, cnd)
                 obs = G.receiver_view(game, episodes, ko, cnd.energy_input)
                 obs = obs[jax.random.permutation(kp, batch)]
                 logits = G.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
@@ -400,7 +400,10 @@ class Evaluation:
         self._energies = {
             n: on_runs(
                 idx,
-                lambda senders, k, n=n: intent_energies(game, senders, k, n, self.per_intent_of(n)),
+                lambda senders, cnd, k, n=n: intent_energies(
+                    game, senders, k, n, self.per_intent_of(n), cnd
+                ),
+                run_cond,
                 k_phi,
             )
             for n, idx in length_groups(self.n_intents).items()
@@ -489,12 +492,20 @@ def evaluate_runs(
     return Evaluation(game, params, conditions, configs, keys).run(params)
 
 
-def intent_energies(game: G.Game, senders, key: jax.Array, n: int, per_intent: int) -> jax.Array:
+def intent_energies(
+    game: G.Game,
+    senders,
+    key: jax.Array,
+    n: int,
+    per_intent: int,
+    condition: G.Condition | None = None,
+) -> jax.Array:
     """Phi of ``per_intent`` fresh episodes of each intent 0..n-1 for every sender: (P, n, M)
-    (sender p's episodes drawn with the p-th key of ``jax.random.split(key, P)``)."""
+    (sender p's episodes drawn with the p-th key of ``jax.random.split(key, P)``, with the
+    action noise of ``condition``, default the game's own)."""
     intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), per_intent)
     n_actors = jax.tree_util.tree_leaves(senders)[0].shape[0]
-    phi = jax.vmap(lambda s, k: G.generate(game, s, intents, k).energy)(
+    phi = jax.vmap(lambda s, k: G.generate(game, s, intents, k, condition).energy)(
         senders, jax.random.split(key, n_actors)
     )
     return phi.reshape(n_actors, n, per_intent)

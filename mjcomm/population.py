@@ -102,7 +102,10 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         active = state.iteration < cond.curriculum_iterations + cond.iterations
         key, sub = jax.random.split(state.key)
         (loss, metrics), grads = jax.value_and_grad(
-            lambda p: G.pair_loss(game, p, cond, sub, curriculum), has_aux=True
+            lambda p: G.pair_loss(
+                game, p, cond, sub, curriculum, state.iteration - cond.curriculum_iterations
+            ),
+            has_aux=True,
         )(state.params)
         # protocol: Adam on sender and receiver
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)

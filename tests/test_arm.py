@@ -12,12 +12,15 @@ from mjcomm import arm as A
 T, K = 4, 6
 
 
-def c_reference(m: mujoco.MjModel, body_ids, torques: np.ndarray, substeps: int):
-    """Plain C MuJoCo rollout of a held torque sequence (float64)."""
+def c_reference(m: mujoco.MjModel, body_ids, torques: np.ndarray, substeps: int, disturbance=None):
+    """Plain C MuJoCo rollout of a held torque sequence (float64), with ``disturbance`` (T, nv)
+    held in ``qfrc_applied`` if given."""
     d = mujoco.MjData(m)
     out = {"joint_pos": [], "joint_rot": [], "qpos": [], "qvel": [], "force": [], "vel": []}
-    for tau in torques:
+    for t, tau in enumerate(torques):
         d.ctrl[:] = tau
+        if disturbance is not None:
+            d.qfrc_applied[:] = disturbance[t]
         for _ in range(substeps):
             mujoco.mj_step(m, d)
             out["force"].append(d.actuator_force.copy())
@@ -61,6 +64,27 @@ def test_rollout_matches_c_mujoco(arm, torques, mjx_traj):
     assert_allclose(mjx_traj.substep_qpos[:, -1], mjx_traj.qpos)
     # the arm really moved: a test on a motionless arm would prove nothing
     assert np.abs(ref["qpos"][-1]).max() > 0.1
+
+
+def test_disturbed_rollout_matches_c_mujoco_and_leaves_the_actuator_forces_alone(arm, torques):
+    """A joint disturbance (qfrc_applied) moves the arm as in C MuJoCo, and the actuators'
+    forces, hence the energy, stay the commanded torques."""
+    rng = np.random.default_rng(3)
+    push = rng.normal(size=(T, arm.nv)) * 2.0
+    moment = arm.actuator_moment()
+    assert moment.shape == (arm.nu, arm.nv)
+    assert_allclose(moment @ moment.T, np.eye(arm.nu))  # arm4: one gear-1 motor per hinge
+
+    def roll(t, p):
+        return A.rollout(arm, lambda i, q, v: t[i], T, K, disturbance=p)
+
+    traj = jax.device_get(jax.jit(roll)(jnp.asarray(torques), jnp.asarray(push)))
+    ref = c_reference(arm.mj_model, arm.joint_body_ids, torques, K, disturbance=push)
+    assert_allclose(traj.qpos, ref["qpos"], atol=2e-4)
+    assert_allclose(traj.qvel, ref["qvel"], atol=2e-3)
+    assert_allclose(traj.actuator_force, np.repeat(torques[:, None], K, 1), rtol=1e-6, atol=1e-5)
+    undisturbed = c_reference(arm.mj_model, arm.joint_body_ids, torques, K)
+    assert np.abs(ref["qpos"] - undisturbed["qpos"]).max() > 0.05  # the push did move it
 
 
 def test_energy_from_simulator_forces(arm, torques, mjx_traj):

@@ -1,0 +1,91 @@
+"""The embodied game's action noise and frequency curriculum against hand-built cases."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from mjcomm import config as C
+from mjcomm import game as G
+from mjcomm.intents import intent_probs
+
+SMALL = dict(horizon=2, substeps=2, hidden_size=16, batch_size=512, n_intents=5, iterations=100)
+
+
+def zero_sender(game):
+    """A sender whose command is 0 (the middle of arm4's symmetric range) whatever it sees."""
+    params = G.init_pair(game, jax.random.PRNGKey(0))
+    return jax.tree_util.tree_map(jnp.zeros_like, params.sender)
+
+
+def test_disturbance_noise_moves_the_arm_but_the_energy_charges_only_the_command(arm):
+    """With action_noise='disturbance' a zero command pays exactly zero energy, yet the arm moves
+    as under the joint torques half * eps (the same draws as the command-noise game); with
+    'command' the motors exert the noise and the energy charges it."""
+    cfg = C.Config(**SMALL, sigma_action=0.3)
+    push_game = G.make_game(arm, cfg.replace(action_noise="disturbance"))
+    cmd_game = G.make_game(arm, cfg)
+    intents = jnp.arange(5, dtype=jnp.int32)
+    key = jax.random.PRNGKey(7)
+    pushed = jax.jit(lambda s: G.generate(push_game, s, intents, key))(zero_sender(push_game))
+    charged = jax.jit(lambda s: G.generate(cmd_game, s, intents, key))(zero_sender(cmd_game))
+    assert_allclose(np.asarray(pushed.energy), 0.0, atol=0.0)
+    assert_allclose(np.asarray(pushed.trajectory.actuator_force), 0.0, atol=0.0)
+    assert np.abs(np.asarray(pushed.trajectory.qpos)).max() > 0.05  # the disturbance moved it
+    assert np.all(np.asarray(charged.energy) > 1.0)
+    # closed form of the charged energy: the motors exert half * tanh(eps) for every substep
+    assert_allclose(arm.ctrl_low, -arm.ctrl_high)  # arm4's ranges are symmetric: mid = 0
+    half = arm.ctrl_high
+    eps = np.asarray(0.3 * jax.random.normal(key, (5, cfg.horizon, arm.nu)), np.float64)
+    floor = np.sum((half * np.tanh(eps)) ** 2, axis=(1, 2)) * cfg.substeps * arm.timestep
+    assert_allclose(np.asarray(charged.energy), floor, rtol=1e-4)
+    # the same eps as a joint force (half * eps) moves the arm nearly as the command does
+    gap = np.abs(np.asarray(pushed.trajectory.qpos) - np.asarray(charged.trajectory.qpos)).max()
+    assert gap < 0.2 * np.abs(np.asarray(pushed.trajectory.qpos)).max()
+
+
+def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm):
+    """N = 5 over 100 protocol iterations: 5 stages of 20. At step 25 (stage 2) only intents 0
+    and 1 are drawn, in the ratio 2 : 1, and a receiver that would answer intent 4 can answer
+    only 0 or 1; the torque curriculum and 'none' use every intent."""
+    cfg = C.Config(**SMALL, intent_curriculum="frequency", energy_weight=0.0)
+    game = G.make_game(arm, cfg)
+    cond = game.condition()
+    for step, k in {0: 1, 19: 1, 20: 2, 39: 2, 40: 3, 79: 4, 80: 5, 99: 5, 150: 5}.items():
+        assert int(G.active_intents(cond, step)) == k, step
+    assert int(G.active_intents(game.condition(cfg.replace(intent_curriculum="none")), 0)) == 5
+
+    params = G.init_pair(game, jax.random.PRNGKey(1))
+    last = params.receiver["layers"][-1]
+    last["w"] = jnp.zeros_like(last["w"])
+    last["b"] = jnp.zeros_like(last["b"]).at[4].set(100.0)  # always "intent 4"
+    loss = jax.jit(lambda p, c, k, cur, s: G.pair_loss(game, p, c, k, cur, s))
+    key = jax.random.PRNGKey(2)
+    _, m = loss(params, cond, key, False, 25)
+    drawn = ~np.isnan(np.asarray(m["energy_per_intent"]))
+    assert drawn.tolist() == [True, True, False, False, False]
+    assert int(m["active_intents"]) == 2
+    assert_allclose(float(m["cross_entropy"]), np.log(2), rtol=1e-5)  # masked: 0 and 1 tie
+    share0 = float(m["accuracy"])  # argmax of the tie is intent 0: accuracy = its share
+    assert abs(share0 - 2 / 3) < 0.06
+    # without the curriculum the receiver answers 4 and is confidently wrong on most episodes
+    plain = game.condition(cfg.replace(intent_curriculum="none"))
+    _, m = loss(params, plain, key, False, 25)
+    assert np.all(~np.isnan(np.asarray(m["energy_per_intent"])))
+    assert float(m["cross_entropy"]) > 50.0
+    _, m = loss(params, cond, key, True, 25)  # torque curriculum: every intent, uniform
+    assert int(m["active_intents"]) == 5
+    assert_allclose(intent_probs(5)[:2] / intent_probs(5)[:2].sum(), [2 / 3, 1 / 3])
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"action_noise": "motor"}, "action_noise='motor': use one of"),
+        ({"intent_curriculum": "alphabetical"}, "intent_curriculum='alphabetical': use one of"),
+    ],
+)
+def test_bad_noise_or_curriculum_names_the_value(change, message):
+    with pytest.raises(C.ConfigError, match=message):
+        C.from_dict(change)
