@@ -496,7 +496,7 @@ def _add_reproduce(sub) -> None:
         "--only",
         nargs="+",
         metavar="NAME",
-        help="curves, observer, n2, n5, n10, discrete or config names (default: all)",
+        help="curves, observer, n2, n5, n10, beyond, discrete or config names (default: all)",
     )
     p.add_argument(
         "--scale",

@@ -8,6 +8,10 @@ Experiments (names for ``--only``):
 - ``observer``: the 2 x 2 external-observer tables for N = 2, 5, 10, without and with the
   torque curriculum (``paper_n{2,5,10}_{traj,energy}_{nocurr,curr}``); ``n2``, ``n5``, ``n10``
   select one N.
+- ``beyond``: beyond the paper, the six observer experiments without the torque curriculum
+  trained with mjcomm's frequency-ordered method (``beyond_n{2,5,10}_{traj,energy}``: intents
+  added in order of frequency, action noise as a joint disturbance), in a table beside the
+  paper's method and the paper's figures.
 - ``discrete``: the discrete domain's Task 1 and Task 2.
 - any single config name, e.g. ``paper_n5_traj_curr``.
 
@@ -42,14 +46,21 @@ OBSERVER = [
     for inp in ("traj", "energy")
     for curr in ("nocurr", "curr")
 ]
+BEYOND = {
+    f"beyond_n{n}_{inp}": f"paper_n{n}_{inp}_nocurr"
+    for n in (2, 5, 10)
+    for inp in ("traj", "energy")
+}
+"""Beyond the paper: each frequency-ordered run and the paper-method run it is compared with."""
 GROUPS = {
     "curves": list(CURVES),
     "observer": OBSERVER,
+    "beyond": list(BEYOND),
     "n2": [x for x in OBSERVER if x.startswith("paper_n2_")],
     "n5": [x for x in OBSERVER if x.startswith("paper_n5_")],
     "n10": [x for x in OBSERVER if x.startswith("paper_n10_")],
 }
-ALL = ["curves", "observer", "discrete"]
+ALL = ["curves", "observer", "beyond", "discrete"]
 
 
 LOG_NAME = "reproduce.log.jsonl"
@@ -193,12 +204,12 @@ def select(only: list[str] | None) -> tuple[list[str], bool]:
             discrete = True
         elif item in GROUPS:
             names += GROUPS[item]
-        elif item in CURVES or item in OBSERVER:
+        elif item in CURVES or item in OBSERVER or item in BEYOND:
             names.append(item)
         else:
             raise ReproduceError(
-                f"--only {item!r}: use curves, observer, n2, n5, n10, discrete or a config "
-                "name such as paper_n5_traj_curr"
+                f"--only {item!r}: use curves, observer, n2, n5, n10, beyond, discrete or a "
+                "config name such as paper_n5_traj_curr"
             )
     return list(dict.fromkeys(names)), discrete
 
@@ -500,6 +511,81 @@ def curves_table(out: Path, names: list[str]) -> list[dict]:
     return rows
 
 
+def beyond_table(out: Path, names: list[str]) -> list[dict]:
+    """One row per frequency-ordered run of ``names`` (`BEYOND`): its SP, CP, observers and
+    frequency-energy Spearman, the same figures of the paper-method run it is compared with
+    (None where that run is not part of the reproduction) and the paper's observer figures."""
+    from mjcomm import paper
+
+    def figures(ev: dict) -> dict:
+        return {
+            "sp_mean": ev["sp_mean"],
+            "cp_mean": ev["cp_mean"],
+            "cp_sem": ev["cp_sem"],
+            "observer": {o: ev["observer"][o]["final_mean"] for o in paper.INPUTS},
+            "spearman_mean": ev["energy"]["spearman_mean"],
+        }
+
+    ours = [n for n in names if n in BEYOND]
+    dirs = run_dirs(out, ours + [BEYOND[n] for n in ours if BEYOND[n] in names])
+    rows = []
+    for name in ours:
+        ev = json.loads((dirs[name] / "eval.json").read_text())
+        cfg = json.loads((dirs[name] / "config.json").read_text())["config"]
+        base = dirs.get(BEYOND[name])
+        theirs = paper.PAPER.get((cfg["n_intents"], False), {}).get(cfg["receiver_input"], {})
+        rows.append(
+            {
+                "config": name,
+                "compared_with": BEYOND[name],
+                "n_intents": cfg["n_intents"],
+                "receiver_input": cfg["receiver_input"],
+                "majority_baseline": ev["majority_baseline"],
+                "frequency_method": figures(ev),
+                "paper_method": figures(json.loads((base / "eval.json").read_text()))
+                if base
+                else None,
+                "paper_observer": {o: theirs.get(o) for o in paper.INPUTS},
+            }
+        )
+    return rows
+
+
+def _beyond_markdown(rows: list[dict]) -> list[str]:
+    lines = [
+        "## Beyond the paper: intents in order of frequency, noise as a disturbance",
+        "",
+        "The observer experiments without the torque curriculum, trained with mjcomm's "
+        "frequency-ordered method (docs/grounding.md), beside the same experiment trained "
+        "with the paper's method and the paper's figures. Observer cells: final accuracy on "
+        "held-out senders (mean over folds); Spearman: frequency against energy, +1 when the "
+        "most frequent intent is the cheapest.",
+        "",
+        "| N | receivers read | method | SP | CP (sem) | observer: trajectory | "
+        "observer: energy | Spearman |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+
+    def cells(f: dict) -> str:
+        return (
+            f"{f['sp_mean']:.3f} | {f['cp_mean']:.3f} ({f['cp_sem']:.3f}) | "
+            f"{f['observer']['trajectory']:.3f} | {f['observer']['energy']:.3f} | "
+            f"{f['spearman_mean']:+.2f}"
+        )
+
+    for r in rows:
+        head = f"| {r['n_intents']} | {r['receiver_input']} |"
+        lines.append(f"{head} frequency-ordered | {cells(r['frequency_method'])} |")
+        if r["paper_method"]:
+            lines.append(f"{head} paper's (mjcomm) | {cells(r['paper_method'])} |")
+        p = r["paper_observer"]
+        lines.append(
+            f"{head} the paper's figures | - | - | {p['trajectory'] or '-'} | "
+            f"{p['energy'] or '-'} | - |"
+        )
+    return lines + [""]
+
+
 def format_markdown(result: dict) -> str:
     """The tables as Markdown, every mjcomm figure beside the paper's (quoted, labelled)."""
     from mjcomm import paper
@@ -593,6 +679,8 @@ def format_markdown(result: dict) -> str:
                 cells.append(f"{ours} (paper: {theirs if theirs is not None else '-'})")
             lines.append(f"| {train} | {cells[0]} | {cells[1]} |")
         lines.append("")
+    if result.get("beyond"):
+        lines += _beyond_markdown(result["beyond"])
     for task in result["discrete"]:
         lines += [
             f"## Discrete domain, Task {task['task']} (CP, mean ± std over seeds)",
@@ -811,6 +899,7 @@ def _reproduce(
         "wall_s": time.time() - start,
         "curves": curves_table(out, names),
         "observer_tables": tables,
+        "beyond": beyond_table(out, names),
         "discrete": discrete_rows,
         "figures": [f for f in (figure,) if f],
         "provenance": ckpt.provenance(),

@@ -20,7 +20,8 @@ def test_select_groups_and_names():
     ]
     assert discrete
     every, discrete = Rp.select(None)
-    assert len(every) == 15 and discrete  # 3 curve-only configs + 12 observer configs
+    assert len(every) == 21 and discrete  # 3 curve-only + 12 observer + 6 beyond the paper
+    assert Rp.select(["beyond"])[0] == list(Rp.BEYOND)
     with pytest.raises(Rp.ReproduceError, match="--only 'n3'"):
         Rp.select(["n3"])
 
@@ -456,3 +457,47 @@ def test_grid_checkpoint_of_another_grid_names_what_differs(tmp_path, checkpoint
     assert message.endswith(": use a new --out or --force")
     assert Gr.grid_differences({}, {"a": cfg.to_dict()}) == ""
     assert Gr.grid_differences({"a": cfg.to_dict()}, {"a": cfg.to_dict()}) == ""
+
+
+def test_the_beyond_table_sets_each_frequency_run_beside_its_paper_method_run(tmp_path):
+    """Hand-built eval.json files: the table carries each run's figures, those of the
+    paper-method run it is compared with, and the paper's observer figures for that cell."""
+    from mjcomm import checkpoint as ckpt
+
+    def ev(sp, cp, energy_obs):
+        return {
+            "sp_mean": sp,
+            "cp_mean": cp,
+            "cp_sem": 0.01,
+            "majority_baseline": 0.438,
+            "observer": {
+                "trajectory": {"final_mean": 0.3},
+                "energy": {"final_mean": energy_obs},
+            },
+            "energy": {"spearman_mean": -0.3},
+        }
+
+    out = tmp_path / "out"
+    for name, e in {
+        "beyond_n5_energy": ev(1.0, 0.92, 0.96),
+        "paper_n5_energy_nocurr": ev(0.68, 0.56, 0.62),
+    }.items():
+        run = _fake_source(out, name)
+        ckpt.atomic_write_json(run / "runs" / name / "eval.json", e)
+    rows = Rp.beyond_table(out, ["paper_n5_energy_nocurr", "beyond_n5_energy"])
+    assert len(rows) == 1
+    row = rows[0]
+    assert row["compared_with"] == "paper_n5_energy_nocurr"
+    assert row["frequency_method"]["observer"]["energy"] == 0.96
+    assert row["paper_method"]["cp_mean"] == 0.56
+    assert row["paper_observer"] == {"trajectory": 0.44, "energy": 0.6}
+    text = "\n".join(Rp._beyond_markdown(rows))
+    assert (
+        "| 5 | energy | frequency-ordered | 1.000 | 0.920 (0.010) | 0.300 | 0.960 | -0.30 |" in text
+    )
+    assert (
+        "| 5 | energy | paper's (mjcomm) | 0.680 | 0.560 (0.010) | 0.300 | 0.620 | -0.30 |" in text
+    )
+    assert "| 5 | energy | the paper's figures | - | - | 0.44 | 0.6 | - |" in text
+    alone = Rp.beyond_table(out, ["beyond_n5_energy"])  # its paper-method run not reproduced
+    assert alone[0]["paper_method"] is None

@@ -7,6 +7,9 @@ T = 5, noise sigma_p = 2 ft (0.6096 m) and sigma_r = 0.4 rad, learning rate 1e-3
   the fourth condition (Zipf + energy) is paper_n10_traj_nocurr.toml.
 - paper_n{2,5,10}_{traj,energy}_{nocurr,curr}.toml: the external-observer tables, Zipf + energy,
   receivers trained on the trajectory or on the energy, without or with the torque curriculum.
+- beyond_n{2,5,10}_{traj,energy}.toml: beyond the paper, the observer experiments without the
+  torque curriculum trained with mjcomm's frequency-ordered method (intents added in order of
+  frequency, action noise as a joint disturbance; docs/grounding.md).
 
 Usage: python train/paper_configs.py
 """
@@ -36,6 +39,8 @@ def write(name: str, comment: str, values: dict) -> None:
         f"# {comment}",
         "# Written by train/paper_configs.py; paper scale (10 pairs, batch 1024, T = 5).",
     ]
+    if name.startswith("beyond_"):
+        lines[1] = lines[1].replace("paper scale", "the paper's scale")
     for k, v in {**values, **COMMON}.items():
         lines.append(f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"')
     (HERE / f"{name}.toml").write_text("\n".join(lines) + "\n")
@@ -73,6 +78,20 @@ def main() -> None:
                         curriculum_iterations=curr,
                     ),
                 )
+            write(
+                f"beyond_n{n}_{short}",
+                f"Beyond the paper: N = {n}, Zipf + energy, receivers read the {inp}, "
+                "intents added in order of frequency, action noise as a joint disturbance.",
+                dict(
+                    n_intents=n,
+                    distribution="zipf",
+                    energy_weight=ENERGY,
+                    receiver_input=inp,
+                    curriculum_iterations=0,
+                    action_noise="disturbance",
+                    intent_curriculum="frequency",
+                ),
+            )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,349 @@
+"""Where the physics grounds the protocol: controlled studies of the embodied game, each one grid.
+
+Every study trains its variants as one grid (`mjcomm.grid`: one compiled program, the runs
+differing only in condition keys), evaluates them as `mjcomm eval` does and writes one table.
+Everything not named by a study or a scale is the paper's setting (Zipf intents, lambda = 0.5,
+T = 5, k = 6, sigma_a = 0.3, sigma_p = 2 ft, sigma_r = 0.4, 3-layer MLPs of 128).
+
+Studies:
+
+- ``noise``: why the energy carries no intent. N = 5, action noise in the command (the paper's
+  method: the motors exert it, the energy charges it, tanh saturation removes it) or as a joint
+  disturbance beside the motors (`Config.action_noise`), receivers reading the trajectory or
+  the energy, with and without the frequency curriculum (`Config.intent_curriculum`).
+- ``map``: the grounding map. lambda in {0.02, 0.1, 0.5, 2} x sigma_a in {0.1, 0.3, 1} at
+  N = 2 and N = 5, trajectory-reading receivers, with the action noise given by ``--set
+  action_noise=...`` (default: the paper's, in the command); writes ``map.png``.
+- ``method``: the frequency-ordered method beside the paper's at N = 2, 5 and 10, receivers
+  reading the trajectory or the energy; each variant with ``--seeds`` independent populations
+  (mean and std over them).
+
+Per run the table gives SP, CP (mean, jackknife s.e.m.), the external observers' accuracy on
+held-out senders (trained on the other folds' senders, reading the energy or the trajectory),
+the frequency-energy Spearman (mean over pairs; +1: the most frequent intent is the cheapest)
+and the mean energy per intent.
+
+Usage:
+    python eval/grounding.py --study {noise,map,method} --out DIR [--scale cpu|gpu]
+        [--seeds S] [--set key=value ...] [--resume]
+
+``--scale cpu`` (the default) runs in minutes on 2 CPU cores and shows the direction of each
+effect only; ``--scale gpu`` is the scale of the committed GPU results (5 pairs, batch 512).
+Training checkpoints every 250 iterations; ``--resume`` goes on from the last checkpoint (and
+evaluates only runs without an eval.json). It writes ``DIR/runs/NAME`` per run, ``DIR/grid``,
+``DIR/grounding.json`` (rows, settings, command, provenance) and ``DIR/table.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+PAPER = dict(distribution="zipf", energy_weight=0.5, receiver_input="trajectory")
+
+SCALES = {
+    "cpu": dict(
+        population_size=3,
+        batch_size=64,
+        hidden_size=64,
+        iterations=100,
+        learning_rate=0.003,
+        log_every=25,
+        eval_batch_size=512,
+        observer_iterations=150,
+        observer_batch_size=64,
+    ),
+    "gpu": dict(
+        population_size=5,
+        batch_size=512,
+        iterations=1500,
+        log_every=50,
+        eval_batch_size=2048,
+        observer_batch_size=512,
+        linalg="fused_batch_last",
+    ),
+}
+"""Settings of each scale; everything else is the paper's (`mjcomm.config.Config` defaults)."""
+
+MAP_LAMBDAS = (0.02, 0.1, 0.5, 2.0)
+MAP_SIGMAS = (0.1, 0.3, 1.0)
+METHODS = {
+    "paper": dict(action_noise="command", intent_curriculum="none"),
+    "disturbance": dict(action_noise="disturbance", intent_curriculum="none"),
+    "frequency": dict(action_noise="command", intent_curriculum="frequency"),
+    "frequency_disturbance": dict(action_noise="disturbance", intent_curriculum="frequency"),
+}
+"""The training methods compared: the paper's, each of the two changes alone, and both."""
+
+
+DEFAULT_N = {"noise": (5,), "map": (2, 5), "method": (2, 5, 10)}
+"""The N values of each study unless ``--n-intents`` says otherwise (noise and method)."""
+
+
+def variants(
+    study: str, methods: tuple[str, ...] = tuple(METHODS), n_values: tuple[int, ...] | None = None
+) -> dict[str, dict]:
+    """{variant name: config overrides} of a study (before the scale and ``--set``); the
+    ``noise`` and ``method`` studies train ``methods`` at each N of ``n_values`` (default
+    `DEFAULT_N`; names carry the N only when there are several)."""
+    n_values = n_values or DEFAULT_N[study]
+    if study == "noise":
+        out = {}
+        for m, n, kind in itertools.product(methods, n_values, ("trajectory", "energy")):
+            tag = f"_n{n}" if len(n_values) > 1 else ""
+            out[f"{m}{tag}_{kind}"] = dict(PAPER, n_intents=n, receiver_input=kind, **METHODS[m])
+        return out
+    if study == "map":
+        return {
+            f"n{n}_lam{lam:g}_sa{sa:g}": dict(
+                PAPER, n_intents=n, energy_weight=lam, sigma_action=sa
+            )
+            for n, lam, sa in itertools.product((2, 5), MAP_LAMBDAS, MAP_SIGMAS)
+        }
+    if study == "method":
+        out = {}
+        for m, n, kind in itertools.product(methods, n_values, ("trajectory", "energy")):
+            out[f"{m}_n{n}_{kind}"] = dict(PAPER, n_intents=n, receiver_input=kind, **METHODS[m])
+        return out
+    raise ValueError(study)
+
+
+STUDIES = ("noise", "map", "method")
+
+
+def row(name: str, variant: str, cfg, ev: dict) -> dict:
+    """One table row from a run's config and eval.json."""
+    energy = np.asarray(ev["energy"]["mean"], dtype=float)  # (P, N)
+    return {
+        "run": name,
+        "variant": variant,
+        "seed": cfg.seed,
+        "n_intents": cfg.n_intents,
+        "receiver_input": cfg.receiver_input,
+        "action_noise": cfg.action_noise,
+        "intent_curriculum": cfg.intent_curriculum,
+        "energy_weight": cfg.energy_weight,
+        "sigma_action": cfg.sigma_action,
+        "majority": round(float(ev["majority_baseline"]), 3),
+        "sp": round(float(ev["sp_mean"]), 3),
+        "cp": round(float(ev["cp_mean"]), 3),
+        "cp_sem": round(float(ev["cp_sem"]), 3),
+        "observer_energy": round(float(ev["observer"]["energy"]["final_mean"]), 3),
+        "observer_trajectory": round(float(ev["observer"]["trajectory"]["final_mean"]), 3),
+        "spearman": round(float(ev["energy"]["spearman_mean"]), 3),
+        "pairs_spearman_ge_0.9": int(np.sum(np.asarray(ev["energy"]["spearman"]) >= 0.9)),
+        "energy_per_intent": np.round(energy.mean(axis=0), 2).tolist(),
+    }
+
+
+COLUMNS = ("sp", "cp", "observer_energy", "observer_trajectory", "spearman")
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """Rows of one variant over its seeds: mean and std (ddof 0 for one seed) of each column."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(r["variant"], []).append(r)
+    out = []
+    for _variant, rs in by.items():
+        agg = {k: rs[0][k] for k in ("variant", "n_intents", "receiver_input", "majority")}
+        agg["seeds"] = len(rs)
+        for col in COLUMNS:
+            values = np.asarray([r[col] for r in rs], dtype=float)
+            agg[col] = round(float(values.mean()), 3)
+            agg[col + "_std"] = round(float(values.std(ddof=1) if len(rs) > 1 else 0.0), 3)
+        out.append(agg)
+    return out
+
+
+def table(rows: list[dict], seeds: int) -> str:
+    """Markdown: one row per run (one seed) or per variant (mean +- std over the seeds)."""
+    if seeds == 1:
+        head = (
+            "| run | N | majority | SP | CP (sem) | observer: energy | observer: trajectory "
+            "| Spearman | pairs >= 0.9 | energy per intent |"
+        )
+        lines = [head, "|" + " --- |" * 10]
+        for r in rows:
+            energy = ", ".join(f"{e:.1f}" for e in r["energy_per_intent"])
+            lines.append(
+                f"| {r['run']} | {r['n_intents']} | {r['majority']:.3f} | {r['sp']:.3f} | "
+                f"{r['cp']:.3f} ({r['cp_sem']:.3f}) | {r['observer_energy']:.3f} | "
+                f"{r['observer_trajectory']:.3f} | {r['spearman']:+.2f} | "
+                f"{r['pairs_spearman_ge_0.9']} | {energy} |"
+            )
+        return "\n".join(lines)
+    lines = [
+        f"| variant | N | majority | SP | CP | observer: energy | observer: trajectory | "
+        f"Spearman |  (mean ± std over {seeds} populations) |",
+        "|" + " --- |" * 9,
+    ]
+    for a in aggregate(rows):
+        cells = " | ".join(f"{a[c]:.3f} ± {a[c + '_std']:.3f}" for c in COLUMNS)
+        lines.append(f"| {a['variant']} | {a['n_intents']} | {a['majority']:.3f} | {cells} | |")
+    return "\n".join(lines)
+
+
+def method_of(row: dict) -> str:
+    """The `METHODS` name of a row's training (action noise and intent curriculum)."""
+    settings = {"action_noise": row["action_noise"], "intent_curriculum": row["intent_curriculum"]}
+    return next(m for m, over in METHODS.items() if over == settings)
+
+
+def beside_paper(rows: list[dict]) -> str:
+    """Markdown: the external observer on held-out senders, per N and training input, beside
+    the paper's figure (no torque curriculum) and per method (mean ± std over populations)."""
+    from mjcomm.paper import PAPER as FIGURES
+
+    cells: dict = {}
+    for r in rows:
+        method = method_of(r)
+        key = (r["n_intents"], r["receiver_input"])
+        for obs in ("energy", "trajectory"):
+            cells.setdefault(key + (obs,), {}).setdefault(method, []).append(r[f"observer_{obs}"])
+    methods = list(dict.fromkeys(method_of(r) for r in rows))
+    lines = [
+        "| N | receivers trained on | observer reads | majority | paper | "
+        + " | ".join(f"mjcomm: {m}" for m in methods)
+        + " |",
+        "|" + " --- |" * (5 + len(methods)),
+    ]
+    majority = {r["n_intents"]: r["majority"] for r in rows}
+    for (n, kind, obs), by in sorted(cells.items()):
+        paper = FIGURES.get((n, False), {}).get(kind, {}).get(obs)
+        vals = []
+        for m in methods:
+            v = np.asarray(by.get(m, []), dtype=float)
+            vals.append(
+                f"{v.mean():.3f} ± {v.std(ddof=1) if v.size > 1 else 0:.3f}" if v.size else "-"
+            )
+        lines.append(
+            f"| {n} | {kind} | {obs} | {majority[n]:.3f} | "
+            + ("-" if paper is None else f"{paper:.3f}")
+            + " | "
+            + " | ".join(vals)
+            + " |"
+        )
+    return "\n".join(lines)
+
+
+def map_figure(rows: list[dict], path: Path) -> None:
+    """Heatmaps over (sigma_a, lambda) of each column, one row of panels per N."""
+    from mjcomm.plots import _pyplot, _save
+
+    plt = _pyplot()
+    ns = sorted({r["n_intents"] for r in rows})
+    cols = ("sp", "cp", "observer_energy", "spearman")
+    fig, axes = plt.subplots(len(ns), len(cols), figsize=(3.6 * len(cols), 3.0 * len(ns)))
+    axes = np.atleast_2d(axes)
+    lams = sorted({r["energy_weight"] for r in rows})
+    sigmas = sorted({r["sigma_action"] for r in rows})
+    for i, n in enumerate(ns):
+        for j, col in enumerate(cols):
+            grid = np.full((len(sigmas), len(lams)), np.nan)
+            for r in rows:
+                if r["n_intents"] == n:
+                    grid[sigmas.index(r["sigma_action"]), lams.index(r["energy_weight"])] = r[col]
+            ax = axes[i, j]
+            lo, hi = (-1, 1) if col == "spearman" else (0, 1)
+            im = ax.imshow(grid, origin="lower", vmin=lo, vmax=hi, cmap="viridis", aspect="auto")
+            for (a, b), v in np.ndenumerate(grid):
+                ax.text(b, a, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
+            ax.set_xticks(range(len(lams)), [f"{x:g}" for x in lams])
+            ax.set_yticks(range(len(sigmas)), [f"{x:g}" for x in sigmas])
+            ax.set_xlabel("lambda")
+            ax.set_ylabel("sigma_a")
+            majority = next(r["majority"] for r in rows if r["n_intents"] == n)
+            ax.set_title(f"N={n}: {col}" + ("" if col == "spearman" else f" (maj {majority:.2f})"))
+            fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--study", choices=STUDIES, required=True)
+    parser.add_argument("--out", type=Path, required=True, help="a new directory")
+    parser.add_argument("--scale", choices=tuple(SCALES), default="cpu")
+    parser.add_argument("--seeds", type=int, default=1, help="populations per variant")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        choices=tuple(METHODS),
+        default=list(METHODS),
+        help="training methods (noise, method)",
+    )
+    parser.add_argument(
+        "--n-intents",
+        nargs="+",
+        type=int,
+        default=None,
+        help="N values (noise: 5, method: 2 5 10)",
+    )
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--resume", action="store_true", help="go on in an existing --out")
+    args = parser.parse_args(argv)
+    if args.out.exists() and not args.resume:
+        sys.exit(f"grounding: --out {str(args.out)!r} exists: choose a new directory or --resume")
+    if args.resume and not (args.out / "grid").is_dir():
+        sys.exit(f"grounding: --resume: {str(args.out)!r} holds no grid: drop --resume")
+    if args.seeds < 1:
+        sys.exit(f"grounding: --seeds {args.seeds}: use 1 or more")
+
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import config as C
+    from mjcomm import grid as Gr
+
+    try:
+        overrides = C.parse_overrides(args.set)
+        configs, variant_of = {}, {}
+        studied = variants(args.study, tuple(args.methods), tuple(args.n_intents or ()))
+        for variant, over in studied.items():
+            for seed in range(args.seeds):
+                name = variant if args.seeds == 1 else f"{variant}_s{seed}"
+                values = {**SCALES[args.scale], **over, **overrides, "seed": seed}
+                configs[name] = C.from_dict(values)
+                variant_of[name] = variant
+        Gr.check_grid(configs)
+    except (C.ConfigError, Gr.GridError) as e:
+        sys.exit(f"grounding: {e}")
+    dirs = {name: args.out / "runs" / name for name in configs}
+    grid = Gr.Grid(configs)
+    done = all((d / "summary.json").is_file() for d in dirs.values())
+    if not done:
+        Gr.train_grid(configs, dirs, args.out / "grid", checkpoint_every=250, grid=grid)
+    todo = {n: c for n, c in configs.items() if not (dirs[n] / "eval.json").is_file()}
+    if todo:
+        Gr.evaluate_grid(configs, dirs, grid if not done else None)
+    rows = [
+        row(name, variant_of[name], cfg, json.loads((dirs[name] / "eval.json").read_text()))
+        for name, cfg in configs.items()
+    ]
+    text = table(rows, args.seeds)
+    if args.study == "method":
+        text += "\n\nExternal observer on held-out senders, beside the paper:\n\n" + beside_paper(
+            rows
+        )
+    result = {
+        "study": args.study,
+        "scale": args.scale,
+        "settings": SCALES[args.scale] | overrides,
+        "rows": rows,
+        "aggregate": aggregate(rows),
+        "command": " ".join(["python eval/grounding.py", *(argv or sys.argv[1:])]),
+        "provenance": ckpt.provenance(),
+    }
+    ckpt.atomic_write_json(args.out / "grounding.json", result)
+    (args.out / "table.md").write_text(text + "\n")
+    if args.study == "map":
+        map_figure(rows, args.out / "map.png")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

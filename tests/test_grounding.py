@@ -1,0 +1,69 @@
+"""The grounding studies (eval/grounding.py): their grids and tables on hand-built rows."""
+
+import importlib.util
+
+import pytest
+
+from mjcomm import config as C
+from mjcomm import grid as Gr
+
+from .conftest import REPO
+
+spec = importlib.util.spec_from_file_location("grounding", REPO / "eval" / "grounding.py")
+grounding = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(grounding)
+
+
+def test_each_study_is_one_valid_grid_of_the_variants_it_names():
+    sizes = {"noise": 8, "map": 24, "method": 24}
+    for study, size in sizes.items():
+        studied = grounding.variants(study)
+        assert len(studied) == size, study
+        configs = {n: C.from_dict({**grounding.SCALES["cpu"], **v}) for n, v in studied.items()}
+        Gr.check_grid(configs)  # they differ only in condition keys
+    lam = {v["energy_weight"] for v in grounding.variants("map").values()}
+    assert max(lam) / min(lam) >= 100  # two decades
+    method = grounding.variants("method", ("paper", "frequency_disturbance"), (5,))
+    assert sorted(method) == [
+        "frequency_disturbance_n5_energy",
+        "frequency_disturbance_n5_trajectory",
+        "paper_n5_energy",
+        "paper_n5_trajectory",
+    ]
+    assert method["frequency_disturbance_n5_energy"]["intent_curriculum"] == "frequency"
+    assert method["paper_n5_energy"]["action_noise"] == "command"
+
+
+def _row(variant, seed, noise, curriculum, obs_energy, cp):
+    return {
+        "run": f"{variant}_s{seed}",
+        "variant": variant,
+        "seed": seed,
+        "n_intents": 5,
+        "receiver_input": "energy",
+        "action_noise": noise,
+        "intent_curriculum": curriculum,
+        "majority": 0.438,
+        "sp": 1.0,
+        "cp": cp,
+        "observer_energy": obs_energy,
+        "observer_trajectory": 0.3,
+        "spearman": -0.5,
+    }
+
+
+def test_seeds_aggregate_to_mean_and_sample_std_and_sit_beside_the_paper():
+    rows = [
+        _row("paper_n5_energy", 0, "command", "none", 0.6, 0.5),
+        _row("paper_n5_energy", 1, "command", "none", 0.7, 0.7),
+        _row("frequency_disturbance_n5_energy", 0, "disturbance", "frequency", 0.9, 0.9),
+        _row("frequency_disturbance_n5_energy", 1, "disturbance", "frequency", 1.0, 0.9),
+    ]
+    agg = {a["variant"]: a for a in grounding.aggregate(rows)}
+    assert agg["paper_n5_energy"]["cp"] == pytest.approx(0.6)
+    assert agg["paper_n5_energy"]["cp_std"] == pytest.approx(0.141, abs=1e-3)  # ddof 1
+    assert agg["frequency_disturbance_n5_energy"]["seeds"] == 2
+    text = grounding.beside_paper(rows)
+    line = next(x for x in text.splitlines() if x.startswith("| 5 | energy | energy |"))
+    # majority, the paper's figure (N = 5, energy receivers, energy observer), then the methods
+    assert line == "| 5 | energy | energy | 0.438 | 0.600 | 0.650 ± 0.071 | 0.950 ± 0.071 |"
