@@ -27,8 +27,9 @@ Usage:
     python eval/grounding.py --study {noise,map,method} --out DIR [--scale cpu|gpu]
         [--seeds S] [--set key=value ...] [--resume]
 
-``--scale cpu`` (the default) runs in minutes on 2 CPU cores and shows the direction of each
-effect only; ``--scale gpu`` is the scale of the committed GPU results (5 pairs, batch 512).
+``--scale cpu`` (the default; the noise study takes about 5 minutes on 2 CPU cores) shows only
+that the recipe runs, nothing is learnt at that scale; ``--scale gpu`` is the scale of the
+committed GPU results (5 pairs, batch 512).
 Training checkpoints every 250 iterations; ``--resume`` goes on from the last checkpoint (and
 evaluates only runs without an eval.json). It writes ``DIR/runs/NAME`` per run, ``DIR/grid``,
 ``DIR/grounding.json`` (rows, settings, command, provenance) and ``DIR/table.md``.
@@ -48,15 +49,15 @@ PAPER = dict(distribution="zipf", energy_weight=0.5, receiver_input="trajectory"
 
 SCALES = {
     "cpu": dict(
-        population_size=3,
-        batch_size=64,
+        population_size=2,
+        batch_size=32,
         hidden_size=64,
-        iterations=100,
+        iterations=50,
         learning_rate=0.003,
         log_every=25,
-        eval_batch_size=512,
-        observer_iterations=150,
-        observer_batch_size=64,
+        eval_batch_size=256,
+        observer_iterations=100,
+        observer_batch_size=32,
     ),
     "gpu": dict(
         population_size=5,
