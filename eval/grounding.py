@@ -45,7 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-PAPER = dict(distribution="zipf", energy_weight=0.5, receiver_input="trajectory")
+PAPER = dict(
+    distribution="zipf", energy_weight=0.5, receiver_input="trajectory", action_noise="command"
+)
 
 SCALES = {
     "cpu": dict(

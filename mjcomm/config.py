@@ -85,12 +85,13 @@ class Config:
         role="condition",
     )
     action_noise: str = _f(
-        "command",
-        "Where the action noise enters: 'command' (added to the sender's command before the "
-        "tanh squash, so the motors exert it and the energy charges it; saturated commands "
-        "carry none; the paper's method) or 'disturbance' (a joint torque applied beside the "
+        "disturbance",
+        "Where the action noise enters: 'disturbance' (a joint torque applied beside the "
         "motors, which perturbs the motion but is not the sender's effort, so the energy "
-        "charges only what the sender commands).",
+        "charges only what the sender commands) or 'command' (added to the sender's command "
+        "before the tanh squash, so the motors exert it and the energy charges it, and "
+        "saturated commands carry none; the paper's configs, and every record that lacks "
+        "the key).",
         role="condition",
     )
     sigma_pos: float = _f(
@@ -174,16 +175,35 @@ class Config:
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
 
+ABSENT_MEANS: dict[str, Any] = {"action_noise": "command"}
+"""What a record (a run's config.json, a grid.json) that lacks a key ran with, for the keys
+whose default has changed since they were added: the value before the change. A key added
+with the default it still has needs no entry (its absence means that default)."""
+
+
+def absent_value(name: str) -> Any:
+    """The value of key ``name`` in a record that lacks it (see `ABSENT_MEANS`)."""
+    return ABSENT_MEANS.get(name, FIELDS[name].default)
+
+
+def from_record(values: dict[str, Any]) -> Config:
+    """The Config a record's values ran with: like `from_dict`, but a key the record lacks
+    takes `absent_value`, not today's default."""
+    absent = {k: v for k, v in ABSENT_MEANS.items() if k not in values}
+    return from_dict({**absent, **values})
+
+
 def as_recorded(values: dict[str, Any], recorded: Iterable[str]) -> dict[str, Any]:
     """``values`` (a `Config.to_dict()`) as a record written by an earlier version holds it: the
-    keys that record lacks (fields added since) are left out where they hold their default.
+    keys that record lacks (fields added since) are left out where they hold the value that
+    absence means (`absent_value`).
 
-    A field added since and left at its default changes nothing, so
+    A field added since and left at that value changes nothing, so
     ``checkpoint.config_hash(as_recorded(cfg.to_dict(), record))`` still equals the record's
     hash, and a run or grid checkpointed by that version can be resumed.
     """
     recorded = set(recorded)
-    return {k: v for k, v in values.items() if k in recorded or v != FIELDS[k].default}
+    return {k: v for k, v in values.items() if k in recorded or v != absent_value(k)}
 
 
 def keys_of(*roles: str) -> frozenset[str]:

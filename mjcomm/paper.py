@@ -115,14 +115,14 @@ def tables_json(tables: dict) -> list[dict]:
 def paper_experiment(config: dict) -> str | None:
     """The name of the bundled paper config that ``config`` runs (keys outside
     `mjcomm.config.NOT_EXPERIMENT_KEYS` equal; a key the record lacks, being older than the key,
-    counts as its default), or None."""
+    counts as the value its absence means, `mjcomm.config.absent_value`), or None."""
     from mjcomm import config as C
 
     folder = C.bundled_config_path("quick").parent
     for path in sorted(folder.glob("paper_*.toml")):
         theirs = C.load_config(path).to_dict()
         if all(
-            config.get(k, C.FIELDS[k].default) == v
+            config.get(k, C.absent_value(k)) == v
             for k, v in theirs.items()
             if k not in C.NOT_EXPERIMENT_KEYS
         ):

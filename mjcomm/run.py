@@ -269,7 +269,7 @@ def read_config(run_dir: Path) -> C.Config:
         raise RunDirError(f"{str(run_dir)!r} is not an mjcomm run: it has no config.json")
     try:
         record = json.loads(path.read_text())
-        return C.from_dict(record["config"])
+        return C.from_record(record["config"])
     except (ValueError, KeyError) as e:
         raise RunDirError(f"{str(path)!r} is unreadable ({e}): is this an mjcomm run?") from None
 

@@ -23,7 +23,7 @@ def test_disturbance_noise_moves_the_arm_but_the_energy_charges_only_the_command
     """With action_noise='disturbance' a zero command pays exactly zero energy, yet the arm moves
     as under the joint torques half * eps (the same draws as the command-noise game); with
     'command' the motors exert the noise and the energy charges it."""
-    cfg = C.Config(**SMALL, sigma_action=0.3)
+    cfg = C.Config(**SMALL, sigma_action=0.3, action_noise="command")
     push_game = G.make_game(arm, cfg.replace(action_noise="disturbance"))
     cmd_game = G.make_game(arm, cfg)
     intents = jnp.arange(5, dtype=jnp.int32)

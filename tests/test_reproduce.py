@@ -391,6 +391,26 @@ def test_a_record_of_an_earlier_version_still_matches_its_hash():
     assert ckpt.config_hash(C.as_recorded(changed, stored["config"])) != stored["config_hash"]
 
 
+def test_a_record_without_action_noise_ran_the_command_noise_whatever_the_default():
+    """`action_noise` was added with 'command' and its default became 'disturbance': a record
+    that lacks the key reads as 'command', hashes as recorded, and is still the paper's run."""
+    from mjcomm import checkpoint as ckpt
+    from mjcomm import paper
+
+    assert C.Config().action_noise == "disturbance"
+    run = COMMITTED_N10.parent / "reproduce_h200_n2n5" / "runs" / "paper_n2_traj_curr"
+    stored = json.loads((run / "config.json").read_text())
+    assert "action_noise" not in stored["config"]
+    cfg = Rp.R.read_config(run)
+    assert cfg.action_noise == "command"
+    assert ckpt.config_hash(C.as_recorded(cfg.to_dict(), stored["config"])) == stored["config_hash"]
+    pushed = cfg.replace(action_noise="disturbance").to_dict()
+    assert ckpt.config_hash(C.as_recorded(pushed, stored["config"])) != stored["config_hash"]
+    assert paper.paper_experiment(stored["config"]) == "paper_n2_traj_curr"
+    assert paper.paper_experiment(pushed) is None
+    assert C.load_config(C.bundled_config_path("paper_n2_traj_curr")).action_noise == "command"
+
+
 @pytest.fixture
 def checkpoint_lookup(monkeypatch):
     """Stops training where it looks up its checkpoint; records the config hash it asks for."""

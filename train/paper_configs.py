@@ -61,6 +61,7 @@ def main() -> None:
                 energy_weight=weight,
                 receiver_input="trajectory",
                 curriculum_iterations=0,
+                action_noise="command",
             ),
         )
     for n in (2, 5, 10):
@@ -76,6 +77,7 @@ def main() -> None:
                         energy_weight=ENERGY,
                         receiver_input=inp,
                         curriculum_iterations=curr,
+                        action_noise="command",
                     ),
                 )
             write(
