@@ -43,6 +43,26 @@ def sender_init(key: jax.Array, nq: int, nv: int, nu: int, n_intents: int, hidde
     return params
 
 
+def sender_observation(
+    qpos: jax.Array, qvel: jax.Array, progress: jax.Array, intent_onehot: jax.Array
+) -> jax.Array:
+    """What every sender reads, (nq + nv + 1 + N,): qpos, qvel, progress t/T, one-hot intent."""
+    return jnp.concatenate([qpos, qvel, jnp.atleast_1d(progress), intent_onehot])
+
+
+def mlp_sender(params: Params, observation: jax.Array) -> jax.Array:
+    """The MLP sender's action (nu,): pre-squash torque command from `sender_observation`."""
+    return mlp_apply(params, observation)
+
+
+def squash(action: jax.Array, ctrl_low: jax.Array, ctrl_high: jax.Array) -> jax.Array:
+    """Torque (nu,) inside the actuator range: ``mid + half * tanh(action)``, so the simulator
+    never clamps it and gradients stay smooth."""
+    mid = 0.5 * (ctrl_high + ctrl_low)
+    half = 0.5 * (ctrl_high - ctrl_low)
+    return mid + half * jnp.tanh(action)
+
+
 def sender_torque(
     params: Params,
     qpos: jax.Array,
@@ -56,14 +76,10 @@ def sender_torque(
     """Bounded torque command (nu,): ``mid + half * tanh(mlp(state, intent) + noise)``.
 
     ``noise`` (nu,) is the Gaussian action noise (std sigma_a, in pre-squash units), for
-    exploration and imperfect actuation; tanh keeps the command inside the actuator range, so
-    the simulator never clamps it and gradients stay smooth.
+    exploration and imperfect actuation.
     """
-    x = jnp.concatenate([qpos, qvel, jnp.atleast_1d(progress), intent_onehot])
-    z = mlp_apply(params, x) + noise
-    mid = 0.5 * (ctrl_high + ctrl_low)
-    half = 0.5 * (ctrl_high - ctrl_low)
-    return mid + half * jnp.tanh(z)
+    x = sender_observation(qpos, qvel, progress, intent_onehot)
+    return squash(mlp_sender(params, x) + noise, ctrl_low, ctrl_high)
 
 
 def receiver_init(key: jax.Array, input_size: int, n_intents: int, hidden: int) -> Params:

@@ -279,6 +279,73 @@ def rollout_step_fn(arm: Arm, d0: mjx.Data, remat: bool = True, linalg: str = "x
     return physics
 
 
+class PolicyStep(NamedTuple):
+    """One policy step's outcome (no batch axis): the state after it and what happened during it.
+
+    Attributes:
+        qpos: (nq,) and qvel: (nv,) the state after the step.
+        joint_pos: (J, 3) and joint_rot: (J, 3) world poses after the step (see `Trajectory`).
+        actuator_force: (k, nu) and actuator_velocity: (k, nu) at each physics step.
+        substep_qpos: (k, nq) qpos after each physics step.
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    joint_pos: jax.Array
+    joint_rot: jax.Array
+    actuator_force: jax.Array
+    actuator_velocity: jax.Array
+    substep_qpos: jax.Array
+
+
+def policy_step_fn(arm: Arm, physics: Callable, d0: mjx.Data, substeps: int) -> Callable:
+    """One policy step: ``ctrl`` held for ``substeps`` calls of ``physics`` (a
+    `rollout_step_fn`), as ``(qpos, qvel, ctrl (nu,), qfrc (nv,)) -> PolicyStep``. `rollout` and
+    `mjcomm.envs` both step through this, so an environment episode is a rollout."""
+    m = arm.model
+    body_ids = jnp.asarray(arm.joint_body_ids)
+
+    def physics_step(carry, _):
+        qpos, qvel, ctrl, qfrc = carry
+        qpos, qvel, force, velocity = physics(qpos, qvel, ctrl, qfrc)
+        return (qpos, qvel, ctrl, qfrc), (force, velocity, qpos)
+
+    def step(qpos, qvel, ctrl, qfrc):
+        (qpos, qvel, _, _), (force, velocity, sub_qpos) = jax.lax.scan(
+            physics_step, (qpos, qvel, ctrl, qfrc), None, length=substeps
+        )
+        # world poses of the new state (mjx.step leaves xpos/xquat at the pre-step pose)
+        d = mjx.kinematics(m, d0.replace(qpos=qpos, qvel=qvel))
+        return PolicyStep(
+            qpos,
+            qvel,
+            d.xpos[body_ids],
+            quat_to_rotvec(d.xquat[body_ids]),
+            force,
+            velocity,
+            sub_qpos,
+        )
+
+    return step
+
+
+def rollout_physics(
+    arm: Arm, data0: mjx.Data | None = None, remat: bool = True, linalg: str = "xla"
+) -> tuple[mjx.Data, Callable]:
+    """The start state and physics step function `rollout` uses (the rest pose when ``data0``
+    is None; cached per arm for ``fused_batch_last``)."""
+    if data0 is None and linalg == "fused_batch_last":
+        # batch_last's step must close over no tracer; one step function per arm, so its
+        # traced jaxpr serves every rollout of every program (tracing it takes seconds)
+        d0 = arm.rest_data()
+        key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
+        if key not in arm._cache:
+            arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
+        return d0, arm._cache[key]
+    d0 = arm.init_data() if data0 is None else data0
+    return d0, rollout_step_fn(arm, d0, remat, linalg)
+
+
 def rollout(
     arm: Arm,
     controller: Controller,
@@ -321,46 +388,25 @@ def rollout(
         A `Trajectory` for one episode (no batch axis; vmap for a batch).
     """
     m = arm.model
-    if data0 is None and linalg == "fused_batch_last":
-        # batch_last's step must close over no tracer; one step function per arm, so its
-        # traced jaxpr serves every rollout of every program (tracing it takes seconds)
-        d0 = arm.rest_data()
-        key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
-        if key not in arm._cache:
-            arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
-        physics = arm._cache[key]
-    else:
-        d0 = arm.init_data() if data0 is None else data0
-        physics = rollout_step_fn(arm, d0, remat, linalg)
-    body_ids = jnp.asarray(arm.joint_body_ids)
-
+    d0, physics = rollout_physics(arm, data0, remat, linalg)
     if disturbance is None:
         disturbance = jnp.zeros((horizon, m.nv), d0.qpos.dtype)
-
-    def physics_step(carry, _):
-        qpos, qvel, ctrl, qfrc = carry
-        qpos, qvel, force, velocity = physics(qpos, qvel, ctrl, qfrc)
-        return (qpos, qvel, ctrl, qfrc), (force, velocity, qpos)
+    step = policy_step_fn(arm, physics, d0, substeps)
 
     def policy_step(carry, t):
         qpos, qvel = carry
         ctrl = controller(t, qpos, qvel)
-        (qpos, qvel, _, _), (force, velocity, sub_qpos) = jax.lax.scan(
-            physics_step, (qpos, qvel, ctrl, disturbance[t]), None, length=substeps
-        )
-        # world poses of the new state (mjx.step leaves xpos/xquat at the pre-step pose)
-        d = mjx.kinematics(m, d0.replace(qpos=qpos, qvel=qvel))
-        out = (
-            d.xpos[body_ids],
-            quat_to_rotvec(d.xquat[body_ids]),
-            qpos,
-            qvel,
+        out = step(qpos, qvel, ctrl, disturbance[t])
+        return (out.qpos, out.qvel), (
+            out.joint_pos,
+            out.joint_rot,
+            out.qpos,
+            out.qvel,
             ctrl,
-            force,
-            velocity,
-            sub_qpos,
+            out.actuator_force,
+            out.actuator_velocity,
+            out.substep_qpos,
         )
-        return (qpos, qvel), out
 
     _, outs = jax.lax.scan(policy_step, (d0.qpos, d0.qvel), jnp.arange(horizon, dtype=jnp.int32))
     return Trajectory(*outs)
@@ -391,11 +437,18 @@ def energy(traj: Trajectory, timestep: float, kind: str = "torque_sq") -> jax.Ar
     Returns:
         Array of shape traj's leading axes (a scalar for one episode).
     """
-    force = traj.actuator_force
+    return step_energy(traj.actuator_force, traj.actuator_velocity, timestep, kind)
+
+
+def step_energy(
+    actuator_force: jax.Array, actuator_velocity: jax.Array, timestep: float, kind: str
+) -> jax.Array:
+    """Phi of the physics steps in ``actuator_force`` and ``actuator_velocity`` (..., T, k, nu),
+    summed over the last three axes (see `energy`)."""
     if kind == "torque_sq":
-        per_step = force**2
+        per_step = actuator_force**2
     elif kind == "work":
-        per_step = jnp.abs(force * traj.actuator_velocity)
+        per_step = jnp.abs(actuator_force * actuator_velocity)
     else:
         raise ValueError(f"unknown energy kind {kind!r}: use one of {ENERGY_KINDS}")
     return jnp.sum(per_step, axis=(-3, -2, -1)) * timestep

@@ -11,7 +11,8 @@ functions over its leading pair axis.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -233,38 +234,64 @@ def unpad_pair(game: Game, params: PairParams, config: Config) -> PairParams:
     return _reshape_pair(params, n_in, size, config.n_intents)
 
 
-def generate(
-    game: Game,
-    sender: agents.Params,
-    intents: jax.Array,
-    key: jax.Array,
-    condition: Condition | None = None,
-) -> Episodes:
-    """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``.
+SenderFn = Callable[[Any, jax.Array], jax.Array]
+"""sender(params, observation (nq + nv + 1 + N,)) -> action (nu,), the pre-squash command (see
+`mjcomm.agents.sender_observation`); the rules add the action noise and squash it."""
 
-    The noise eps ~ N(0, sigma_a^2) per actuator and policy step enters as ``condition`` (default:
-    the game's own) says: added to the command before the squash (tau = mid + half *
-    tanh(z + eps)), or as a joint disturbance half * eps applied beside the motors (tau = mid +
-    half * tanh(z)), which the energy, computed from the actuator forces, does not include.
+
+class ActionNoise(NamedTuple):
+    """The action noise of B episodes as the rules apply it (see `action_noise`).
+
+    Attributes:
+        command: (B, T, nu) added to the sender's action before the squash (zero where the run
+            applies its noise as a disturbance).
+        disturbance: (B, T, nv) generalized force on the joints, N m, or None when no run of
+            the game disturbs.
     """
+
+    command: jax.Array
+    disturbance: jax.Array | None
+
+
+def action_noise(
+    game: Game, key: jax.Array, n_episodes: int, condition: Condition | None = None
+) -> ActionNoise:
+    """Draws the action noise eps ~ N(0, sigma_a^2) per actuator and policy step of
+    ``n_episodes`` episodes and places it as ``condition`` (default: the game's own) says: in
+    the command before the squash, or as the joint disturbance half * eps beside the motors,
+    which the energy (from the actuator forces) does not include."""
     c, arm = game.config, game.arm
     cond = game.condition() if condition is None else condition
-    eps = cond.sigma_action * jax.random.normal(key, (intents.shape[0], c.horizon, arm.nu))
-    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+    eps = cond.sigma_action * jax.random.normal(key, (n_episodes, c.horizon, arm.nu))
     in_command = jnp.where(cond.noise_disturbance, 0.0, eps)
-    if game.disturbs:
-        moment = jnp.asarray(arm.actuator_moment(), eps.dtype)  # (nu, nv)
-        scale = jnp.where(cond.noise_disturbance, 0.5 * (high - low), 0.0).astype(eps.dtype)
-        disturbance = (eps * scale) @ moment  # (B, T, nv), N m
-    else:
-        disturbance = jnp.zeros((intents.shape[0], c.horizon, arm.nv), eps.dtype)
+    if not game.disturbs:
+        return ActionNoise(in_command, None)
+    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+    moment = jnp.asarray(arm.actuator_moment(), eps.dtype)  # (nu, nv)
+    scale = jnp.where(cond.noise_disturbance, 0.5 * (high - low), 0.0).astype(eps.dtype)
+    return ActionNoise(in_command, (eps * scale) @ moment)
 
-    def one(intent, noise, push):
+
+def play(
+    game: Game,
+    sender: Any,
+    intents: jax.Array,
+    noise: ActionNoise,
+    policy: SenderFn = agents.mlp_sender,
+) -> Episodes:
+    """Rolls out ``policy`` with parameters ``sender`` once per intent of ``intents`` (B,) under
+    the given ``noise``: torque = squash(action + noise.command), with noise.disturbance on the
+    joints; Phi from the simulator's actuator forces."""
+    c, arm = game.config, game.arm
+    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+
+    def one(intent, command_noise, push):
         onehot = jax.nn.one_hot(intent, game.n_intents)
 
         def controller(t, qpos, qvel):
             progress = t.astype(qpos.dtype) / c.horizon
-            return agents.sender_torque(sender, qpos, qvel, progress, onehot, noise[t], low, high)
+            obs = agents.sender_observation(qpos, qvel, progress, onehot)
+            return agents.squash(policy(sender, obs) + command_noise[t], low, high)
 
         traj = rollout(
             arm,
@@ -273,12 +300,26 @@ def generate(
             c.substeps,
             remat=c.remat,
             linalg=c.linalg,
-            disturbance=push if game.disturbs else None,
+            disturbance=push,
         )
         return traj, energy(traj, arm.timestep, c.energy_kind)
 
-    traj, phi = jax.vmap(one)(intents, in_command, disturbance)
+    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance)
     return Episodes(intents, traj, phi)
+
+
+def generate(
+    game: Game,
+    sender: Any,
+    intents: jax.Array,
+    key: jax.Array,
+    condition: Condition | None = None,
+    policy: SenderFn = agents.mlp_sender,
+) -> Episodes:
+    """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``
+    (`action_noise`, then `play`). ``policy`` is the sender's function (default: mjcomm's MLP)."""
+    noise = action_noise(game, key, intents.shape[0], condition)
+    return play(game, sender, intents, noise, policy)
 
 
 def observe(game: Game, episodes: Episodes, key: jax.Array, kind: str) -> jax.Array:
