@@ -356,6 +356,67 @@ def cmd_bench(args) -> None:
     bench.main(args)
 
 
+def cmd_benchmark(args) -> None:
+    from mjcomm import benchmark as B
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.force:
+        _fail(f"--out {out} is not empty: give a new folder, or --force to overwrite its results")
+    started = time.perf_counter()
+    results = B.run_benchmark(
+        args.method,
+        out,
+        suite=args.suite,
+        seeds=args.seeds,
+        scale=args.scale,
+        pool_dir=args.pool,
+        seed=args.seed,
+        progress=None if args.quiet else _announce,
+    )
+    print(
+        f"benchmark: {results['method']['name']} on {results['suite']}, pool"
+        f" {results['pool']['hash'][:16]}, {time.perf_counter() - started:.0f} s"
+    )
+    for name, task in results["tasks"].items():
+        m = task["metrics"]
+        print(
+            f"  {name}: SP {m['sp']['iqm']:.3f}  CP {m['cp']['iqm']:.3f}  to pool"
+            f" {m['cp_to_pool']['iqm']:.3f}  from pool {m['cp_from_pool']['iqm']:.3f}"
+            f"  (majority {task['majority']:.3f})"
+        )
+    print(f"wrote {out / 'results.json'}, results.md, index.html")
+
+
+def _add_benchmark(sub) -> None:
+    """The ``mjcomm benchmark`` subcommand."""
+    p = sub.add_parser(
+        "benchmark",
+        help="score a method on the zero-shot suite against a held-out partner pool",
+        description="Trains --seeds populations of a method on every task of the suite and "
+        "scores SP, CP within the method, CP against the partner pool in both directions, the "
+        "external observer both ways, the energy order and the causal check, each also "
+        "normalised by best-response receivers; writes results.json, results.md, index.html. "
+        "See docs/benchmark.md.",
+    )
+    p.add_argument(
+        "--method",
+        required=True,
+        help="a registered method (paper, paper_nocurr, frequency, reinforce, random, "
+        "scripted), package.module:Attr or path/to/file.py:Attr",
+    )
+    p.add_argument("--out", required=True, help="folder for the results")
+    p.add_argument("--suite", default="zs-v1", help="the suite (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=3, help="independent populations (default: 3)")
+    p.add_argument(
+        "--scale", type=float, default=1.0, help="share of the paper's budget, in (0, 1]"
+    )
+    p.add_argument("--pool", default=None, help="a partner pool folder (default: the bundled one)")
+    p.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
+    p.add_argument("--force", action="store_true", help="overwrite results in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_benchmark)
+
+
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     """--set, --force and --quiet, shared by the commands that train a population."""
     p.add_argument(
@@ -665,6 +726,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_reproduce,
         _add_discrete,
         _add_bench,
+        _add_benchmark,
     ):
         add(sub)
     return parser
@@ -676,8 +738,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     args.argv = argv
     from mjcomm.arm import ArmError
+    from mjcomm.benchmark import BenchmarkError
     from mjcomm.checkpoint import CheckpointError
     from mjcomm.config import ConfigError
+    from mjcomm.methods import MethodError
+    from mjcomm.pool import PoolError
     from mjcomm.population import SignalStop
     from mjcomm.programs import compile_threads
     from mjcomm.render import RenderError
@@ -691,7 +756,17 @@ def main(argv: list[str] | None = None) -> None:
         compile_threads()  # a bad MJCOMM_COMPILE_THREADS fails here, before any work
         initialize()
         args.func(args)
-    except (ConfigError, ArmError, RunDirError, CheckpointError, RenderError, ShardingError) as e:
+    except (
+        ConfigError,
+        ArmError,
+        RunDirError,
+        CheckpointError,
+        RenderError,
+        ShardingError,
+        BenchmarkError,
+        MethodError,
+        PoolError,
+    ) as e:
         _fail(str(e))
     except TrainingDivergedError as e:
         print(f"mjcomm: error: {e}", file=sys.stderr)

@@ -3,7 +3,8 @@
 A pool folder holds, per task of a suite, groups of agents that share their functions:
 
     manifest.json                  version, suite, the rules of each task, groups, SHA-256 of files
-    <task>/<group>.sender.jaxexp   serialized `jax.export.Exported`: (leaves, obs (b, D_s)) -> (b, nu)
+    <task>/<group>.sender.jaxexp   a serialized `jax.export.Exported`:
+                                   (leaves, obs (b, D_s)) -> (b, nu)
     <task>/<group>.receiver.jaxexp (leaves, view (b, D_r)) -> (b, N)
     <task>/<group>.params.npz      sender_000.., receiver_000..: parameter leaves, leading (M,) axis
 
@@ -111,10 +112,17 @@ def export_group(folder: Path, task: Task, name: str, agents: Agents) -> list[Pa
     return paths
 
 
-def save_pool(folder: Path, suite: str, tasks: list[Task], groups: dict[str, list[tuple]]) -> str:
-    """Writes a pool: ``groups[task.name]`` lists (name, members, agents). Returns its hash."""
+def save_pool(
+    folder: Path,
+    suite: str,
+    tasks: list[Task],
+    groups: dict[str, list[tuple]],
+    built: dict | None = None,
+) -> str:
+    """Writes a pool: ``groups[task.name]`` lists (name, members, agents); ``built`` (how it was
+    made: command, machine) goes into the manifest. Returns the pool's hash."""
     folder = Path(folder)
-    manifest = {"version": POOL_VERSION, "suite": suite, "tasks": {}}
+    manifest = {"version": POOL_VERSION, "suite": suite, "built": built or {}, "tasks": {}}
     for task in tasks:
         entries = []
         for name, members, agents in groups[task.name]:

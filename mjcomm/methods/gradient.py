@@ -55,6 +55,9 @@ class GradientMethod:
         if ruled:
             raise MethodError(f"method {self.name!r}: {ruled} are the task's rules, not a method's")
         batch, iterations = budget_shape(task.episodes)
+        # chunks of log_every iterations; curriculum and protocol both whole chunks
+        log_every = max(1, min(50, iterations // 20))
+        iterations = max(5 * log_every, iterations // (5 * log_every) * 5 * log_every)
         curriculum = iterations // 5 if self.torque_curriculum else 0
         values = dict(
             population_size=n_pairs,
@@ -62,7 +65,7 @@ class GradientMethod:
             iterations=iterations - curriculum,
             curriculum_iterations=curriculum,
             intent_curriculum=self.intent_curriculum,
-            log_every=max(1, min(50, iterations // 4)),
+            log_every=log_every,
             checkpoint_every=0,
         )
         return from_dict({**values, **self.overrides}, base=task.config)

@@ -1,0 +1,620 @@
+"""The zero-shot benchmark: a suite of tasks, a method's populations scored against each other
+and against a held-out partner pool, written as results.json / results.md / index.html.
+
+Per task and seed (one population of P pairs), on fresh episodes of every sender:
+- ``sp``: self-play accuracy; ``cp``: cross-play within the population (P x P off-diagonal,
+  with the delete-one-pair jackknife s.e.m., `mjcomm.metrics.cp_jackknife_sem`);
+- ``cp_to_pool``: the method's senders decoded by the pool's receivers; ``cp_from_pool``: the
+  pool's senders decoded by the method's receivers;
+- ``observer_{trajectory,energy}_on_method``: an external observer trained on the pool's
+  senders' episodes and tested on the method's; ``..._on_pool``: trained on the population's
+  senders and tested on the pool's;
+- ``energy_spearman``: Spearman of intent frequency rank and mean energy per intent (+1: rarer
+  intents cost more), mean over the population's senders;
+- ``causal_shuffled_sp``: self-play with messages shuffled across episodes (must fall to the
+  majority baseline: the receivers read the message, not a side channel).
+Each accuracy is also normalised, (acc - majority) / (best_response - majority), where the
+best response is a receiver trained on that one sender (0: the majority baseline; 1: as well
+as a dedicated receiver). Seeds are aggregated by the interquartile mean (IQM) with a
+percentile-bootstrap 95% interval.
+
+Sizes: at ``scale`` F the training budget is F x the paper's, P = max(3, round(10 F)) pairs, and
+the evaluation's receivers and observers train max(100, 1000 F) iterations of max(64, 512 F)
+episodes per sender; accuracies use max(512, 4096 F) fresh episodes per sender.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import html
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mjcomm import agents as A
+from mjcomm import config as C
+from mjcomm import game as G
+from mjcomm import methods as M
+from mjcomm import pool as PL
+from mjcomm.intents import sample_intents
+from mjcomm.methods.baselines import fresh_receivers
+from mjcomm.methods.gradient import PAPER_EPISODES
+from mjcomm.metrics import cp_jackknife_sem, cp_mean, spearman
+
+SCHEMA_VERSION = 1
+SUITES: dict[str, dict] = {
+    "zs-v1": {
+        "n_intents": (2, 5, 10),
+        "rules": {"distribution": "zipf", "receiver_input": "trajectory", "energy_weight": 0.5},
+        "population_size": 10,
+        "episodes": PAPER_EPISODES,
+    },
+    # zs-v1's N = 2 task alone, to check a method end to end in minutes
+    "zs-smoke": {
+        "n_intents": (2,),
+        "rules": {"distribution": "zipf", "receiver_input": "trajectory", "energy_weight": 0.5},
+        "population_size": 10,
+        "episodes": PAPER_EPISODES,
+    },
+}
+"""Suites: N per task, the rules every task shares (over `Config` defaults), P and the
+budget (sender episodes per pair) at scale 1."""
+
+DEFAULT_POOL = Path(__file__).parent / "pools"
+POOL_OF = {"zs-smoke": "zs-v1"}
+"""The bundled pool a suite uses when it has none of its own."""
+METRICS = (
+    "sp",
+    "cp",
+    "cp_to_pool",
+    "cp_from_pool",
+    "observer_trajectory_on_method",
+    "observer_energy_on_method",
+    "observer_trajectory_on_pool",
+    "observer_energy_on_pool",
+    "causal_shuffled_sp",
+    "energy_spearman",
+)
+"""Per-seed figures of every task, in results order (see the module docstring)."""
+NORMALISED = METRICS[:8]
+"""The accuracies that are also reported normalised by the best response."""
+
+
+class BenchmarkError(ValueError):
+    """Bad benchmark input (one-line message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """Evaluation sizes at one scale (see the module docstring)."""
+
+    population_size: int
+    iterations: int
+    batch: int
+    eval_draws: int
+
+    @classmethod
+    def at(cls, scale: float, suite: dict) -> Sizes:
+        batch = max(64, round(512 * scale))
+        return cls(
+            population_size=max(3, round(suite["population_size"] * scale)),
+            iterations=max(100, round(1000 * scale)),
+            batch=batch,
+            eval_draws=math.ceil(max(512, 4096 * scale) / batch),
+        )
+
+
+def suite_tasks(
+    suite: str = "zs-v1", scale: float = 1.0, population_size: int | None = None
+) -> list[M.Task]:
+    """The tasks of ``suite`` at ``scale`` (budget and P scaled, or P = ``population_size``;
+    the rules never are)."""
+    if suite not in SUITES:
+        raise BenchmarkError(f"unknown suite {suite!r}: use one of {sorted(SUITES)}")
+    if not (isinstance(scale, int | float) and 0 < scale <= 1):
+        raise BenchmarkError(f"--scale {scale!r}: must be in (0, 1]")
+    spec = SUITES[suite]
+    sizes = Sizes.at(scale, spec)
+    tasks = []
+    for n in spec["n_intents"]:
+        config = C.from_dict({**spec["rules"], "n_intents": n})
+        episodes = max(1, round(spec["episodes"] * scale))
+        tasks.append(M.Task(f"n{n}", config, episodes, population_size or sizes.population_size))
+    return tasks
+
+
+def suite_hash(suite: str) -> str:
+    """A short hash of a suite's definition and its tasks' rules."""
+    tasks = suite_tasks(suite)
+    text = json.dumps(
+        {"suite": SUITES[suite], "rules": [M.rules_of(t.config) for t in tasks]},
+        sort_keys=True,
+        default=list,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean: the mean of the values left after cutting floor(n/4) from each end."""
+    x = np.sort(np.asarray(x, dtype=np.float64))
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan")
+    cut = x.size // 4
+    return float(x[cut : x.size - cut].mean())
+
+
+def bootstrap_ci(x: np.ndarray, stat: Callable = iqm, n: int = 2000, seed: int = 0) -> list:
+    """Percentile-bootstrap 95% interval of ``stat`` over the values ``x`` (resampled)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return [float("nan"), float("nan")]
+    rng = np.random.default_rng(seed)
+    stats = [stat(x[rng.integers(0, x.size, x.size)]) for _ in range(n)]
+    return [float(np.percentile(stats, 2.5)), float(np.percentile(stats, 97.5))]
+
+
+def aggregate(per_seed: list[float]) -> dict:
+    """{'per_seed', 'iqm', 'ci95'} of one figure over seeds."""
+    return {
+        "per_seed": list(map(float, per_seed)),
+        "iqm": iqm(per_seed),
+        "ci95": bootstrap_ci(per_seed),
+    }
+
+
+class _Groups:
+    """The senders and receivers a task's evaluation plays: the method's, then each pool group."""
+
+    def __init__(self, method: M.Agents, pool: list[PL.PoolGroup]):
+        self.names = ["method"] + [g.name for g in pool]
+        self.agents = [method] + [g.agents for g in pool]
+        self.sizes = [a.size for a in self.agents]
+        self.start = np.cumsum([0] + self.sizes)[:-1].tolist()
+        self.total = int(sum(self.sizes))
+
+    def slice(self, g: int) -> slice:
+        return slice(self.start[g], self.start[g] + self.sizes[g])
+
+
+def _sampler(task: M.Task, groups: _Groups, batch: int) -> Callable:
+    """sample(key) -> (views (A, B, D), energy views (A, B, 1), intents (A, B), energy (A, B))
+    of every sender of every group; groups draw with keys folded from ``key``."""
+    game = task.game
+    probs = jnp.asarray(game.probs, jnp.float32)
+
+    def sample(key):
+        outs = []
+        for g, agents in enumerate(groups.agents):
+            keys = jax.random.split(jax.random.fold_in(key, g), agents.size)
+
+            def one(s, k, agents=agents):
+                ki, ka, ko = jax.random.split(k, 3)
+                intents = sample_intents(ki, probs, batch)
+                ep = G.generate(game, s, intents, ka, policy=agents.sender)
+                view = G.observe(game, ep, ko, "trajectory")
+                return view, G.observe(game, ep, ko, "energy"), intents, ep.energy
+
+            outs.append(jax.vmap(one)(agents.sender_params, keys))
+        return tuple(jnp.concatenate(parts) for parts in zip(*outs, strict=True))
+
+    return sample
+
+
+def _accuracy(logits_fn, params, views, intents) -> jax.Array:
+    """Accuracy (R, A) of each of R receivers on each of A senders' episodes."""
+
+    def per_receiver(p):
+        logits = jax.vmap(jax.vmap(logits_fn, (None, 0)), (None, 0))(p, views)
+        return jnp.mean(jnp.argmax(logits, -1) == intents, axis=-1)
+
+    return jax.vmap(per_receiver)(params)
+
+
+def _fit(task: M.Task, groups: _Groups, n_seeds: int, sizes: Sizes, key: jax.Array) -> dict:
+    """Trains the evaluation's own receivers on fresh episodes, all in one scan:
+    'best_response' (A,) one trajectory receiver per sender; 'pool_observer' {kind: (1,)}
+    trained on the pool's senders; 'method_observer' {kind: (S,)} one per population."""
+    sample = _sampler(task, groups, sizes.batch)
+    n_method = groups.sizes[0]
+    p_pop = n_method // n_seeds
+    h, n = task.config.hidden_size, task.n_intents
+    masks = np.zeros((1 + n_seeds, groups.total), np.float32)  # (observers, senders)
+    masks[0, n_method:] = 1.0
+    for s in range(n_seeds):
+        masks[1 + s, s * p_pop : (s + 1) * p_pop] = 1.0
+    k_br, k_obs, k_data = jax.random.split(key, 3)
+    params = {
+        "best_response": fresh_receivers(task, jax.random.split(k_br, groups.total), h),
+        "trajectory": fresh_receivers(task, jax.random.split(k_obs, len(masks)), h),
+        "energy": jax.vmap(lambda k: A.receiver_init(k, 1, n, h))(
+            jax.random.split(jax.random.fold_in(k_obs, 1), len(masks))
+        ),
+    }
+    optimizer = optax.adam(3e-3)
+    masks = jnp.asarray(masks)
+
+    def ce(p, view, intents):  # view (B, D) of one sender
+        return jnp.mean(G.cross_entropy(A.receiver_logits(p, view), intents))
+
+    def observer_loss(p, mask, views, intents):  # views (A, B, D)
+        per_sender = jax.vmap(ce, (None, 0, 0))(p, views, intents)
+        return jnp.sum(per_sender * mask) / jnp.sum(mask)
+
+    def step(carry, k):
+        p, s = carry
+        views, energy_views, intents, _ = sample(k)
+        grads = {
+            "best_response": jax.vmap(jax.grad(ce))(p["best_response"], views, intents),
+            "trajectory": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
+                p["trajectory"], masks, views, intents
+            ),
+            "energy": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
+                p["energy"], masks, energy_views, intents
+            ),
+        }
+        updates, s = _update(optimizer, grads, s, p)
+        return (optax.apply_updates(p, updates), s), None
+
+    state = {k: jax.vmap(optimizer.init)(v) for k, v in params.items()}
+    keys = jax.random.split(k_data, sizes.iterations)
+    (params, _), _ = jax.jit(lambda c: jax.lax.scan(step, c, keys))((params, state))
+    return params
+
+
+def _update(optimizer, grads: dict, state: dict, params: dict):
+    updates, new_state = {}, {}
+    for k in grads:
+        updates[k], new_state[k] = jax.vmap(optimizer.update)(grads[k], state[k], params[k])
+    return updates, new_state
+
+
+def _measure(task: M.Task, groups: _Groups, fitted: dict, sizes: Sizes, key: jax.Array) -> dict:
+    """Accuracies on fresh episodes, summed over ``sizes.eval_draws`` draws then averaged:
+    'receivers' {group: (R_g, A)}; 'best_response' (A,); 'observer' {kind: (1 + S, A)};
+    'shuffled' (P_method,); 'energy' (A, N) mean Phi per intent."""
+    sample = _sampler(task, groups, sizes.batch)
+    n = task.n_intents
+    n_method = groups.sizes[0]
+
+    def draw(k):
+        views, energy_views, intents, energy = sample(k)
+        out = {
+            "receivers": {
+                name: _accuracy(a.receiver, a.receiver_params, views, intents)
+                for name, a in zip(groups.names, groups.agents, strict=True)
+            },
+            "observer": {
+                "trajectory": _accuracy(A.receiver_logits, fitted["trajectory"], views, intents),
+                "energy": _accuracy(A.receiver_logits, fitted["energy"], energy_views, intents),
+            },
+        }
+        br = jax.vmap(lambda p, v, i: jnp.mean(jnp.argmax(A.receiver_logits(p, v), -1) == i))
+        out["best_response"] = br(fitted["best_response"], views, intents)
+        perm = jax.random.permutation(jax.random.fold_in(k, 7), views.shape[1])
+        method = groups.agents[0]
+        own = jax.vmap(
+            lambda p, v, i: jnp.mean(
+                jnp.argmax(jax.vmap(method.receiver, (None, 0))(p, v[perm]), -1) == i
+            )
+        )
+        out["shuffled"] = own(method.receiver_params, views[:n_method], intents[:n_method])
+        total = jax.vmap(lambda e, i: jax.ops.segment_sum(e, i, num_segments=n))(energy, intents)
+        count = jax.vmap(lambda e, i: jax.ops.segment_sum(jnp.ones_like(e), i, num_segments=n))(
+            energy, intents
+        )
+        out["energy_sum"], out["energy_count"] = total, count
+        return out
+
+    draw = jax.jit(draw)
+    acc = None
+    for i in range(sizes.eval_draws):
+        out = jax.device_get(draw(jax.random.fold_in(key, i)))
+        acc = out if acc is None else jax.tree_util.tree_map(np.add, acc, out)
+    result = jax.tree_util.tree_map(lambda x: np.asarray(x) / sizes.eval_draws, acc)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        result["energy"] = acc["energy_sum"] / acc["energy_count"]
+    return result
+
+
+def _normalised(acc: np.ndarray, best: np.ndarray, majority: float) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (np.asarray(acc) - majority) / (np.asarray(best) - majority)
+
+
+def score_task(
+    task: M.Task, method: M.Agents, pool: list[PL.PoolGroup], n_seeds: int, sizes: Sizes, key
+) -> dict:
+    """All figures of one task for the method's S populations (its agents hold S * P pairs,
+    population s the pairs s*P .. s*P+P-1) against ``pool``."""
+    groups = _Groups(method, pool)
+    k_fit, k_measure = jax.random.split(key)
+    fitted = _fit(task, groups, n_seeds, sizes, k_fit)
+    m = _measure(task, groups, fitted, sizes, k_measure)
+    maj = task.majority
+    n_method = groups.sizes[0]
+    p_pop = n_method // n_seeds
+    best = m["best_response"]  # (A,)
+    within = m["receivers"]["method"]  # (R = method receivers, A senders)
+    pool_r = np.concatenate([m["receivers"][g.name] for g in pool], axis=0)  # (M, A)
+    pool_idx = np.arange(n_method, groups.total)
+    raw = {k: [] for k in METRICS}
+    norm = {k: [] for k in NORMALISED}
+    rank = np.arange(task.n_intents)
+    for s in range(n_seeds):
+        idx = np.arange(s * p_pop, (s + 1) * p_pop)
+        block = within[np.ix_(idx, idx)].T  # (senders, receivers)
+        nblock = _normalised(block, best[idx][:, None], maj)
+        off = ~np.eye(p_pop, dtype=bool)
+        to_pool = pool_r[:, idx].T  # (senders, M)
+        from_pool = within[np.ix_(idx, pool_idx)].T  # (M senders, receivers)
+        figures = {
+            "sp": (np.diag(block).mean(), np.diag(nblock).mean()),
+            "cp": (cp_mean(block), nblock[off].mean()),
+            "cp_to_pool": (to_pool.mean(), _normalised(to_pool, best[idx][:, None], maj).mean()),
+            "cp_from_pool": (
+                from_pool.mean(),
+                _normalised(from_pool, best[pool_idx][:, None], maj).mean(),
+            ),
+        }
+        for kind in ("trajectory", "energy"):
+            on_method = m["observer"][kind][0, idx]
+            on_pool = m["observer"][kind][1 + s, pool_idx]
+            figures[f"observer_{kind}_on_method"] = (
+                on_method.mean(),
+                _normalised(on_method, best[idx], maj).mean(),
+            )
+            figures[f"observer_{kind}_on_pool"] = (
+                on_pool.mean(),
+                _normalised(on_pool, best[pool_idx], maj).mean(),
+            )
+        for k, (r, q) in figures.items():
+            raw[k].append(float(r))
+            norm[k].append(float(q))
+        raw["causal_shuffled_sp"].append(float(m["shuffled"][idx].mean()))
+        energy = m["energy"][idx]
+        rho = [spearman(rank, e) for e in energy if np.all(np.isfinite(e))]
+        raw["energy_spearman"].append(float(np.mean(rho)) if rho else float("nan"))
+    sems = []
+    for s in range(n_seeds):
+        idx = np.arange(s * p_pop, (s + 1) * p_pop)
+        sems.append(cp_jackknife_sem(within[np.ix_(idx, idx)].T))
+    metrics = {}
+    for k in METRICS:
+        metrics[k] = aggregate(raw[k])
+        if k in norm:
+            metrics[k]["normalised"] = aggregate(norm[k])
+    metrics["cp"]["sem_per_seed"] = sems
+    pool_sp = [
+        float(np.diag(m["receivers"][g.name][:, groups.slice(i + 1)]).mean())
+        for i, g in enumerate(pool)
+    ]
+    return {
+        "rules": M.rules_of(task.config),
+        "episodes": task.episodes,
+        "population_size": p_pop,
+        "majority": maj,
+        "metrics": metrics,
+        "best_response_method": float(best[:n_method].mean()),
+        "best_response_pool": float(best[n_method:].mean()),
+        "pool_sp": dict(zip([g.name for g in pool], pool_sp, strict=True)),
+        "energy_per_intent_method": np.nanmean(m["energy"][:n_method], axis=0).tolist(),
+    }
+
+
+def method_keys(seed: int, n_seeds: int, n_pairs: int, task_index: int) -> jax.Array:
+    """(S * P, 2) keys of the method's pairs for one task: population s, pair i gets
+    fold_in(fold_in(fold_in(PRNGKey(seed), task), s), i)."""
+    root = jax.random.fold_in(jax.random.PRNGKey(seed), task_index)
+    return jnp.stack(
+        [
+            jax.random.fold_in(jax.random.fold_in(root, s), i)
+            for s in range(n_seeds)
+            for i in range(n_pairs)
+        ]
+    )
+
+
+def run_benchmark(
+    method_spec: str,
+    out: Path,
+    suite: str = "zs-v1",
+    seeds: int = 3,
+    scale: float = 1.0,
+    pool_dir: Path | None = None,
+    seed: int = 0,
+    progress: Callable[[str], Any] | None = None,
+    sizes: Sizes | None = None,
+) -> dict:
+    """Trains ``seeds`` populations of the method on every task of ``suite`` and scores them
+    (`score_task`); writes ``out``/results.json, results.md and index.html.
+
+    Raises:
+        BenchmarkError, mjcomm.methods.MethodError, mjcomm.pool.PoolError: bad input, before
+            any training.
+    """
+    if not isinstance(seeds, int) or seeds < 1:
+        raise BenchmarkError(f"--seeds {seeds!r}: must be a positive integer")
+    tasks = suite_tasks(suite, scale, sizes.population_size if sizes else None)
+    pool_dir = Path(pool_dir) if pool_dir else DEFAULT_POOL / POOL_OF.get(suite, suite)
+    pool = PL.load_pool(pool_dir, tasks)
+    method = M.load(method_spec)
+    sizes = sizes or Sizes.at(scale, SUITES[suite])
+    say = progress or (lambda line: None)
+    results = {
+        "schema_version": SCHEMA_VERSION,
+        "suite": suite,
+        "suite_hash": suite_hash(suite),
+        "scale": scale,
+        "seeds": seeds,
+        "seed": seed,
+        "method": {"spec": method_spec, "name": method.name},
+        "pool": {
+            "path": pool_dir.name,
+            "hash": pool.hash,
+            "members": {t: sum(g.agents.size for g in groups) for t, groups in pool.tasks.items()},
+        },
+        "sizes": dataclasses.asdict(sizes),
+        "tasks": {},
+        "seconds": {},
+    }
+    from mjcomm.checkpoint import provenance
+
+    results["provenance"] = provenance()
+    for i, task in enumerate(tasks):
+        n_pairs = seeds * task.population_size
+        say(f"{task.name}: training {method.name}, {seeds} x {task.population_size} pairs")
+        t0 = time.perf_counter()
+        agents = M.check_agents(
+            method.train(task, method_keys(seed, seeds, task.population_size, i)),
+            task,
+            n_pairs,
+            method_spec,
+        )
+        jax.block_until_ready(agents.sender_params)
+        t1 = time.perf_counter()
+        say(
+            f"{task.name}: scoring against the pool"
+            f" ({results['pool']['members'][task.name]} agents)"
+        )
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i), 0)
+        results["tasks"][task.name] = score_task(
+            task, agents, pool.tasks[task.name], seeds, sizes, key
+        )
+        results["seconds"][task.name] = {
+            "train": round(t1 - t0, 1),
+            "score": round(time.perf_counter() - t1, 1),
+        }
+        headline = results["tasks"][task.name]["metrics"]
+        say(
+            f"{task.name}: SP {headline['sp']['iqm']:.3f}, CP {headline['cp']['iqm']:.3f},"
+            f" CP to pool {headline['cp_to_pool']['iqm']:.3f}"
+        )
+    write_results(Path(out), results)
+    return results
+
+
+LABELS = {
+    "sp": "SP",
+    "cp": "CP (within)",
+    "cp_to_pool": "CP: senders -> pool receivers",
+    "cp_from_pool": "CP: pool senders -> receivers",
+    "observer_trajectory_on_method": "observer (trajectory), pool-trained, on the method",
+    "observer_energy_on_method": "observer (energy), pool-trained, on the method",
+    "observer_trajectory_on_pool": "observer (trajectory), method-trained, on the pool",
+    "observer_energy_on_pool": "observer (energy), method-trained, on the pool",
+    "causal_shuffled_sp": "causal check: SP with shuffled messages",
+    "energy_spearman": "energy order: Spearman with frequency rank",
+}
+
+
+def _cell(fig: dict) -> str:
+    lo, hi = fig["ci95"]
+    return f"{fig['iqm']:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def results_markdown(results: dict) -> str:
+    """results.md: one table per task (IQM over seeds [bootstrap 95% CI]), raw and normalised."""
+    r = results
+    lines = [
+        f"# {r['method']['name']} on {r['suite']} (scale {r['scale']}, {r['seeds']} seeds)",
+        "",
+        f"Method `{r['method']['spec']}`; suite hash `{r['suite_hash']}`;"
+        f" pool `{r['pool']['path']}`"
+        f" (SHA-256 `{r['pool']['hash'][:16]}`); commit `{r['provenance']['commit']}`;"
+        f" devices {', '.join(r['provenance']['devices'])}.",
+        "",
+        "Figures: interquartile mean over seeds [percentile-bootstrap 95% interval]."
+        " Normalised: (acc - majority) / (best response - majority).",
+    ]
+    for name, t in r["tasks"].items():
+        m = t["metrics"]
+        lines += [
+            "",
+            f"## {name}: N = {t['rules']['n_intents']}, P = {t['population_size']},"
+            f" majority {t['majority']:.3f}",
+            "",
+            "| figure | accuracy | normalised |",
+            "| --- | --- | --- |",
+        ]
+        for k in METRICS:
+            norm = _cell(m[k]["normalised"]) if "normalised" in m[k] else ""
+            lines.append(f"| {LABELS[k]} | {_cell(m[k])} | {norm} |")
+        sem = ", ".join(f"{x:.3f}" for x in m["cp"]["sem_per_seed"])
+        lines += [
+            "",
+            f"CP s.e.m. per seed (jackknife over pairs): {sem}. Best response: method senders"
+            f" {t['best_response_method']:.3f}, pool senders {t['best_response_pool']:.3f}."
+            f" Seconds: train {r['seconds'][name]['train']}, score {r['seconds'][name]['score']}.",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def results_html(results: dict) -> str:
+    """index.html: the results tables as a static page (no scripts)."""
+    body = []
+    for line in results_markdown(results).splitlines():
+        if line.startswith("# "):
+            body.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("## "):
+            body.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("| ---"):
+            continue
+        elif line.startswith("|"):
+            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+            tag = "th" if cells[0] == "figure" else "td"
+            body.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
+        elif line:
+            body.append(f"<p>{html.escape(line)}</p>")
+    text, out, in_table = body, [], False
+    for item in text:
+        if item.startswith("<tr>") and not in_table:
+            out.append("<table>")
+            in_table = True
+        if not item.startswith("<tr>") and in_table:
+            out.append("</table>")
+            in_table = False
+        out.append(item)
+    if in_table:
+        out.append("</table>")
+    style = (
+        "body{font-family:sans-serif;max-width:60em;margin:2em auto}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em .6em}"
+    )
+    return (
+        "<!doctype html><html><head><meta charset='utf-8'><title>mjcomm benchmark</title>"
+        f"<style>{style}</style></head><body>\n" + "\n".join(out) + "\n</body></html>\n"
+    )
+
+
+def schema() -> dict:
+    """The JSON Schema of results.json."""
+    return json.loads((Path(__file__).parent / "results.schema.json").read_text())
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+def write_results(out: Path, results: dict) -> None:
+    """Writes results.json (NaN as null), results.md and index.html into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
+    (out / "results.md").write_text(results_markdown(results))
+    (out / "index.html").write_text(results_html(results))

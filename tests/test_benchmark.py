@@ -1,0 +1,193 @@
+"""The benchmark: methods plug in from outside, pools reload bit-identically in a new process
+and refuse corruption, a sender that ignores its intent scores at the majority baseline, the
+causal check holds, and results.json validates against its schema."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import jsonschema
+import numpy as np
+import pytest
+
+from mjcomm import benchmark as B
+from mjcomm import methods as M
+from mjcomm import pool as PL
+from mjcomm.methods.baselines import RandomSender, ScriptedSender
+
+from .conftest import REPO, mjcomm_cli
+
+SIZES = B.Sizes(population_size=3, iterations=60, batch=48, eval_draws=4)
+
+
+@pytest.fixture(scope="module")
+def task():
+    return B.suite_tasks("zs-smoke", 0.001, population_size=3)[0]
+
+
+@pytest.fixture(scope="module")
+def pool_dir(tmp_path_factory, task):
+    """A pool of the smoke task: a scripted sender (2 copies) and 2 intent-blind senders."""
+    out = tmp_path_factory.mktemp("pool")
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    groups = {
+        task.name: [
+            ("scripted", [{"method": "scripted"}] * 2, ScriptedSender().train(task, keys)),
+            ("blind", [{"method": "random"}] * 2, RandomSender().train(task, keys)),
+        ]
+    }
+    PL.save_pool(out, "zs-smoke", [task], groups, built={"command": "test"})
+    return out
+
+
+PROBE = """
+import sys, numpy as np, jax, jax.numpy as jnp
+import mjcomm
+from mjcomm import benchmark as B, pool as PL
+task = B.suite_tasks("zs-smoke", 0.001, population_size=3)[0]
+pool = PL.load_pool(sys.argv[1], [task])
+obs = jax.random.normal(jax.random.PRNGKey(1), (7, task.sender_observation_size))
+view = jax.random.normal(jax.random.PRNGKey(2), (7, task.view_size))
+out = {}
+for g in pool.tasks[task.name]:
+    a = g.agents
+    each = lambda f, p, x: jax.vmap(jax.vmap(f, (None, 0)), (0, None))(p, x)
+    out[g.name + "_s"] = np.asarray(each(a.sender, a.sender_params, obs))
+    out[g.name + "_r"] = np.asarray(each(a.receiver, a.receiver_params, view))
+np.savez(sys.argv[2], **out)
+"""
+
+
+def test_pool_reloads_bit_identically_in_a_new_process(pool_dir, task, tmp_path):
+    out = tmp_path / "probe.npz"
+    subprocess.run([sys.executable, "-c", PROBE, str(pool_dir), str(out)], check=True, cwd=REPO)
+    pool = PL.load_pool(pool_dir, [task])
+    obs = jax.random.normal(jax.random.PRNGKey(1), (7, task.sender_observation_size))
+    view = jax.random.normal(jax.random.PRNGKey(2), (7, task.view_size))
+    fresh = {
+        "scripted": ScriptedSender().train(task, jax.random.split(jax.random.PRNGKey(0), 2)),
+    }
+    with np.load(out) as z:
+        for g in pool.tasks[task.name]:
+            a = g.agents
+            s = jax.vmap(jax.vmap(a.sender, (None, 0)), (0, None))(a.sender_params, obs)
+            r = jax.vmap(jax.vmap(a.receiver, (None, 0)), (0, None))(a.receiver_params, view)
+            np.testing.assert_array_equal(z[g.name + "_s"], s)  # bit-identical across processes
+            np.testing.assert_array_equal(z[g.name + "_r"], r)
+            if g.name in fresh:  # and the exported functions compute what the originals do
+                f = fresh[g.name]
+                ref = jax.vmap(jax.vmap(f.sender, (None, 0)), (0, None))(f.sender_params, obs)
+                np.testing.assert_allclose(s, ref, rtol=1e-6, atol=1e-6)
+    assert pool.hash == PL.sha256(pool_dir / "manifest.json")
+
+
+def test_corrupted_or_foreign_pool_is_refused(pool_dir, task, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(pool_dir, bad)
+    npz = bad / task.name / "scripted.params.npz"
+    data = bytearray(npz.read_bytes())
+    data[-20] ^= 0xFF
+    npz.write_bytes(bytes(data))
+    with pytest.raises(PL.PoolError, match="SHA-256"):
+        PL.load_pool(bad, [task])
+    proc = mjcomm_cli(
+        "benchmark", "--method", "random", "--suite", "zs-smoke", "--pool", bad,
+        "--out", tmp_path / "o", check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "SHA-256" in proc.stderr
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    other = B.suite_tasks("zs-v1", 0.001)[1]  # n5: not in the smoke pool
+    with pytest.raises(PL.PoolError, match="no task 'n5'"):
+        PL.load_pool(pool_dir, [other])
+    with pytest.raises(PL.PoolError, match="no manifest.json"):
+        PL.load_pool(tmp_path, [task])
+
+
+BAD_METHOD = """
+import jax, jax.numpy as jnp
+from mjcomm.methods import Agents
+
+class WrongShapes:
+    name = "wrong"
+    def train(self, task, keys):
+        p = {"w": jnp.zeros((keys.shape[0], 3))}
+        return Agents(p, p, lambda p, obs: jnp.zeros(7), lambda p, v: jnp.zeros(task.n_intents))
+"""
+
+
+def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path, pool_dir):
+    assert M.load("paper").name == "paper"
+    assert isinstance(M.load("mjcomm.methods.baselines:ScriptedSender"), ScriptedSender)
+    assert M.load(f"{REPO}/docs/examples/my_method.py:Codebook").name == "codebook"
+    with pytest.raises(M.MethodError, match="unknown method 'nope'"):
+        M.load("nope")
+    with pytest.raises(M.MethodError, match="has no attribute 'Missing'"):
+        M.load(f"{REPO}/docs/examples/my_method.py:Missing")
+    with pytest.raises(M.MethodError, match="no file"):
+        M.load("no/such/file.py:X")
+    bad = tmp_path / "bad_method.py"
+    bad.write_text(BAD_METHOD)
+    for spec, needle in (
+        ("nope", "unknown method 'nope'"),
+        (f"{REPO}/docs/examples/my_method.py:Missing", "has no attribute 'Missing'"),
+        (f"{bad}:WrongShapes", "expected (4,)"),
+    ):
+        proc = mjcomm_cli(
+            "benchmark", "--method", spec, "--suite", "zs-smoke", "--pool", pool_dir,
+            "--out", tmp_path / "o", check=False,
+        )  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert needle in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+
+
+def test_blind_senders_score_at_majority_and_the_causal_check_holds(task, pool_dir):
+    pool = PL.load_pool(pool_dir, [task]).tasks[task.name]
+    keys = B.method_keys(0, 2, 3, 0)
+    maj = task.majority
+    blind = M.check_agents(RandomSender().train(task, keys), task, 6, "random")
+    r = B.score_task(task, blind, pool, 2, SIZES, jax.random.PRNGKey(3))["metrics"]
+    for k in ("sp", "cp", "cp_to_pool", "observer_trajectory_on_method"):
+        assert abs(r[k]["iqm"] - maj) < 0.04, (k, r[k], maj)
+    scripted = ScriptedSender().train(task, keys)
+    s = B.score_task(task, scripted, pool, 2, SIZES, jax.random.PRNGKey(4))
+    m = s["metrics"]
+    assert m["sp"]["iqm"] > maj + 0.25 and m["cp"]["iqm"] > maj + 0.25
+    assert m["causal_shuffled_sp"]["iqm"] < maj + 0.05  # shuffled messages: the prior alone
+    assert m["sp"]["normalised"]["iqm"] > 0.8
+    # the scripted sender's energy rises with rarity: Spearman +1 with frequency rank
+    assert m["energy_spearman"]["iqm"] == pytest.approx(1.0)
+
+
+def test_iqm_and_bootstrap_closed_forms():
+    assert B.iqm([1, 2, 3, 4, 100, -50, 5, 6]) == pytest.approx(3.5)  # middle four of eight
+    assert B.iqm([2.0, 4.0, 9.0]) == pytest.approx(5.0)  # n < 4: nothing cut
+    lo, hi = B.bootstrap_ci([0.5] * 5)
+    assert lo == hi == 0.5
+    lo, hi = B.bootstrap_ci(np.arange(20.0))
+    assert lo < 9.5 < hi
+
+
+def test_external_method_through_the_cli_writes_valid_results(tmp_path, pool_dir):
+    out = tmp_path / "bench"
+    proc = mjcomm_cli(
+        "benchmark", "--method", REPO / "docs/examples/my_method.py:Codebook",
+        "--suite", "zs-smoke", "--scale", "0.001", "--seeds", "2", "--pool", pool_dir,
+        "--out", out,
+    )  # fmt: skip
+    assert "n2: SP" in proc.stdout
+    results = json.loads((out / "results.json").read_text())
+    jsonschema.validate(results, B.schema())
+    assert results["pool"]["hash"] == PL.sha256(pool_dir / "manifest.json")
+    t = results["tasks"]["n2"]
+    assert len(t["metrics"]["sp"]["per_seed"]) == 2
+    assert t["metrics"]["sp"]["iqm"] > t["majority"]  # each pair reads its own codebook
+    assert "| SP |" in (out / "results.md").read_text()
+    assert "<table>" in (out / "index.html").read_text()
+    broken = dict(results, schema_version=2)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(broken, B.schema())
+    again = mjcomm_cli("benchmark", "--method", "random", "--out", out, check=False)
+    assert again.returncode == 2 and "not empty" in again.stderr
