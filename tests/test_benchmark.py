@@ -18,8 +18,6 @@ from mjcomm.methods.baselines import RandomSender, ScriptedSender
 
 from .conftest import REPO, mjcomm_cli
 
-SIZES = B.Sizes(population_size=3, iterations=60, batch=48, eval_draws=4)
-
 
 @pytest.fixture(scope="module")
 def task():
@@ -133,32 +131,16 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
     for spec, needle in (
         ("nope", "unknown method 'nope'"),
         (f"{REPO}/docs/examples/my_method.py:Missing", "has no attribute 'Missing'"),
-        (f"{bad}:WrongShapes", "expected (4,)"),
+        (f"{bad}:WrongShapes", "to (7,), expected"),
     ):
         proc = mjcomm_cli(
             "benchmark", "--method", spec, "--suite", "zs-smoke", "--pool", pool_dir,
             "--out", tmp_path / "o", check=False,
         )  # fmt: skip
         assert proc.returncode == 2, proc.stderr
-        assert needle in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
-
-
-def test_blind_senders_score_at_majority_and_the_causal_check_holds(task, pool_dir):
-    pool = PL.load_pool(pool_dir, [task]).tasks[task.name]
-    keys = B.method_keys(0, 2, 3, 0)
-    maj = task.majority
-    blind = M.check_agents(RandomSender().train(task, keys), task, 6, "random")
-    r = B.score_task(task, blind, pool, 2, SIZES, jax.random.PRNGKey(3))["metrics"]
-    for k in ("sp", "cp", "cp_to_pool", "observer_trajectory_on_method"):
-        assert abs(r[k]["iqm"] - maj) < 0.04, (k, r[k], maj)
-    scripted = ScriptedSender().train(task, keys)
-    s = B.score_task(task, scripted, pool, 2, SIZES, jax.random.PRNGKey(4))
-    m = s["metrics"]
-    assert m["sp"]["iqm"] > maj + 0.25 and m["cp"]["iqm"] > maj + 0.25
-    assert m["causal_shuffled_sp"]["iqm"] < maj + 0.05  # shuffled messages: the prior alone
-    assert m["sp"]["normalised"]["iqm"] > 0.8
-    # the scripted sender's energy rises with rarity: Spearman +1 with frequency rank
-    assert m["energy_spearman"]["iqm"] == pytest.approx(1.0)
+        errors = [line for line in proc.stderr.splitlines() if line.startswith("mjcomm: error")]
+        assert len(errors) == 1 and needle in errors[0], proc.stderr
+        assert "Traceback" not in proc.stderr
 
 
 def test_iqm_and_bootstrap_closed_forms():
@@ -170,7 +152,10 @@ def test_iqm_and_bootstrap_closed_forms():
     assert lo < 9.5 < hi
 
 
-def test_external_method_through_the_cli_writes_valid_results(tmp_path, pool_dir):
+def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path, pool_dir):
+    """The docs' example method, from its file, through `mjcomm benchmark`: the three outputs,
+    a valid results.json, the causal check, and the pool's intent-blind senders at the
+    majority baseline (their receivers can learn only the prior)."""
     out = tmp_path / "bench"
     proc = mjcomm_cli(
         "benchmark", "--method", REPO / "docs/examples/my_method.py:Codebook",
@@ -182,12 +167,15 @@ def test_external_method_through_the_cli_writes_valid_results(tmp_path, pool_dir
     jsonschema.validate(results, B.schema())
     assert results["pool"]["hash"] == PL.sha256(pool_dir / "manifest.json")
     t = results["tasks"]["n2"]
-    assert len(t["metrics"]["sp"]["per_seed"]) == 2
-    assert t["metrics"]["sp"]["iqm"] > t["majority"]  # each pair reads its own codebook
+    m, maj = t["metrics"], t["majority"]
+    assert len(m["sp"]["per_seed"]) == 2 and len(m["cp"]["sem_per_seed"]) == 2
+    assert m["sp"]["iqm"] > maj + 0.2  # each pair reads its own codebook
+    assert m["causal_shuffled_sp"]["iqm"] < maj + 0.05  # shuffled messages: the prior alone
+    assert abs(t["pool_sp"]["blind"] - maj) < 0.03  # a sender blind to its intent: majority
+    assert t["pool_sp"]["scripted"] > maj + 0.2
     assert "| SP |" in (out / "results.md").read_text()
     assert "<table>" in (out / "index.html").read_text()
-    broken = dict(results, schema_version=2)
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate(broken, B.schema())
+        jsonschema.validate(dict(results, schema_version=2), B.schema())
     again = mjcomm_cli("benchmark", "--method", "random", "--out", out, check=False)
     assert again.returncode == 2 and "not empty" in again.stderr

@@ -7,12 +7,18 @@ from .conftest import REPO
 
 
 def _imports() -> dict[str, set[str]]:
-    """{module: the mjcomm modules it imports}, at module level and inside functions alike."""
-    modules = {p.stem: p for p in (REPO / "mjcomm").glob("*.py")}
+    """{module: the mjcomm modules it imports}, at module level and inside functions alike; a
+    subpackage (mjcomm/methods/) is one module made of its files."""
+    root = REPO / "mjcomm"
+    files: dict[str, list] = {}
+    for p in root.rglob("*.py"):
+        files.setdefault(p.stem if p.parent == root else p.parent.name, []).append(p)
+    modules = set(files)
     graph = {}
-    for name, path in modules.items():
+    for name, paths in files.items():
         deps = set()
-        for node in ast.walk(ast.parse(path.read_text())):
+        nodes = [n for path in paths for n in ast.walk(ast.parse(path.read_text()))]
+        for node in nodes:
             if isinstance(node, ast.ImportFrom) and node.module == "mjcomm":
                 deps |= {a.name for a in node.names if a.name in modules}
             elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("mjcomm."):
@@ -37,10 +43,13 @@ def test_the_library_imports_without_a_cycle():
     for module in sorted(graph):
         visit(module, [module])
     assert "jaxprs" in graph["linalg"] and "linalg" not in graph["batchlast"]
+    # the rules and the physics know nothing of methods, pools or the benchmark
+    for low in ("arm", "game", "envs", "agents", "population"):
+        assert not graph[low] & {"methods", "pool", "benchmark", "cli"}, low
 
 
 def test_the_library_does_not_import_its_recipes():
-    for path in (REPO / "mjcomm").glob("*.py"):
+    for path in (REPO / "mjcomm").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             names = []
             if isinstance(node, ast.Import):

@@ -117,7 +117,7 @@ class RandomSender(SupervisedReceivers):
         return Agents(senders, receivers, intentless_sender, agents.receiver_logits)
 
 
-def scripted_table(n_intents: int, horizon: int, nu: int, amplitude: float = 0.4) -> np.ndarray:
+def scripted_table(n_intents: int, horizon: int, nu: int, amplitude: float = 1.0) -> np.ndarray:
     """(N, T, nu) pre-squash commands of the scripted sender: intent 0 is rest (no torque);
     intent i >= 1 drives joint (i - 1) mod nu, first forward then (after nu intents) back, held
     for the whole episode, with a strength that grows with i, so rarer intents cost more."""
@@ -145,7 +145,7 @@ class ScriptedSender(SupervisedReceivers):
     """A non-learned sender (`scripted_table`) with receivers fitted to it."""
 
     name: str = "scripted"
-    amplitude: float = 0.4
+    amplitude: float = 1.0
 
     def train(self, task: Task, keys: jax.Array) -> Agents:
         c, n_pairs = task.config, keys.shape[0]

@@ -1,0 +1,111 @@
+"""The baselines table: every built-in method through `mjcomm benchmark`, one after the other.
+
+    python eval/benchmark_baselines.py --out eval/results/benchmark/cpu --scale 0.002 --seeds 3
+        [--methods random scripted paper paper_nocurr frequency reinforce] [--suite zs-v1]
+        [--pool DIR] [--resume]
+
+Each method's results go to OUT/<method>/ (results.json, results.md, index.html); OUT/table.md
+puts the headline figures side by side with the command, commit and machine. With --resume a
+method whose results.json exists is read, not run again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import mjcomm  # noqa: F401  (XLA flags)
+from mjcomm import benchmark as B
+from mjcomm.checkpoint import provenance
+
+METHODS = ("random", "scripted", "paper", "paper_nocurr", "frequency", "reinforce")
+COLUMNS = (
+    ("sp", "SP"),
+    ("cp", "CP"),
+    ("cp_to_pool", "to pool"),
+    ("cp_from_pool", "from pool"),
+    ("observer_trajectory_on_method", "obs. traj."),
+    ("observer_energy_on_method", "obs. energy"),
+    ("causal_shuffled_sp", "shuffled"),
+    ("energy_spearman", "Spearman"),
+)
+
+
+def table(results: list[dict], command: str) -> str:
+    """OUT/table.md: per task, one row per method; IQM over seeds (normalised in brackets)."""
+    first = results[0]
+    prov = first["provenance"]
+    lines = [
+        f"# Baselines on {first['suite']} (scale {first['scale']}, {first['seeds']} seeds)",
+        "",
+        f"Command: `{command}`. Commit `{prov['commit']}`, devices {', '.join(prov['devices'])},"
+        f" jax {prov['versions'].get('jax', '?')}; pool SHA-256 `{first['pool']['hash'][:16]}`.",
+        "IQM over seeds; in brackets the IQM of the best-response-normalised score"
+        " (0: majority baseline, 1: a receiver made for that sender).",
+    ]
+    for name in first["tasks"]:
+        task = first["tasks"][name]
+        lines += [
+            "",
+            f"## {name}: N = {task['rules']['n_intents']}, majority {task['majority']:.3f}",
+            "",
+            "| method | " + " | ".join(label for _, label in COLUMNS) + " | seconds |",
+            "| --- |" + " --- |" * (len(COLUMNS) + 1),
+        ]
+        for r in results:
+            m = r["tasks"][name]["metrics"]
+            cells = []
+            for key, _ in COLUMNS:
+                v = m[key]["iqm"]
+                cell = "n/a" if v is None else f"{v:.3f}"
+                if "normalised" in m[key] and m[key]["normalised"]["iqm"] is not None:
+                    cell += f" ({m[key]['normalised']['iqm']:.2f})"
+                cells.append(cell)
+            sec = r["seconds"][name]
+            lines.append(
+                f"| {r['method']['name']} | "
+                + " | ".join(cells)
+                + f" | {sec['train'] + sec['score']:.0f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--methods", nargs="+", default=list(METHODS))
+    p.add_argument("--suite", default="zs-v1")
+    p.add_argument("--scale", type=float, default=0.002)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--pool", type=Path, default=None)
+    p.add_argument("--resume", action="store_true")
+    args = p.parse_args(argv)
+    command = "python eval/benchmark_baselines.py " + shlex.join(argv)
+    results = []
+    for method in args.methods:
+        out = args.out / method
+        if args.resume and (out / "results.json").exists():
+            results.append(json.loads((out / "results.json").read_text()))
+            continue
+        t0 = time.perf_counter()
+        r = B.run_benchmark(
+            method, out, suite=args.suite, seeds=args.seeds, scale=args.scale,
+            pool_dir=args.pool, progress=lambda line: print(line, flush=True),
+        )  # fmt: skip
+        print(f"{method}: {time.perf_counter() - t0:.0f} s", flush=True)
+        results.append(r)
+        (args.out / "table.md").write_text(table(results, command))
+    (args.out / "table.md").write_text(table(results, command))
+    (args.out / "run.json").write_text(
+        json.dumps({"command": command, "provenance": provenance()}, indent=1) + "\n"
+    )
+    print(f"wrote {args.out / 'table.md'}")
+
+
+if __name__ == "__main__":
+    main()
