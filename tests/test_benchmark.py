@@ -179,3 +179,22 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
         jsonschema.validate(dict(results, schema_version=2), B.schema())
     again = mjcomm_cli("benchmark", "--method", "random", "--out", out, check=False)
     assert again.returncode == 2 and "not empty" in again.stderr
+
+
+def test_gradient_methods_spend_the_budget_the_papers_way(task):
+    from mjcomm.methods.gradient import PAPER_EPISODES, GradientMethod, budget_shape
+
+    assert budget_shape(PAPER_EPISODES) == (1024, 2500)
+    assert budget_shape(PAPER_EPISODES // 100) == (102, 250)  # both by sqrt(1/100)
+    for scale in (1.0, 0.1, 0.001):
+        t = B.suite_tasks("zs-v1", scale)[1]
+        c = GradientMethod("paper").config(t, 3)
+        assert (c.iterations + c.curriculum_iterations) * c.batch_size <= t.episodes
+        assert c.curriculum_iterations * 4 == c.iterations  # the paper's 500 of 2500
+        assert M.rules_of(c) == M.rules_of(t.config)  # the rules pass through untouched
+    with pytest.raises(M.MethodError, match="rules"):
+        GradientMethod("x", overrides={"energy_weight": 0.0}).config(task, 3)
+    with pytest.raises(B.BenchmarkError, match="--scale 2"):
+        B.suite_tasks("zs-v1", 2)
+    with pytest.raises(B.BenchmarkError, match="unknown suite"):
+        B.suite_tasks("zs-v9")
