@@ -189,24 +189,34 @@ class _Groups:
 
 def _sampler(task: M.Task, groups: _Groups, batch: int) -> Callable:
     """sample(key) -> (views (A, B, D), energy views (A, B, 1), intents (A, B), energy (A, B))
-    of every sender of every group; groups draw with keys folded from ``key``."""
+    of every sender of every group, all in one rollout: each actor's controller evaluates every
+    group's sender function on its state and keeps its own group's action (the MLPs cost
+    little beside the physics, and one rollout in a program compiles once, not once a group)."""
     game = task.game
     probs = jnp.asarray(game.probs, jnp.float32)
+    group_of = jnp.asarray(np.repeat(np.arange(len(groups.sizes)), groups.sizes), jnp.int32)
+    index_in = jnp.asarray(
+        np.concatenate([np.arange(n) for n in groups.sizes]), jnp.int32
+    )  # the actor's index within its group
+
+    def policy(actor, obs):
+        g_actor, i_actor = actor
+        actions = []
+        for agents, n in zip(groups.agents, groups.sizes, strict=True):
+            i = jnp.clip(i_actor, 0, n - 1)
+            params = jax.tree_util.tree_map(lambda x, i=i: x[i], agents.sender_params)
+            actions.append(agents.sender(params, obs))
+        return jnp.stack(actions)[g_actor]
 
     def sample(key):
-        outs = []
-        for g, agents in enumerate(groups.agents):
-            keys = jax.random.split(jax.random.fold_in(key, g), agents.size)
+        def one(g, i, k):
+            ki, ka, ko = jax.random.split(k, 3)
+            intents = sample_intents(ki, probs, batch)
+            ep = G.generate(game, (g, i), intents, ka, policy=policy)
+            view = G.observe(game, ep, ko, "trajectory")
+            return view, G.observe(game, ep, ko, "energy"), intents, ep.energy
 
-            def one(s, k, agents=agents):
-                ki, ka, ko = jax.random.split(k, 3)
-                intents = sample_intents(ki, probs, batch)
-                ep = G.generate(game, s, intents, ka, policy=agents.sender)
-                view = G.observe(game, ep, ko, "trajectory")
-                return view, G.observe(game, ep, ko, "energy"), intents, ep.energy
-
-            outs.append(jax.vmap(one)(agents.sender_params, keys))
-        return tuple(jnp.concatenate(parts) for parts in zip(*outs, strict=True))
+        return jax.vmap(one)(group_of, index_in, jax.random.split(key, groups.total))
 
     return sample
 
