@@ -52,7 +52,7 @@ class PoolGroup(NamedTuple):
 
 
 class Pool(NamedTuple):
-    """A loaded pool: its folder, SHA-256 hash (of the manifest) and {task: [PoolGroup]}."""
+    """A loaded pool: its folder, hash (`pool_hash`) and {task: [PoolGroup]}."""
 
     path: Path
     hash: str
@@ -132,7 +132,15 @@ def save_pool(
         manifest["tasks"][task.name] = {"rules": rules_of(task.config), "groups": entries}
     path = folder / "manifest.json"
     path.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-    return sha256(path)
+    return pool_hash(manifest)
+
+
+def pool_hash(manifest: dict) -> str:
+    """The pool's identity: SHA-256 of its version, suite and tasks (rules, groups, members and
+    every file's SHA-256) as canonical JSON; how it was built (``built``) is not part of it, so
+    the same agents rebuilt elsewhere hash the same."""
+    core = {k: manifest[k] for k in ("version", "suite", "tasks")}
+    return hashlib.sha256(json.dumps(core, sort_keys=True).encode()).hexdigest()
 
 
 def _callable(exp: export.Exported):
@@ -217,4 +225,4 @@ def load_pool(folder: Path, tasks: list[Task] | None = None) -> Pool:
     names = [t.name for t in tasks] if tasks else sorted(entries)
     for name in names:
         loaded[name] = [load_group(folder / name, g) for g in entries[name]["groups"]]
-    return Pool(folder, sha256(path), suite, loaded)
+    return Pool(folder, pool_hash(manifest), suite, loaded)

@@ -77,7 +77,12 @@ def test_pool_reloads_bit_identically_in_a_new_process(pool_dir, task, tmp_path)
                 f = fresh[g.name]
                 ref = jax.vmap(jax.vmap(f.sender, (None, 0)), (0, None))(f.sender_params, obs)
                 np.testing.assert_allclose(s, ref, rtol=1e-6, atol=1e-6)
-    assert pool.hash == PL.sha256(pool_dir / "manifest.json")
+    manifest = json.loads((pool_dir / "manifest.json").read_text())
+    assert pool.hash == PL.pool_hash(manifest)
+    manifest["built"] = {"command": "elsewhere"}  # how it was built is not its identity
+    assert PL.pool_hash(manifest) == pool.hash
+    manifest["tasks"][task.name]["groups"][0]["files"]["scripted.params.npz"] = "0" * 64
+    assert PL.pool_hash(manifest) != pool.hash
 
 
 def test_corrupted_or_foreign_pool_is_refused(pool_dir, task, tmp_path):
@@ -165,7 +170,7 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     assert "n2: SP" in proc.stdout
     results = json.loads((out / "results.json").read_text())
     jsonschema.validate(results, B.schema())
-    assert results["pool"]["hash"] == PL.sha256(pool_dir / "manifest.json")
+    assert results["pool"]["hash"] == PL.load_pool(pool_dir).hash
     t = results["tasks"]["n2"]
     m, maj = t["metrics"], t["majority"]
     assert len(m["sp"]["per_seed"]) == 2 and len(m["cp"]["sem_per_seed"]) == 2

@@ -99,6 +99,10 @@ def main(argv: list[str] | None = None) -> None:
     tasks = suite_tasks(args.suite, args.scale)
     groups = {}
     t0 = time.perf_counter()
+    machine = provenance()  # the commit and machine that train it, taken before training
+    out = args.out.resolve()
+    inside = out.is_relative_to(Path.cwd().resolve())
+    shown = [str(out.relative_to(Path.cwd().resolve())) if inside else "DIR"]
     for i, task in enumerate(tasks):
         key = jax.random.fold_in(jax.random.PRNGKey(args.seed), i)
         members, learned = learned_group(task, key)
@@ -108,11 +112,15 @@ def main(argv: list[str] | None = None) -> None:
             ("scripted", [{"method": "scripted", "trained_under": {}, "seed": 0}], scripted),
         ]
         print(f"{task.name}: pool trained ({time.perf_counter() - t0:.0f} s)", flush=True)
+    words = list(argv or sys.argv[1:])
+    for i, w in enumerate(words[:-1]):
+        if w == "--out":
+            words[i + 1] = shown[0]  # a folder outside the repository is written DIR
     record = {
-        "command": "python train/build_pool.py " + " ".join(argv or sys.argv[1:]),
+        "command": "python train/build_pool.py " + " ".join(words),
         "scale": args.scale,
         "seconds": round(time.perf_counter() - t0, 1),
-        "provenance": provenance(),
+        "provenance": machine,
     }
     digest = PL.save_pool(args.out, args.suite, tasks, groups, built=record)
     print(f"pool {args.out}: SHA-256 {digest}")
