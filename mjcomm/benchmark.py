@@ -457,8 +457,8 @@ def run_benchmark(
         raise BenchmarkError(f"--seeds {seeds!r}: must be a positive integer")
     tasks = suite_tasks(suite, scale, sizes.population_size if sizes else None)
     pool_dir = Path(pool_dir) if pool_dir else DEFAULT_POOL / POOL_OF.get(suite, suite)
-    pool = PL.load_pool(pool_dir, tasks)
     method = M.load(method_spec)
+    pool = PL.load_pool(pool_dir, tasks)
     sizes = sizes or Sizes.at(scale, SUITES[suite])
     say = progress or (lambda line: None)
     results = {
