@@ -80,10 +80,17 @@ def _export(fn, params_one: Any, size: int, platforms=PLATFORMS) -> bytes:
 
     (b,) = export.symbolic_shape("b")
     specs = [jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype) for x in leaves]
-    exp = export.export(jax.jit(batched), platforms=platforms)(
-        specs, jax.ShapeDtypeStruct((b, size), jnp.float32)
-    )
-    return bytes(exp.serialize())
+    # no Python source locations in the artifact: they would name this machine's paths and
+    # make the same function serialize differently from another checkout
+    limit = jax.config.jax_traceback_in_locations_limit
+    jax.config.update("jax_traceback_in_locations_limit", 0)
+    try:
+        exp = export.export(jax.jit(batched), platforms=platforms)(
+            specs, jax.ShapeDtypeStruct((b, size), jnp.float32)
+        )
+        return bytes(exp.serialize())
+    finally:
+        jax.config.update("jax_traceback_in_locations_limit", limit)
 
 
 def export_group(folder: Path, task: Task, name: str, agents: Agents) -> list[Path]:

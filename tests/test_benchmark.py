@@ -79,6 +79,8 @@ def test_pool_reloads_bit_identically_in_a_new_process(pool_dir, task, tmp_path)
                 np.testing.assert_allclose(s, ref, rtol=1e-6, atol=1e-6)
     manifest = json.loads((pool_dir / "manifest.json").read_text())
     assert pool.hash == PL.pool_hash(manifest)
+    for path in (pool_dir / task.name).glob("*.jaxexp"):  # no paths of the building machine
+        assert str(REPO).encode() not in path.read_bytes() and b".py" not in path.read_bytes()
     manifest["built"] = {"command": "elsewhere"}  # how it was built is not its identity
     assert PL.pool_hash(manifest) == pool.hash
     manifest["tasks"][task.name]["groups"][0]["files"]["scripted.params.npz"] = "0" * 64
