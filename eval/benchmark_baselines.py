@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import sys
 import time
@@ -61,9 +62,10 @@ def table(results: list[dict], command: str) -> str:
             cells = []
             for key, _ in COLUMNS:
                 v = m[key]["iqm"]
-                cell = "n/a" if v is None else f"{v:.3f}"
-                if "normalised" in m[key] and m[key]["normalised"]["iqm"] is not None:
-                    cell += f" ({m[key]['normalised']['iqm']:.2f})"
+                cell = "n/a" if v is None or not math.isfinite(v) else f"{v:.3f}"
+                q = m[key].get("normalised", {}).get("iqm")
+                if "normalised" in m[key]:
+                    cell += " (n/a)" if q is None or not math.isfinite(q) else f" ({q:.2f})"
                 cells.append(cell)
             sec = r["seconds"][name]
             lines.append(

@@ -15,8 +15,9 @@ Per task and seed (one population of P pairs), on fresh episodes of every sender
   majority baseline: the receivers read the message, not a side channel).
 Each accuracy is also normalised, (acc - majority) / (best_response - majority), where the
 best response is a receiver trained on that one sender (0: the majority baseline; 1: as well
-as a dedicated receiver). Seeds are aggregated by the interquartile mean (IQM) with a
-percentile-bootstrap 95% interval.
+as a dedicated receiver); senders whose best response beats the majority by less than
+`MIN_HEADROOM` are left out of it (null when none is left). Seeds are aggregated by the
+interquartile mean (IQM) with a percentile-bootstrap 95% interval.
 
 Sizes: at ``scale`` F the training budget is F x the paper's, P = max(3, round(10 F)) pairs, and
 the evaluation's receivers and observers train max(100, 1000 F) iterations of max(64, 512 F)
@@ -337,9 +338,22 @@ def _measure(task: M.Task, groups: _Groups, fitted: dict, sizes: Sizes, key: jax
     return result
 
 
+MIN_HEADROOM = 0.05
+"""A sender's normalised scores are NaN (left out) unless its best response beats the majority
+baseline by this much: below it the score divides by almost nothing (a sender blind to its
+intent has best response = majority), and one such sender would swamp the mean."""
+
+
 def _normalised(acc: np.ndarray, best: np.ndarray, majority: float) -> np.ndarray:
+    headroom = np.broadcast_to(np.asarray(best) - majority, np.shape(acc))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return (np.asarray(acc) - majority) / (np.asarray(best) - majority)
+        score = (np.asarray(acc) - majority) / headroom
+    return np.where(headroom >= MIN_HEADROOM, score, np.nan)
+
+
+def _nanmean(x: np.ndarray) -> float:
+    x = np.asarray(x, dtype=np.float64)
+    return float(np.mean(x[np.isfinite(x)])) if np.any(np.isfinite(x)) else float("nan")
 
 
 def score_task(
@@ -369,12 +383,12 @@ def score_task(
         to_pool = pool_r[:, idx].T  # (senders, M)
         from_pool = within[np.ix_(idx, pool_idx)].T  # (M senders, receivers)
         figures = {
-            "sp": (np.diag(block).mean(), np.diag(nblock).mean()),
-            "cp": (cp_mean(block), nblock[off].mean()),
-            "cp_to_pool": (to_pool.mean(), _normalised(to_pool, best[idx][:, None], maj).mean()),
+            "sp": (np.diag(block).mean(), _nanmean(np.diag(nblock))),
+            "cp": (cp_mean(block), _nanmean(nblock[off])),
+            "cp_to_pool": (to_pool.mean(), _nanmean(_normalised(to_pool, best[idx][:, None], maj))),
             "cp_from_pool": (
                 from_pool.mean(),
-                _normalised(from_pool, best[pool_idx][:, None], maj).mean(),
+                _nanmean(_normalised(from_pool, best[pool_idx][:, None], maj)),
             ),
         }
         for kind in ("trajectory", "energy"):
@@ -382,11 +396,11 @@ def score_task(
             on_pool = m["observer"][kind][1 + s, pool_idx]
             figures[f"observer_{kind}_on_method"] = (
                 on_method.mean(),
-                _normalised(on_method, best[idx], maj).mean(),
+                _nanmean(_normalised(on_method, best[idx], maj)),
             )
             figures[f"observer_{kind}_on_pool"] = (
                 on_pool.mean(),
-                _normalised(on_pool, best[pool_idx], maj).mean(),
+                _nanmean(_normalised(on_pool, best[pool_idx], maj)),
             )
         for k, (r, q) in figures.items():
             raw[k].append(float(r))

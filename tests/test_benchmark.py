@@ -150,6 +150,15 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
         assert "Traceback" not in proc.stderr
 
 
+def test_normalised_scores_leave_out_senders_without_headroom():
+    best = np.array([0.9, 0.68, 0.5])  # majority 0.667: only the first sender has headroom
+    score = B._normalised(np.array([0.8, 0.7, 0.6]), best, 0.667)
+    assert score[0] == pytest.approx((0.8 - 0.667) / (0.9 - 0.667))
+    assert np.isnan(score[1]) and np.isnan(score[2])
+    assert B._nanmean(score) == pytest.approx(score[0])
+    assert np.isnan(B._nanmean(score[1:]))
+
+
 def test_iqm_and_bootstrap_closed_forms():
     assert B.iqm([1, 2, 3, 4, 100, -50, 5, 6]) == pytest.approx(3.5)  # middle four of eight
     assert B.iqm([2.0, 4.0, 9.0]) == pytest.approx(5.0)  # n < 4: nothing cut
