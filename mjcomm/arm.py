@@ -109,8 +109,10 @@ class Arm:
         traced code)."""
         key = ("rest_data", jax.config.jax_enable_x64)
         if key not in self._cache:
+            # one compiled call (op by op it takes seconds), concrete even inside a trace
+            compiled = jax.jit(self.init_data).lower().compile()
             with jax.ensure_compile_time_eval():
-                self._cache[key] = self.init_data()
+                self._cache[key] = compiled()
         return self._cache[key]
 
 
@@ -274,6 +276,8 @@ def rollout_step_fn(arm: Arm, d0: mjx.Data, remat: bool = True, linalg: str = "x
     always recomputes the step, so it needs none). ``d0`` must be concrete for
     ``fused_batch_last``."""
     physics = with_linalg(physics_step_fn(arm, d0), linalg)
+    if linalg != "fused_batch_last":
+        physics = jax.jit(physics)
     if remat and linalg != "fused_batch_last":  # that one recomputes in reverse mode anyway
         physics = jax.checkpoint(physics)
     return physics
@@ -342,8 +346,15 @@ def rollout_physics(
         if key not in arm._cache:
             arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
         return d0, arm._cache[key]
-    d0 = arm.init_data() if data0 is None else data0
-    return d0, rollout_step_fn(arm, d0, remat, linalg)
+    if data0 is not None:
+        return data0, rollout_step_fn(arm, data0, remat, linalg)
+    # the rest pose as constants and one step function per arm: every program of a process
+    # then traces the same jitted step, whose tracing and transformations JAX caches
+    d0 = arm.rest_data()
+    key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
+    if key not in arm._cache:
+        arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
+    return d0, arm._cache[key]
 
 
 def rollout(
@@ -355,6 +366,7 @@ def rollout(
     remat: bool = True,
     linalg: str = "xla",
     disturbance: jax.Array | None = None,
+    start: tuple[jax.Array, jax.Array] | None = None,
 ) -> Trajectory:
     """Rolls out a closed-loop torque controller from the rest pose (or ``data0``).
 
@@ -383,6 +395,9 @@ def rollout(
         disturbance: (T, nv) generalized forces (N m) applied to the joints during each policy
             step, beside the actuators (``qfrc_applied``); the actuators' forces, and so the
             energy, do not include them. None: no disturbance.
+        start: the initial (qpos (nq,), qvel (nv,)); None: ``data0``'s. Under `jax.vmap`,
+            passing the start state as a batched argument (though every episode shares it)
+            lets the scans be batched in one pass instead of two, which halves their tracing.
 
     Returns:
         A `Trajectory` for one episode (no batch axis; vmap for a batch).
@@ -408,7 +423,8 @@ def rollout(
             out.substep_qpos,
         )
 
-    _, outs = jax.lax.scan(policy_step, (d0.qpos, d0.qvel), jnp.arange(horizon, dtype=jnp.int32))
+    carry = (d0.qpos, d0.qvel) if start is None else start
+    _, outs = jax.lax.scan(policy_step, carry, jnp.arange(horizon, dtype=jnp.int32))
     return Trajectory(*outs)
 
 

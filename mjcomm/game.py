@@ -272,6 +272,28 @@ def action_noise(
     return ActionNoise(in_command, (eps * scale) @ moment)
 
 
+def sender_controller(
+    game: Game,
+    sender: Any,
+    intent: jax.Array,
+    command_noise: jax.Array,
+    policy: SenderFn = agents.mlp_sender,
+) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
+    """The `mjcomm.arm.Controller` of one episode: ``policy`` with parameters ``sender`` reads
+    (qpos, qvel, progress t / T, one-hot ``intent``) and its action plus ``command_noise[t]``
+    ((T, nu), before the bound) is squashed into the actuators' ctrlrange (N m)."""
+    c, arm = game.config, game.arm
+    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+    onehot = jax.nn.one_hot(intent, game.n_intents)
+
+    def controller(t, qpos, qvel):
+        progress = t.astype(qpos.dtype) / c.horizon
+        obs = agents.sender_observation(qpos, qvel, progress, onehot)
+        return agents.squash(policy(sender, obs) + command_noise[t], low, high)
+
+    return controller
+
+
 def play(
     game: Game,
     sender: Any,
@@ -283,28 +305,25 @@ def play(
     the given ``noise``: torque = squash(action + noise.command), with noise.disturbance on the
     joints; Phi from the simulator's actuator forces."""
     c, arm = game.config, game.arm
-    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
 
-    def one(intent, command_noise, push):
-        onehot = jax.nn.one_hot(intent, game.n_intents)
-
-        def controller(t, qpos, qvel):
-            progress = t.astype(qpos.dtype) / c.horizon
-            obs = agents.sender_observation(qpos, qvel, progress, onehot)
-            return agents.squash(policy(sender, obs) + command_noise[t], low, high)
-
+    def one(intent, command_noise, push, start):
         traj = rollout(
             arm,
-            controller,
+            sender_controller(game, sender, intent, command_noise, policy),
             c.horizon,
             c.substeps,
             remat=c.remat,
             linalg=c.linalg,
             disturbance=push,
+            start=start,
         )
         return traj, energy(traj, arm.timestep, c.energy_kind)
 
-    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance)
+    # every episode starts at rest; the start state goes in batched (see `rollout`)
+    rest = arm.rest_data()
+    n = intents.shape[0]
+    start = (jnp.broadcast_to(rest.qpos, (n, arm.nq)), jnp.broadcast_to(rest.qvel, (n, arm.nv)))
+    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance, start)
     return Episodes(intents, traj, phi)
 
 
