@@ -82,7 +82,8 @@ def resample(qpos: np.ndarray, n_frames: int) -> np.ndarray:
 class FrameRenderer(contextlib.AbstractContextManager):
     """MuJoCo's offscreen renderer for one arm; use as a context manager (it is closed on exit).
 
-    ``render(qpos)`` -> (height, width, 3) uint8 image of the arm at ``qpos`` from ``camera``.
+    ``render(qpos)`` -> (height, width, 3) uint8 image of the arm at ``qpos`` from ``camera``,
+    lit without shadows (they cost over 90% of a frame in software OpenGL).
     """
 
     def __init__(self, mj_model: mujoco.MjModel, width: int, height: int, camera: str):
@@ -100,6 +101,9 @@ class FrameRenderer(contextlib.AbstractContextManager):
                 f"{str(e).splitlines()[0] if str(e) else type(e).__name__}; install EGL "
                 "(libegl1, Mesa) or OSMesa (libosmesa6) and set MUJOCO_GL=egl or osmesa"
             ) from None
+        # no shadow maps: with software OpenGL (Mesa's llvmpipe, as on headless machines) a
+        # 320 x 240 frame took 104 ms with them and 8.5 ms without, on 2 CPU cores
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
 
     def render(self, qpos: np.ndarray) -> np.ndarray:
         self.data.qpos[:] = qpos
