@@ -6,7 +6,13 @@ Figures printed:
 - train steps/s: physics steps per second inside training, P * B * T * k per iteration divided
   by the wall time of an iteration (forward rollout, backward through mjx.step, Adam).
 - forward steps/s: physics steps per second of the same P * B rollouts without gradients.
-- train / forward: the share of forward-only speed that training keeps.
+- stock forward steps/s: the same rollouts written as an MJX user would write them
+  (`plain_rollout`: stock `mjx.step` on a whole `mjx.Data`, none of mjcomm's rewrites).
+- reference iteration: a plain vmapped training iteration at the same arm and sizes, stock
+  `mjx.step` + `jax.grad` of the same loss + Adam (`plain_train_step`).
+- ratios, all from one run: train / forward (the share of forward-only speed that training
+  keeps, same linalg), train / stock forward, forward / stock forward, and train / plain
+  reference (the speed-up of mjcomm's training step over the plain one).
 - memory: XLA's buffer assignment of the compiled training step and forward rollout
   (intermediates, arguments, outputs), so ``--no-remat`` can be sized before it runs out.
 - vmap speed-up: P sequential single-pair iterations divided by one vmapped P-pair iteration.
@@ -123,6 +129,103 @@ def _profile(fn, arg, out: Path) -> list[dict]:
         return top_ops(json.load(fh))
 
 
+def plain_rollout(arm, controller, horizon: int, substeps: int, disturbance=None):
+    """The reference rollout: stock `mjx.step` on a whole `mjx.Data` carried through two
+    `jax.lax.scan` loops, as a user of MJX would write it, with none of mjcomm's rewrites (no
+    linalg transform, no rematerialisation, no (qpos, qvel)-only carry).
+
+    Args:
+        arm: a `mjcomm.arm.Arm`.
+        controller: ``controller(t, qpos, qvel) -> ctrl`` (`mjcomm.arm.Controller`).
+        horizon: T policy steps; substeps: k physics steps each command is held for.
+        disturbance: (T, nv) joint forces (N m) applied beside the motors during each policy
+            step (``qfrc_applied``), or None.
+
+    Returns:
+        The `mjcomm.arm.Trajectory` of one episode (no batch axis), every field filled as
+        `mjcomm.arm.rollout` fills it.
+    """
+    from mujoco import mjx
+
+    from mjcomm.arm import Trajectory, quat_to_rotvec
+
+    m = arm.model
+    body_ids = jnp.asarray(arm.joint_body_ids)
+
+    push = jnp.zeros((horizon, arm.nv)) if disturbance is None else disturbance
+
+    def policy_step(d, t):
+        ctrl = controller(t, d.qpos, d.qvel)
+
+        def physics_step(d, _):
+            d = mjx.step(m, d.replace(ctrl=ctrl, qfrc_applied=push[t]))
+            impl = getattr(d, "_impl", d)  # actuator_velocity sits behind Data._impl in mjx 3.x
+            return d, (d.actuator_force, impl.actuator_velocity, d.qpos)
+
+        d, (force, velocity, sub_qpos) = jax.lax.scan(physics_step, d, None, length=substeps)
+        pose = mjx.kinematics(m, d)  # mjx.step leaves xpos/xquat at the pose before the step
+        rot = quat_to_rotvec(pose.xquat[body_ids])
+        return d, (pose.xpos[body_ids], rot, d.qpos, d.qvel, ctrl, force, velocity, sub_qpos)
+
+    _, outs = jax.lax.scan(policy_step, arm.init_data(), jnp.arange(horizon, dtype=jnp.int32))
+    return Trajectory(*outs)
+
+
+def plain_episodes(game, sender, intents: jax.Array, key: jax.Array):
+    """`mjcomm.game.generate` with `plain_rollout` in place of mjcomm's rollout: the same
+    sender, noise and energy, (B,) episodes."""
+    from mjcomm import game as G
+    from mjcomm.arm import energy
+
+    c, arm = game.config, game.arm
+    noise = G.action_noise(game, key, intents.shape[0])
+
+    def one(intent, command_noise, push):
+        controller = G.sender_controller(game, sender, intent, command_noise)
+        traj = plain_rollout(arm, controller, c.horizon, c.substeps, push)
+        return traj, energy(traj, arm.timestep, c.energy_kind)
+
+    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance)
+    return G.Episodes(intents, traj, phi)
+
+
+def plain_pair_loss(game, params, key: jax.Array) -> jax.Array:
+    """The protocol loss of `mjcomm.game.pair_loss` (mean cross-entropy + lambda * mean(Phi) /
+    Phi_unit on a fresh batch of the game's own intents), written on `plain_episodes`; a
+    scalar. Equal to ``pair_loss(game, params, game.condition(), key)`` for a game without
+    the frequency curriculum."""
+    from mjcomm import agents
+    from mjcomm import game as G
+    from mjcomm.intents import sample_intents
+
+    cond = game.condition()
+    ki, ka, ko = jax.random.split(key, 3)
+    intents = sample_intents(ki, cond.probs, game.config.batch_size)
+    episodes = plain_episodes(game, params.sender, intents, ka)
+    obs = G.receiver_view(game, episodes, ko, cond.energy_input)
+    logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), cond.n_intents)
+    phi = jnp.mean(episodes.energy) / game.energy_unit
+    return jnp.mean(G.cross_entropy(logits, intents)) + cond.energy_weight * phi
+
+
+def plain_train_step(game) -> Callable:
+    """The reference training iteration: ``step((params, opt_state, keys)) -> (params,
+    opt_state, keys)`` of P pairs (every leaf with a leading (P,) axis), `jax.grad` of
+    `plain_pair_loss` and one Adam update per pair, vmapped over the pairs and jitted."""
+    import optax
+
+    optimizer = optax.adam(game.config.learning_rate)
+
+    def one(params, opt_state, key):
+        key, sub = jax.random.split(key)
+        grads = jax.grad(lambda p: plain_pair_loss(game, p, sub))(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, key
+
+    step = jax.vmap(one)
+    return jax.jit(lambda state: step(*state)), optimizer
+
+
 def bench_config(
     arm_name: str,
     pairs: int,
@@ -164,10 +267,12 @@ def measure(
     profile_dir: Path | None = None,
     linalg: str = "xla",
     train: bool = True,
+    reference: bool = True,
 ) -> dict:
     """Runs the measurements and returns the figures as a dict (with ``profile_dir``, also
     the top operations of one traced training iteration and forward rollout; without
-    ``train``, the forward rollouts alone)."""
+    ``train``, the forward rollouts alone; without ``reference``, no plain reference training
+    step, `plain_train_step`)."""
     import mujoco
 
     from mjcomm import game as G
@@ -191,22 +296,23 @@ def measure(
     intents = jnp.zeros((pairs, batch), jnp.int32)
     keys = jax.random.split(jax.random.PRNGKey(1), pairs)
 
-    def compile_forward(game):
+    def compile_forward(episodes_of):
         """The episodes alone (sender and physics, no gradient), compiled, and its compile s."""
 
         @jax.jit
         def forward(key_batch):
-            eps = jax.vmap(lambda s, i, k: G.generate(game, s, i, k))(
-                state.params.sender, intents, key_batch
-            )
+            eps = jax.vmap(episodes_of)(state.params.sender, intents, key_batch)
             return jnp.sum(eps.energy)
 
         t0 = time.perf_counter()
         compiled = forward.lower(keys).compile()
         return compiled, time.perf_counter() - t0
 
-    forward_c, forward_compile_s = compile_forward(game)
+    forward_c, forward_compile_s = compile_forward(lambda s, i, k: G.generate(game, s, i, k))
     forward_s = _time_calls(forward_c, keys, iterations)
+    # stock mjx.step as an MJX user runs it, on the same episodes (plain_rollout)
+    stock_c, _ = compile_forward(lambda s, i, k: plain_episodes(game, s, i, k))
+    stock_s = _time_calls(stock_c, keys, iterations)
 
     result = {
         "device": jax.devices()[0].device_kind,
@@ -227,6 +333,8 @@ def measure(
         "forward_compile_s": forward_compile_s,
         "forward_bytes": program_bytes(forward_c),
         "forward_steps_per_s": steps_per_iter / forward_s,
+        "stock_forward_steps_per_s": steps_per_iter / stock_s,
+        "forward_over_stock_forward": stock_s / forward_s,
     }
     if train:
         result.update(
@@ -235,15 +343,20 @@ def measure(
             train_iteration_s=train_s,
             train_steps_per_s=steps_per_iter / train_s,
             train_over_forward=forward_s / train_s,
+            train_over_stock_forward=stock_s / train_s,
         )
-    if linalg != "xla":
-        # the ratio the speed goal names is against MJX as it comes: mjx.step's own linalg
-        stock_c, _ = compile_forward(G.make_game(arm, cfg.replace(linalg="xla")))
-        stock_s = _time_calls(stock_c, keys, iterations)
-        result["stock_forward_steps_per_s"] = steps_per_iter / stock_s
-        result["forward_over_stock_forward"] = stock_s / forward_s
-        if train:
-            result["train_over_stock_forward"] = stock_s / train_s
+    if train and reference:
+        # the plain reference: stock mjx.step + jax.grad of the same loss, vmapped over pairs
+        ref_step, optimizer = plain_train_step(game)
+        ref_state = (state.params, jax.vmap(optimizer.init)(state.params), state.key)
+        t0 = time.perf_counter()
+        ref_c = ref_step.lower(ref_state).compile()
+        result["reference_compile_s"] = time.perf_counter() - t0
+        result["reference_bytes"] = program_bytes(ref_c)
+        ref_s = _time_calls(ref_c, ref_state, iterations)
+        result["reference_iteration_s"] = ref_s
+        result["reference_steps_per_s"] = steps_per_iter / ref_s
+        result["train_over_reference"] = ref_s / train_s
     if profile_dir is not None:
         result["profile"] = {"forward": _profile(forward_c, keys, Path(profile_dir) / "forward")}
         if train:
@@ -464,18 +577,38 @@ def format_table(r: dict) -> str:
             ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)")
         )
     rows.append(("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"))
-    if trained:
-        rows.append(("train / forward", f"{r['train_over_forward']:.2f}"))
     if "stock_forward_steps_per_s" in r:
         rows.append(
             (
-                "forward, linalg xla",
-                f"{r['stock_forward_steps_per_s']:,.0f} physics steps/s (mjx.step as it comes)",
+                "stock mjx.step forward",
+                f"{r['stock_forward_steps_per_s']:,.0f} physics steps/s (plain_rollout: "
+                "mjx.Data carried whole, no rewrites)",
             )
         )
-        rows.append(("forward / forward (xla)", f"{r['forward_over_stock_forward']:.2f}"))
+    if "reference_iteration_s" in r:
+        rows.append(("reference compile", f"{r['reference_compile_s']:.1f} s"))
+        rows.append(("reference memory", _bytes_text(r.get("reference_bytes"))))
+        rows.append(
+            (
+                "reference iteration",
+                f"{r['reference_iteration_s'] * 1e3:.1f} ms (stock mjx.step + jax.grad of the "
+                "same loss, vmapped; plain_train_step)",
+            )
+        )
+    rows.append(("ratios", "(higher is better for mjcomm)"))
+    if trained:
+        rows.append(("  train / forward", f"{r['train_over_forward']:.3f}  (same linalg)"))
     if "train_over_stock_forward" in r:
-        rows.append(("train / forward (xla)", f"{r['train_over_stock_forward']:.2f}"))
+        rows.append(("  train / stock forward", f"{r['train_over_stock_forward']:.3f}"))
+    if "forward_over_stock_forward" in r:
+        rows.append(("  forward / stock forward", f"{r['forward_over_stock_forward']:.2f}x"))
+    if "train_over_reference" in r:
+        rows.append(
+            (
+                "  train / plain reference",
+                f"{r['train_over_reference']:.2f}x  (speed-up of mjcomm's training step)",
+            )
+        )
     if "vmap_speedup" in r:
         rows.append(("single-pair iteration", f"{r['single_pair_iteration_s'] * 1e3:.1f} ms"))
         rows.append(
@@ -555,6 +688,7 @@ def main(args) -> None:
         args.iterations,
         args.arm,
         sequential=not args.skip_sequential,
+        reference=not args.skip_reference,
         remat=not args.no_remat,
         linalg=args.linalg,
         profile_dir=Path(profile) if profile else None,

@@ -652,9 +652,11 @@ def _add_bench(sub) -> None:
         "bench",
         help="measure training throughput, compile time and vmap speed-up",
         description="Training throughput in physics steps per second (forward + backward through "
-        "mjx.step) for a population x batch x horizon, the compile time, MJX forward-only "
-        "throughput of the same rollouts, and the ratio of one vmapped population step to P "
-        "sequential single-pair steps. Prints a table; --out also writes JSON.",
+        "mjx.step) for a population x batch x horizon, the compile time, forward-only "
+        "throughput of the same rollouts (mjcomm's and stock mjx.step's), a plain vmapped "
+        "reference training step (stock mjx.step + jax.grad of the same loss), their ratios, "
+        "and the ratio of one vmapped population step to P sequential single-pair steps. "
+        "Prints a table; --out also writes JSON.",
     )
     p.add_argument("--pairs", type=int, default=4, help="population size P (default: %(default)s)")
     p.add_argument(
@@ -673,6 +675,12 @@ def _add_bench(sub) -> None:
         "--skip-sequential",
         action="store_true",
         help="skip the P sequential single-pair measurement",
+    )
+    p.add_argument(
+        "--skip-reference",
+        action="store_true",
+        help="skip the plain reference training step (stock mjx.step + jax.grad of the same "
+        "loss, vmapped), which compiles about as long as mjcomm's",
     )
     p.add_argument(
         "--forward-only",

@@ -1,10 +1,12 @@
 """The benchmark's trace summary on a hand-built trace, and its refusal of a used folder."""
 
+import re
+
 import pytest
 
 from mjcomm import bench
 
-from .conftest import mjcomm_cli
+from .conftest import TINY, mjcomm_cli
 
 
 def _trace(with_device: bool) -> dict:
@@ -80,7 +82,71 @@ def test_forward_only_times_the_rollouts_against_stock_mjx():
     ratio = r["stock_forward_steps_per_s"] / r["forward_steps_per_s"]
     assert r["forward_over_stock_forward"] == pytest.approx(1 / ratio)
     table = bench.format_table(r)
-    assert "forward / forward (xla)" in table and "train iteration" not in table
+    assert "forward / stock forward" in table and "train iteration" not in table
+    assert "reference iteration" not in table
+
+
+def test_plain_reference_loss_is_mjcomms_loss():
+    """The plain reference (stock mjx.step on a whole mjx.Data) computes pair_loss's value and
+    gradient: the same game at the same key, through an independent rollout (on the test arm:
+    the loss does not depend on the body, and arm4's plain gradient compiles for minutes)."""
+    import jax
+    import numpy as np
+
+    from mjcomm import config as C
+    from mjcomm import game as G
+    from mjcomm.arm import load_arm
+
+    arm = load_arm(C.load_config(TINY).arm)
+    cfg = C.from_dict(dict(n_intents=3, batch_size=4, horizon=2, substeps=2, hidden_size=8))
+    game = G.make_game(arm, cfg)
+    params = G.init_pair(game, jax.random.PRNGKey(3))
+    key = jax.random.PRNGKey(7)
+
+    def theirs(p):
+        return G.pair_loss(game, p, game.condition(), key)[0]
+
+    ours, g_ours = jax.jit(jax.value_and_grad(lambda p: bench.plain_pair_loss(game, p, key)))(
+        params
+    )
+    value, g_value = jax.jit(jax.value_and_grad(theirs))(params)
+    assert np.isfinite(float(ours)) and float(ours) == pytest.approx(float(value), rel=1e-5)
+    leaves = zip(jax.tree_util.tree_leaves(g_ours), jax.tree_util.tree_leaves(g_value), strict=True)
+    for a, b in leaves:
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-3, atol=1e-5)
+
+
+def test_table_prints_every_ratio_from_one_run():
+    r = {
+        "device": "cpu",
+        "backend": "cpu",
+        "pairs": 2,
+        "batch": 4,
+        "horizon": 5,
+        "substeps": 6,
+        "physics_steps_per_iteration": 240,
+        "compile_s": 10.0,
+        "forward_compile_s": 2.0,
+        "train_iteration_s": 0.5,
+        "train_steps_per_s": 480.0,
+        "forward_steps_per_s": 2400.0,
+        "stock_forward_steps_per_s": 1200.0,
+        "train_over_forward": 0.2,
+        "train_over_stock_forward": 0.4,
+        "forward_over_stock_forward": 2.0,
+        "reference_compile_s": 12.0,
+        "reference_iteration_s": 1.5,
+        "train_over_reference": 3.0,
+    }
+    table = bench.format_table(r)
+    for pattern in (
+        r"train / forward +0\.200",
+        r"train / stock forward +0\.400",
+        r"forward / stock forward +2\.00x",
+        r"train / plain reference +3\.00x",
+        r"reference iteration +1500\.0 ms",
+    ):
+        assert re.search(pattern, table), (pattern, table)
 
 
 def test_step_table_gives_the_first_variants_speed_up_over_each_other():
