@@ -69,12 +69,13 @@ def tiny_evaluated(tiny_run):
 
 
 @pytest.fixture(scope="session")
-def tiny_setup(arm):
-    """(config, game, trainer) of tests/tiny.toml, compiled once per test session."""
+def tiny_setup():
+    """(config, game, trainer) of tests/tiny.toml (on its test arm), compiled once per session."""
     from mjcomm import config as C
     from mjcomm import game as G
     from mjcomm import population as Pop
+    from mjcomm.arm import load_arm
 
     cfg = C.load_config(TINY)
-    game = G.make_game(arm, cfg)
+    game = G.make_game(load_arm(cfg.arm), cfg)
     return cfg, game, Pop.make_trainer(game)

@@ -104,7 +104,7 @@ def test_condition_padding_is_exact_for_one_pair():
     tiny = C.load_config(TINY)
     other = tiny.replace(n_intents=5, receiver_input="energy")
     game = G.make_game(Gr.load_arm(tiny.arm), tiny, [tiny, other])
-    assert game.n_intents == 5 and game.receiver_size == tiny.horizon * 4 * 6
+    assert game.n_intents == 5 and game.receiver_size == tiny.horizon * game.arm.n_joints * 6
     params = G.init_pair(game, jax.random.PRNGKey(0), other)
     back = G.unpad_pair(game, params, other)
     again = G.pad_pair(game, back, other)

@@ -83,7 +83,7 @@ def test_clips_decode_with_the_expected_frames_and_size(rendered):
     assert json.loads((out / "render.json").read_text())["files"] == manifest["files"]
 
 
-def test_the_clip_shows_the_simulated_states(rendered, tiny_run, arm):
+def test_the_clip_shows_the_simulated_states(rendered, tiny_run):
     """Frame t of a clip is the frame of the state MJX produced at that time (no resampling
     at the ends: first is the rest pose, last the final physics state)."""
     game, out, _ = rendered
@@ -91,7 +91,7 @@ def test_the_clip_shows_the_simulated_states(rendered, tiny_run, arm):
     sender = jax.tree_util.tree_map(lambda x: x[np.array([0])], params.sender)
     qpos, _ = render.gesture_states(game, sender, np.array([1]), jax.random.PRNGKey(3))
     gif = iio.imread(out / "pair0_intent1.gif", index=None)
-    with render.FrameRenderer(arm.mj_model, 160, 120, "front") as r:
+    with render.FrameRenderer(game.arm.mj_model, 160, 120, "front") as r:
         last = r.render(qpos[0, 0, -1])
     # the label band covers the top rows; compare below it (GIF palette quantisation: tolerance)
     diff = np.abs(gif[-1, 20:].astype(int) - render.label(last, "x")[20:]).mean()

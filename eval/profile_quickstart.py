@@ -1,0 +1,86 @@
+"""Where a `mjcomm quickstart`'s minutes go: every phase and every program's tracing and compile.
+
+Runs ``mjcomm quickstart`` in this process with JAX's compile log on and writes, beside the
+quickstart's own run, ``profile.md``: wall time at which each phase started (training, evaluation,
+report) and every tracing, lowering and XLA compilation that took over half a second. Point
+``MJCOMM_JAX_CACHE`` at an empty folder to profile a first run (a new user's cold cache).
+
+    MJCOMM_JAX_CACHE=$(mktemp -d) python eval/profile_quickstart.py --out runs/qs-profile
+"""
+
+from __future__ import annotations
+
+import argparse
+import builtins
+import logging
+import re
+import sys
+import time
+from pathlib import Path
+
+T0 = time.perf_counter()
+EVENTS: list[tuple[float, str]] = []
+
+
+def _now() -> float:
+    return time.perf_counter() - T0
+
+
+class _Log(logging.Handler):
+    PATTERN = re.compile(
+        r"Finished (tracing|jaxpr to MLIR module conversion|XLA compilation) (?:of )?(.*?) "
+        r"(?:for jit )?in ([0-9.]+) sec"
+    )
+
+    def emit(self, record: logging.LogRecord) -> None:
+        m = self.PATTERN.search(record.getMessage())
+        if m and float(m.group(3)) > 0.5:
+            EVENTS.append((_now(), f"{m.group(1)} {m.group(2)}: {float(m.group(3)):.1f} s"))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/qs-profile", help="the quickstart's run directory")
+    args = parser.parse_args()
+    logging.getLogger("jax").addHandler(_Log())
+    logging.getLogger("jax").setLevel(logging.WARNING)
+    logging.getLogger("jax").propagate = False
+    plain_print = builtins.print
+
+    def print_and_note(*a, **k):  # the quickstart's phase lines, time-stamped
+        text = " ".join(str(x) for x in a)
+        if k.get("file") in (None, sys.stdout) and text.strip() and not text.startswith(" "):
+            EVENTS.append((_now(), text.strip().splitlines()[0][:100]))
+        plain_print(*a, **k)
+
+    import jax
+
+    import mjcomm  # noqa: F401  (XLA flags first)
+
+    jax.config.update("jax_log_compiles", True)
+    from mjcomm import cli
+
+    builtins.print = print_and_note
+    try:
+        cli.main(["quickstart", "--out", args.out, "--quiet", "--force"])
+    finally:
+        builtins.print = plain_print
+    total = _now()
+    lines = [
+        "# Profile of `mjcomm quickstart`",
+        "",
+        f"Command: `{' '.join(['python', *sys.argv])}`; wall time {total:.0f} s "
+        f"(mjcomm imported at {0:.0f} s). Every tracing, lowering and compile over 0.5 s, and "
+        "the quickstart's own lines, at the second they ended:",
+        "",
+        "| t (s) | event |",
+        "| --- | --- |",
+    ]
+    lines += [f"| {t:.1f} | {text.replace('|', '/')} |" for t, text in EVENTS]
+    out = Path(args.out) / "profile.md"
+    out.write_text("\n".join(lines) + "\n")
+    plain_print(f"profile written to {out} ({total:.0f} s in all)")
+
+
+if __name__ == "__main__":
+    main()
