@@ -72,8 +72,10 @@ def test_clips_decode_with_the_expected_frames_and_size(rendered):
                 frames = np.stack([f for f in reader])
                 reader.close()
                 assert frames.std() > 20
-                # a moving sender: the first and last states differ on screen
-                assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.3
+                # a moving sender: the first and last states differ on screen, in pixels that
+                # change far beyond codec noise (the test arm's one thin link covers few)
+                moved = np.abs(frames[0].astype(int) - frames[-1]).max(axis=-1) > 40
+                assert moved.sum() >= 10, moved.sum()
                 # the same clip in both codecs, up to compression
                 np.testing.assert_allclose(frames.mean(), gif.mean(), atol=8)
     grid = iio.imread(out / "grid.gif", index=None)
