@@ -35,6 +35,7 @@ import shlex
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -208,19 +209,21 @@ def plain_pair_loss(game, params, key: jax.Array) -> jax.Array:
     return jnp.mean(G.cross_entropy(logits, intents)) + cond.energy_weight * phi
 
 
-def plain_train_step(game) -> Callable:
-    """The reference training iteration: ``step((params, opt_state, keys)) -> (params,
-    opt_state, keys)`` of P pairs (every leaf with a leading (P,) axis), `jax.grad` of
-    `plain_pair_loss` and one Adam update per pair, vmapped over the pairs and jitted."""
+def plain_train_step(game) -> tuple[Callable, Any]:
+    """The reference training iteration, jitted, and its optimizer.
+
+    ``step((params, opt_state, keys)) -> ((params, opt_state, keys), loss (P,))`` for P pairs
+    (every leaf with a leading (P,) axis): `jax.value_and_grad` of `plain_pair_loss` and one
+    Adam update per pair, vmapped over the pairs."""
     import optax
 
     optimizer = optax.adam(game.config.learning_rate)
 
     def one(params, opt_state, key):
         key, sub = jax.random.split(key)
-        grads = jax.grad(lambda p: plain_pair_loss(game, p, sub))(params)
+        loss, grads = jax.value_and_grad(lambda p: plain_pair_loss(game, p, sub))(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, key
+        return (optax.apply_updates(params, updates), opt_state, key), loss
 
     step = jax.vmap(one)
     return jax.jit(lambda state: step(*state)), optimizer

@@ -75,6 +75,22 @@ def test_out_file_that_exists_is_refused(tmp_path):
     assert out.read_text() == '{"earlier": 1}'
 
 
+def test_training_is_timed_against_both_references():
+    """One bench measurement end to end (on the test arm): mjcomm's training step, the forward
+    rollouts, stock mjx.step's and the plain reference training step, and their ratios."""
+    from mjcomm import config as C
+
+    arm = C.load_config(TINY).arm
+    r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, arm_name=arm)
+    for key in ("train_iteration_s", "forward_steps_per_s", "stock_forward_steps_per_s"):
+        assert r[key] > 0, key
+    assert r["reference_iteration_s"] > 0
+    assert r["train_over_reference"] == pytest.approx(
+        r["reference_iteration_s"] / r["train_iteration_s"]
+    )
+    assert re.search(r"train / plain reference +[0-9.]+x", bench.format_table(r))
+
+
 def test_forward_only_times_the_rollouts_against_stock_mjx():
     r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, linalg="unrolled", train=False)
     assert "train_iteration_s" not in r and "compile_s" not in r
