@@ -276,11 +276,10 @@ def rollout_step_fn(arm: Arm, d0: mjx.Data, remat: bool = True, linalg: str = "x
     always recomputes the step, so it needs none). ``d0`` must be concrete for
     ``fused_batch_last``."""
     physics = with_linalg(physics_step_fn(arm, d0), linalg)
-    if linalg != "fused_batch_last":
-        physics = jax.jit(physics)
-    if remat and linalg != "fused_batch_last":  # that one recomputes in reverse mode anyway
-        physics = jax.checkpoint(physics)
-    return physics
+    if linalg == "fused_batch_last":  # it recomputes in reverse mode anyway
+        return physics
+    physics = jax.jit(physics)  # traced once per process for every program that calls it
+    return jax.checkpoint(physics) if remat else physics
 
 
 class PolicyStep(NamedTuple):
@@ -336,20 +335,13 @@ def policy_step_fn(arm: Arm, physics: Callable, d0: mjx.Data, substeps: int) -> 
 def rollout_physics(
     arm: Arm, data0: mjx.Data | None = None, remat: bool = True, linalg: str = "xla"
 ) -> tuple[mjx.Data, Callable]:
-    """The start state and physics step function `rollout` uses (the rest pose when ``data0``
-    is None; cached per arm for ``fused_batch_last``)."""
-    if data0 is None and linalg == "fused_batch_last":
-        # batch_last's step must close over no tracer; one step function per arm, so its
-        # traced jaxpr serves every rollout of every program (tracing it takes seconds)
-        d0 = arm.rest_data()
-        key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
-        if key not in arm._cache:
-            arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
-        return d0, arm._cache[key]
+    """The start state and physics step function `rollout` uses: for ``data0``, or for the
+    rest pose (None) one step function per arm and settings, cached on the arm."""
     if data0 is not None:
         return data0, rollout_step_fn(arm, data0, remat, linalg)
-    # the rest pose as constants and one step function per arm: every program of a process
-    # then traces the same jitted step, whose tracing and transformations JAX caches
+    # the rest pose as constants and one step function per arm, so every program of a process
+    # traces the same step: JAX caches the jitted step's tracing and transformations, and
+    # fused_batch_last's traced jaxpr (its step must close over no tracer) serves them all
     d0 = arm.rest_data()
     key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
     if key not in arm._cache:
