@@ -12,6 +12,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import mjcomm  # noqa: F401  (sets XLA flags before JAX starts)
 
@@ -112,7 +113,11 @@ def format_eval(ev: dict, title: str) -> str:
     return "\n".join(lines)
 
 
-def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> dict:
+def eval_run(
+    run_dir: Path, force: bool, overrides: list[str] | None = None, evaluation: Any = None
+) -> dict:
+    """Evaluates the run in ``run_dir`` and writes its eval.json (``evaluation``: one built
+    ahead for it, `mjcomm.run.start_evaluation`; None builds one)."""
     from mjcomm import config as C
     from mjcomm import game as G
     from mjcomm import metrics as M
@@ -134,8 +139,10 @@ def eval_run(run_dir: Path, force: bool, overrides: list[str] | None = None) -> 
     if target.exists() and not force:
         raise R.RunDirError(f"{str(target)!r} exists: pass --force to evaluate again")
     lines = R.read_metrics(run_dir)
+    if changes and evaluation is not None:
+        raise ValueError("an evaluation built ahead cannot take --set overrides")
     ev = M.evaluate_population(
-        game, params, seeds.stream_key(game.config.seed, "evaluation"), lines
+        game, params, seeds.stream_key(game.config.seed, "evaluation"), lines, evaluation
     )
     R.write_eval(run_dir, ev, game.config)
     return ev
@@ -182,6 +189,8 @@ def cmd_quickstart(args) -> None:
         _fail("--resume and --force contradict: --resume continues DIR, --force restarts it")
     if args.resume and args.set:
         _fail("--resume takes the config from DIR/config.json: drop --set")
+    # the evaluation's programs trace and compile on a thread beside the training
+    ahead: list = []
     summary = R.train_run(
         None if args.resume else config,
         out,
@@ -189,10 +198,11 @@ def cmd_quickstart(args) -> None:
         resume=args.resume,
         progress=not args.quiet,
         stop=args.stop,
+        beside_training=lambda game: ahead.append(R.start_evaluation(game)),
     )
     print_summary(summary, out)
     print("\nevaluating (SP, CP, external observer, energy diagnostics, causal check) ...")
-    ev = eval_run(out, force=True)
+    ev = eval_run(out, force=True, evaluation=ahead[0].result() if ahead else None)
     print(format_eval(ev, f"evaluation of {out}"))
     print(f"written to {out / 'eval.json'}")
     from mjcomm import report

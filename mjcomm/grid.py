@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -120,24 +120,17 @@ class Grid:
 
 
 def start_evaluation(grid: Grid) -> Future:
-    """Builds the grid's `mjcomm.metrics.Evaluation` on a thread of its own, so that its
-    programs trace and compile beside the training of the grid (start it once the training's
-    own tracing is done: both hold Python's GIL while tracing); pass the result to
-    `evaluate_grid`. Values are those of an evaluation built after training."""
+    """Builds the grid's `mjcomm.metrics.Evaluation` on a thread of its own
+    (`mjcomm.metrics.start_evaluation`), so that its programs trace and compile beside the
+    training of the grid (start it once the training's own tracing is done: both hold Python's
+    GIL while tracing); pass the result to `evaluate_grid`. Values are those of an evaluation
+    built after training."""
     from mjcomm import metrics as M
 
     params_like = grid.state_like().params  # on the caller's thread, not beside its tracing
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="evaluation")
-    future = pool.submit(
-        M.Evaluation,
-        grid.game,
-        params_like,
-        grid.conditions,
-        grid.configs,
-        grid.evaluation_keys(),
+    return M.start_evaluation(
+        grid.game, params_like, grid.conditions, grid.configs, grid.evaluation_keys()
     )
-    pool.shutdown(wait=False)
-    return future
 
 
 def grid_differences(recorded: dict, configs: dict, most: int = 3) -> str:
@@ -176,6 +169,7 @@ def train_grid(
     grid: Grid | None = None,
     started: Callable[[], Any] | None = None,
     stop: Callable[[], bool] | None = None,
+    traced: Callable[[], Any] | None = None,
 ) -> Grid:
     """Trains a grid of runs (or resumes it from ``grid_dir``'s checkpoint).
 
@@ -185,9 +179,9 @@ def train_grid(
 
     ``log``, if given, gets one line per checkpoint (iterations done, seconds so far);
     ``grid``, if given, is the `Grid` of ``configs`` to train (built here when None);
-    ``started`` is called once the first chunk is compiled and dispatched, and ``stop`` after
-    every chunk: True checkpoints and raises `mjcomm.run.TrainingStoppedError` (see
-    `mjcomm.population.train`).
+    ``traced`` is called once the first chunk is traced (it compiles meanwhile), ``started``
+    once it is compiled and dispatched, and ``stop`` after every chunk: True checkpoints and
+    raises `mjcomm.run.TrainingStoppedError` (see `mjcomm.population.train`).
 
     Returns:
         The `Grid`. Its ``final_params`` attribute holds the trained, padded parameters and
@@ -250,6 +244,7 @@ def train_grid(
         on_checkpoint=log,
         started=started,
         stop=stop,
+        traced=traced,
     )
     grid.final_params = timing.pop("final_params")
     timing.pop("summaries")

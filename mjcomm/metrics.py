@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -470,6 +471,23 @@ class Evaluation:
         return results
 
 
+def start_evaluation(
+    game: G.Game,
+    params_like: G.PairParams,
+    conditions: G.Condition,
+    configs: list,
+    keys: jax.Array,
+) -> Future:
+    """Builds an `Evaluation` (same arguments) on a thread of its own and returns its future, so
+    that its programs trace and compile while this thread trains. Both threads hold Python's
+    GIL while they trace, so the later of the two starts a little later; the values are those
+    of an evaluation built afterwards."""
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="evaluation")
+    future = pool.submit(Evaluation, game, abstract(params_like), conditions, configs, keys)
+    pool.shutdown(wait=False)
+    return future
+
+
 def evaluate_runs(
     game: G.Game,
     params: G.PairParams,
@@ -586,16 +604,29 @@ def energy_over_training(metrics_lines: list[dict]) -> dict:
 
 
 def evaluate_population(
-    game: G.Game, params: G.PairParams, key: jax.Array, metrics_lines: list[dict] | None = None
+    game: G.Game,
+    params: G.PairParams,
+    key: jax.Array,
+    metrics_lines: list[dict] | None = None,
+    evaluation: Evaluation | None = None,
 ) -> dict:
     """The full evaluation of one trained population (what `mjcomm eval` writes to eval.json).
+
+    Args:
+        game, params: the population (P,) and its game.
+        key: the evaluation key (stream ``evaluation`` of `mjcomm.seeds` in `mjcomm eval`).
+        metrics_lines: the run's metrics.jsonl lines (for ``energy_over_training``).
+        evaluation: an `Evaluation` of this game built ahead with ``key`` (e.g. on a thread
+            beside the training, `mjcomm.run.start_evaluation`); None builds one here.
 
     Returns:
         majority_baseline, intent_probs, accuracy_matrix (P, P) with `cp_stats`, observer (the
         external observer per input kind), causal (shuffled-message checks), energy
         (`energy_diagnostics`) and, given ``metrics_lines``, energy_over_training.
     """
-    out = evaluate_runs(game, params, game.conditions(), [game.config], key[None])[0]
+    if evaluation is None:
+        evaluation = Evaluation(game, params, game.conditions(), [game.config], key[None])
+    out = evaluation.run(params)[0]
     if metrics_lines:
         out["energy_over_training"] = energy_over_training(metrics_lines)
     return out

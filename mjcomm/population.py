@@ -267,6 +267,7 @@ def train(
     mesh: Any = None,
     started: Callable[[], Any] | None = None,
     stop: Callable[[], bool] | None = None,
+    traced: Callable[[], Any] | None = None,
 ) -> PopulationState:
     """Trains a population from ``keys`` (P, 2): each pair its curriculum (if any), then the
     protocol, until every pair is done.
@@ -294,6 +295,9 @@ def train(
             devices (None: JAX's default placement, one device).
         started: called once, as soon as the first chunk is compiled and dispatched (before
             waiting for it), to start other work beside the training while this thread waits.
+        traced: called once, as soon as the first chunk is traced (it compiles on a thread of
+            its own meanwhile), to start other work whose tracing would otherwise hold
+            Python's GIL against the chunk's.
         stop: asked after every chunk; when it answers True before the last chunk (in any
             process of a multi-process run: they agree, and all stop after that chunk), the
             state goes to ``checkpoint_fn`` (unless it just did) and `Stopped` is raised, so a
@@ -323,12 +327,20 @@ def train(
     elif mesh is not None:
         state = S.shard(state, mesh)
     fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
+    # the first chunk traces here and compiles on a thread; the training-time evaluation (and
+    # what ``traced`` starts) traces beside that compile, then compiles beside it too
+    step = trainer.step
+    if hasattr(step, "lower") and start_iteration < total:  # a jitted step (not a wrapper)
+        step = AheadOfTime(step)
+        step.start(state)
     if eval_keys is not None and start_iteration < total and hasattr(trainer.evaluate, "start"):
-        trainer.evaluate.start(state, fold(eval_keys, 0))  # compiles beside the first chunk
+        trainer.evaluate.start(state, fold(eval_keys, 0))
+    if traced is not None:
+        traced()
     armed = stop.armed() if isinstance(stop, SignalStop) else contextlib.nullcontext()
     with armed:
         for done in range(start_iteration, total, c.log_every):
-            state, metrics = trainer.step(state)
+            state, metrics = step(state)
             if started is not None and done == start_iteration:
                 started()
             metrics = S.to_host(metrics)

@@ -123,7 +123,7 @@ class AheadOfTime:
     """
 
     def __init__(self, fn: Callable):
-        self.jitted = jax.jit(fn)
+        self.jitted = fn if hasattr(fn, "lower") else jax.jit(fn)  # a jitted one stays as it is
         self._pool: ThreadPoolExecutor | None = None
         self._compiled: Future | None = None
 

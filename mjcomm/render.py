@@ -14,6 +14,7 @@ import contextlib
 import os
 import tempfile
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -211,6 +212,35 @@ def _shrink(frame: np.ndarray, factor: int) -> np.ndarray:
     return f.mean(axis=(1, 3)).astype(np.uint8)
 
 
+class _Encoder:
+    """Writes clips (`write_video` for each of `VIDEO_CODECS`, then `write_gif`) on worker
+    threads; leaving its ``with`` block waits for every clip submitted (and raises the first
+    error). It can be entered again."""
+
+    def __init__(self, fps: float):
+        self.fps = fps
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: list[Future] = []
+
+    def __enter__(self) -> _Encoder:
+        self._pool = ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 2))
+        return self
+
+    def submit(self, out: Path, stem: str, frames: np.ndarray) -> None:
+        def write() -> None:
+            for suffix in VIDEO_CODECS:
+                write_video(out / f"{stem}{suffix}", frames, self.fps)
+            write_gif(out / f"{stem}.gif", frames, self.fps)
+
+        self._pending.append(self._pool.submit(write))
+
+    def __exit__(self, *exc) -> None:
+        self._pool.shutdown(wait=True)
+        pending, self._pending = self._pending, []
+        for done in pending:
+            done.result()
+
+
 def render_population(
     game: G.Game,
     sender: Any,
@@ -248,7 +278,10 @@ def render_population(
     fps = float(fps or 1.0 / game.arm.timestep)
     cells: dict[tuple[int, int], np.ndarray] = {}
     files = []
-    with FrameRenderer(game.arm.mj_model, width, height, camera) as renderer:
+    # rendering stays on this thread (its GL context); each clip's three files are encoded on
+    # worker threads meanwhile (ffmpeg processes and Pillow), the same files as one by one
+    encoder = _Encoder(fps)
+    with encoder, FrameRenderer(game.arm.mj_model, width, height, camera) as renderer:
         for a, p in enumerate(pairs):
             for b, i in enumerate(intents):
                 states = resample(qpos[a, b], n_frames)
@@ -257,9 +290,7 @@ def render_population(
                 text = f"pair {p} intent {i}  energy {phi[a, b]:.3g}"
                 clip = np.stack([label(f, text) for f in frames])
                 stem = f"pair{p}_intent{i}"
-                for suffix in VIDEO_CODECS:
-                    write_video(out / f"{stem}{suffix}", clip, fps)
-                write_gif(out / f"{stem}.gif", clip, fps)
+                encoder.submit(out, stem, clip)
                 files += [f"{stem}{suffix}" for suffix in VIDEO_CODECS] + [f"{stem}.gif"]
             strip_rows = []
             for i in intents:
@@ -281,9 +312,8 @@ def render_population(
             rows.append(np.concatenate(row, axis=1))
         grid.append(np.concatenate(rows, axis=0))
     grid = np.stack(grid)
-    for suffix in VIDEO_CODECS:
-        write_video(out / f"grid{suffix}", grid, fps)
-    write_gif(out / "grid.gif", grid, fps)
+    with encoder:
+        encoder.submit(out, "grid", grid)
     files += [f"grid{suffix}" for suffix in VIDEO_CODECS] + ["grid.gif"]
     manifest = {
         "pairs": list(pairs),

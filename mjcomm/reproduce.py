@@ -437,12 +437,14 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop
         grid = Gr.Grid(todo)
         ahead: list = []
 
-        def started() -> None:
-            log(f"  first chunk compiled and running, {time.time() - t0:.0f} s")
+        def traced() -> None:
             # the evaluation of exactly these runs comes next: its programs trace and compile
-            # beside the training, from the moment the training's first chunk is dispatched
+            # beside the training, from the moment the training's first chunk is traced
             if len(todo) == len(configs):
                 ahead.append(Gr.start_evaluation(grid))
+
+        def started() -> None:
+            log(f"  first chunk compiled and running, {time.time() - t0:.0f} s")
 
         grid = Gr.train_grid(
             todo,
@@ -454,6 +456,7 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop
             grid=grid,
             started=started,
             stop=stop,
+            traced=traced,
         )
         timing["train_s"] = time.time() - t0
         timing["grid"] = grid.timing

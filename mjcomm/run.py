@@ -274,6 +274,29 @@ def read_config(run_dir: Path) -> C.Config:
         raise RunDirError(f"{str(path)!r} is unreadable ({e}): is this an mjcomm run?") from None
 
 
+def population_like(game: G.Game) -> G.PairParams:
+    """Shapes and dtypes (`jax.ShapeDtypeStruct`) of the parameters of ``game``'s population,
+    with leading (P,) axes, as `load_population` returns them."""
+    keys = jax.random.split(jax.random.PRNGKey(0), game.config.population_size)
+    return jax.eval_shape(jax.vmap(lambda k: G.init_pair(game, k)), keys)
+
+
+def start_evaluation(game: G.Game) -> Any:
+    """The full evaluation of a run of ``game`` (what `mjcomm eval` computes, key stream
+    ``evaluation``) built on a thread of its own (`mjcomm.metrics.start_evaluation`): a future
+    of the `mjcomm.metrics.Evaluation` to pass to `evaluate_population` once trained."""
+    from mjcomm import metrics as M
+
+    c = game.config
+    return M.start_evaluation(
+        game,
+        population_like(game),
+        game.conditions(),
+        [c],
+        seeds.stream_key(c.seed, "evaluation")[None],
+    )
+
+
 def load_population(run_dir: Path) -> tuple[G.Game, G.PairParams]:
     """Loads a trained population: its game (arm and config) and parameters with (P,) axes.
 
@@ -285,8 +308,7 @@ def load_population(run_dir: Path) -> tuple[G.Game, G.PairParams]:
     """
     config = read_config(run_dir)
     game = G.make_game(load_arm(config.arm), config)
-    keys = jax.random.split(jax.random.PRNGKey(0), config.population_size)
-    like = jax.eval_shape(jax.vmap(lambda k: G.init_pair(game, k)), keys)
+    like = population_like(game)
     like_tree = {
         "sender": jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), like.sender),
         "receiver": jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), like.receiver),
@@ -337,6 +359,7 @@ def train_run(
     progress: bool = True,
     trainer: Any = None,
     stop: Callable[[], bool] | None = None,
+    beside_training: Callable[[G.Game], Any] | None = None,
 ) -> dict:
     """Trains a population into the run directory ``out``; returns its summary.
 
@@ -354,6 +377,8 @@ def train_run(
         trainer: compiled pieces from `mjcomm.population.make_trainer` (built when None).
         stop: asked after every chunk; True checkpoints and stops (see
             `mjcomm.population.train`).
+        beside_training: called with the run's game once the first chunk is traced (while it
+            compiles), to start other work beside the training, e.g. `start_evaluation`.
 
     Raises:
         RunDirError, ConfigError, ArmError, CheckpointError: bad input; nothing is written.
@@ -429,6 +454,7 @@ def train_run(
         progress=progress,
         desc="training",
         stop=stop,
+        traced=None if beside_training is None else lambda: beside_training(game),
     )
     return done["summaries"][0]
 
@@ -510,6 +536,7 @@ def drive(
     on_checkpoint: Callable[[str], None] | None = None,
     started: Callable[[], Any] | None = None,
     stop: Callable[[], bool] | None = None,
+    traced: Callable[[], Any] | None = None,
 ) -> dict:
     """The one training loop of a run and of a grid: trains ``training``'s population (runs of
     consecutive blocks of pairs) and writes every run's metrics.jsonl as it goes, the
@@ -530,7 +557,7 @@ def drive(
         progress: show a tqdm progress bar with the title ``desc``.
         summary_extra: run index -> entries added to that run's summary.json.
         on_checkpoint: gets one line per checkpoint (iterations done, seconds so far).
-        started, stop: see `mjcomm.population.train`.
+        started, stop, traced: see `mjcomm.population.train`.
 
     Returns:
         Timings: ``iterations`` trained here, ``train_s``, ``first_chunk_s`` (compiles
@@ -602,6 +629,7 @@ def drive(
             eval_keys=training.eval_keys,
             mesh=S.population_mesh(n_devices),
             started=started,
+            traced=traced,
             stop=stop,
         )
     except Pop.Stopped as e:
