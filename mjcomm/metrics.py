@@ -32,7 +32,7 @@ import optax
 from mjcomm import agents
 from mjcomm import game as G
 from mjcomm.intents import majority_baseline, sample_intents
-from mjcomm.programs import Programs
+from mjcomm.programs import Programs, abstract
 
 OBSERVER_INPUTS = ("trajectory", "energy")
 
@@ -263,11 +263,6 @@ def by_length(lengths: np.ndarray, fn: Callable[[int, np.ndarray], Any]) -> list
     return out
 
 
-def abstract(tree: Any) -> Any:
-    """``tree`` with every leaf replaced by its `jax.ShapeDtypeStruct` (shape and dtype only)."""
-    return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)
-
-
 class Evaluation:
     """The full evaluation (what `mjcomm eval` writes to eval.json) of R runs at once, its
     programs lowered and compiling before the trained parameters exist.
@@ -345,12 +340,6 @@ class Evaluation:
         # every program is lowered here and compiled on a worker thread at once (mjcomm.programs):
         # they are all different rollouts, each run once, so compiling dominates on a GPU
         self._programs = programs = Programs()
-        self._matrices = programs.add(
-            jax.jit(lambda p, cnd, k: G.run_accuracy_matrices(game, p, cnd, k, batch)),
-            params_like,
-            conditions,
-            k_cp,
-        )
 
         def on_runs(idx: np.ndarray, fn: Callable, *args) -> int:
             """``fn(senders, *args)`` vmapped over the runs ``idx`` (``args`` with leading (R,)
@@ -409,6 +398,12 @@ class Evaluation:
             )
             for n, idx in length_groups(self.n_intents).items()
         }
+        # the accuracy matrices last: training's evaluation shares the program
+        # (`mjcomm.game.accuracy_matrices_program`), so built beside the training it is
+        # compiled by then and comes from the compilation cache
+        self._matrices = programs.add(
+            G.accuracy_matrices_program(game), params_like, conditions, k_cp
+        )
 
     def per_intent_of(self, n: int) -> int:
         """Episodes per intent of the energy diagnostics at N = n."""

@@ -22,7 +22,7 @@ import optax
 
 from mjcomm import game as G
 from mjcomm import seeds
-from mjcomm.programs import AheadOfTime
+from mjcomm.programs import AheadOfTime, abstract
 
 PHASES = ("curriculum", "protocol")
 
@@ -57,8 +57,9 @@ class Trainer(NamedTuple):
     ``curriculum`` (P,) (the chunk was curriculum training), ``active`` (P,) (the pair trained
     in the chunk), ``finite`` (loss and every gradient finite in every iteration of the chunk)
     and ``first_nonfinite`` (offset in the chunk of the first iteration that was not).
-    evaluate(state, keys (R, 2)) -> (R, P_run, P_run) accuracy matrices of each run's sender i
-    with its receiver j, the pairs cut into R runs of ``population_size`` consecutive pairs.
+    evaluate(params, conditions, keys (R, 2)) -> (R, P_run, P_run) accuracy matrices of each
+    run's sender i with its receiver j, the pairs cut into R runs of ``population_size``
+    consecutive pairs (`mjcomm.game.accuracy_matrices_program`).
     """
 
     init: Callable[[jax.Array, G.Condition], PopulationState]
@@ -132,13 +133,11 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
         return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
 
-    def evaluate(state: PopulationState, keys: jax.Array) -> jax.Array:
-        return G.run_accuracy_matrices(game, state.params, state.condition, keys, c.eval_batch_size)
-
     return Trainer(
         init=jax.jit(jax.vmap(init_pair)),
         step=jax.jit(jax.vmap(chunk)),
-        evaluate=AheadOfTime(evaluate),  # `train` compiles it beside the first chunk
+        # `train` compiles it beside the first chunk; the final evaluation shares it
+        evaluate=AheadOfTime(G.accuracy_matrices_program(game)),
     )
 
 
@@ -334,7 +333,10 @@ def train(
         step = AheadOfTime(step)
         step.start(state)
     if eval_keys is not None and start_iteration < total and hasattr(trainer.evaluate, "start"):
-        trainer.evaluate.start(state, fold(eval_keys, 0))
+        args = (state.params, state.condition, fold(eval_keys, 0))
+        # unsharded, lowered for placeholders as `mjcomm.metrics.Evaluation` lowers it: the
+        # final evaluation then reuses its tracing and its compile (a compilation-cache hit)
+        trainer.evaluate.start(*(args if mesh is not None else abstract(args)))
     if traced is not None:
         traced()
     armed = stop.armed() if isinstance(stop, SignalStop) else contextlib.nullcontext()
@@ -352,7 +354,7 @@ def train(
             done += c.log_every
             protocol = np.asarray(metrics["active"]) & ~np.asarray(metrics["curriculum"])
             if eval_keys is not None and np.any(protocol):
-                matrix = trainer.evaluate(state, fold(eval_keys, done))
+                matrix = trainer.evaluate(state.params, state.condition, fold(eval_keys, done))
                 metrics = dict(metrics, accuracy_matrix=S.to_host(matrix))
             if callback is not None:
                 callback(done, metrics)

@@ -17,6 +17,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import jax
+import numpy as np
 
 
 def compile_threads() -> int | None:
@@ -33,6 +34,11 @@ def compile_threads() -> int | None:
     if not env.isdigit() or int(env) < 1:
         raise ConfigError(f"MJCOMM_COMPILE_THREADS={env!r}: set a whole number >= 1 (or unset it)")
     return int(env)
+
+
+def abstract(tree: Any) -> Any:
+    """``tree`` with every leaf replaced by its `jax.ShapeDtypeStruct` (shape and dtype only)."""
+    return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)
 
 
 class Programs:

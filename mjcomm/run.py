@@ -651,7 +651,9 @@ def drive(
         for log in logs:
             log.close()
     train_seconds = time.time() - t0
-    matrices = np.asarray(S.to_host(training.trainer.evaluate(state, training.eval_keys)))
+    matrices = np.asarray(
+        S.to_host(training.trainer.evaluate(state.params, state.condition, training.eval_keys))
+    )
     params = S.to_host(state.params)
     resumed_from = start if resumed or start else None
     summaries = [

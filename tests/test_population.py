@@ -30,7 +30,9 @@ def trained(setup):
 def test_training_lifts_self_play_above_majority(setup, trained):
     cfg, game, trainer = setup
     state, log = trained
-    matrix = np.asarray(trainer.evaluate(state, jax.random.PRNGKey(123)[None]))[0]
+    matrix = np.asarray(
+        trainer.evaluate(state.params, state.condition, jax.random.PRNGKey(123)[None])
+    )[0]
     assert matrix.shape == (cfg.population_size, cfg.population_size)
     base = majority_baseline(game.probs)
     sp = np.diag(matrix)
@@ -49,8 +51,9 @@ def test_evaluation_compiled_ahead_equals_jit(setup, trained):
     state, _ = trained
     assert trainer.evaluate.started
     keys = jax.random.PRNGKey(123)[None]
+    args = (state.params, state.condition, keys)
     np.testing.assert_array_equal(
-        np.asarray(trainer.evaluate(state, keys)), np.asarray(trainer.evaluate.jitted(state, keys))
+        np.asarray(trainer.evaluate(*args)), np.asarray(trainer.evaluate.jitted(*args))
     )
     assert trainer.evaluate.started  # the trained state fits the program compiled ahead
 
@@ -95,9 +98,7 @@ def test_identical_pairs_give_cross_play_equal_to_self_play(setup, trained):
     cfg, game, trainer = setup
     state, _ = trained
     clone = jax.tree_util.tree_map(lambda x: jax.numpy.broadcast_to(x[:1], x.shape), state.params)
-    matrix = np.asarray(
-        trainer.evaluate(state._replace(params=clone), jax.random.PRNGKey(5)[None])
-    )[0]
+    matrix = np.asarray(trainer.evaluate(clone, state.condition, jax.random.PRNGKey(5)[None]))[0]
     for row in matrix:
         np.testing.assert_array_equal(row, row[0])
     off = matrix[~np.eye(len(matrix), dtype=bool)]
