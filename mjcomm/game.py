@@ -501,9 +501,9 @@ def accuracy_matrices_program(game: Game) -> Callable:
     shapes, compiles it once (the second compile is a hit in JAX's compilation cache)."""
     if game not in _MATRICES_PROGRAMS:
         batch = game.config.eval_batch_size
-        _MATRICES_PROGRAMS[game] = jax.jit(
-            lambda params, conditions, keys: run_accuracy_matrices(
-                game, params, conditions, keys, batch
-            )
-        )
+
+        def accuracy_matrices(params, conditions, keys):
+            return run_accuracy_matrices(game, params, conditions, keys, batch)
+
+        _MATRICES_PROGRAMS[game] = jax.jit(accuracy_matrices)
     return _MATRICES_PROGRAMS[game]

@@ -336,7 +336,7 @@ def train(
         args = (state.params, state.condition, fold(eval_keys, 0))
         # unsharded, lowered for placeholders as `mjcomm.metrics.Evaluation` lowers it: the
         # final evaluation then reuses its tracing and its compile (a compilation-cache hit)
-        trainer.evaluate.start(*(args if mesh is not None else abstract(args)))
+        trainer.evaluate.start(*(args if mesh is not None and mesh.size > 1 else abstract(args)))
     if traced is not None:
         traced()
     armed = stop.armed() if isinstance(stop, SignalStop) else contextlib.nullcontext()
