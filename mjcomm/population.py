@@ -326,10 +326,11 @@ def train(
     elif mesh is not None:
         state = S.shard(state, mesh)
     fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
-    # the first chunk traces here and compiles on a thread; the training-time evaluation (and
-    # what ``traced`` starts) traces beside that compile, then compiles beside it too
+    # with ``traced``, the first chunk traces here and compiles on a thread; the training-time
+    # evaluation and what ``traced`` starts trace beside that compile, then compile beside it
+    # (without it, the jitted step keeps its own cache across calls of train)
     step = trainer.step
-    if hasattr(step, "lower") and start_iteration < total:  # a jitted step (not a wrapper)
+    if traced is not None and hasattr(step, "lower") and start_iteration < total:
         step = AheadOfTime(step)
         step.start(state)
     if eval_keys is not None and start_iteration < total and hasattr(trainer.evaluate, "start"):
