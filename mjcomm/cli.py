@@ -189,8 +189,16 @@ def cmd_quickstart(args) -> None:
         _fail("--resume and --force contradict: --resume continues DIR, --force restarts it")
     if args.resume and args.set:
         _fail("--resume takes the config from DIR/config.json: drop --set")
-    # the evaluation's programs trace and compile on a thread beside the training
-    ahead: list = []
+    from mjcomm import report
+
+    # the evaluation's programs and the report's gesture rollouts trace and compile beside
+    # the training
+    ahead: dict = {}
+
+    def beside_training(game) -> None:
+        ahead["evaluation"] = R.start_evaluation(game)
+        ahead["gestures"] = report.start_clips(game)
+
     summary = R.train_run(
         None if args.resume else config,
         out,
@@ -198,17 +206,16 @@ def cmd_quickstart(args) -> None:
         resume=args.resume,
         progress=not args.quiet,
         stop=args.stop,
-        beside_training=lambda game: ahead.append(R.start_evaluation(game)),
+        beside_training=beside_training,
     )
     print_summary(summary, out)
     print("\nevaluating (SP, CP, external observer, energy diagnostics, causal check) ...")
-    ev = eval_run(out, force=True, evaluation=ahead[0].result() if ahead else None)
+    evaluation = ahead["evaluation"].result() if "evaluation" in ahead else None
+    ev = eval_run(out, force=True, evaluation=evaluation)
     print(format_eval(ev, f"evaluation of {out}"))
     print(f"written to {out / 'eval.json'}")
-    from mjcomm import report
-
     print("\nwriting the report (plots and gesture clips) ...")
-    path = report.write_report(out, force=True)
+    path = report.write_report(out, force=True, gestures=ahead.get("gestures"))
     print(f"report written to {path.resolve()} (open it in a browser)")
 
 

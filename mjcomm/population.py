@@ -137,7 +137,7 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         init=jax.jit(jax.vmap(init_pair)),
         step=jax.jit(jax.vmap(chunk)),
         # `train` compiles it beside the first chunk; the final evaluation shares it
-        evaluate=AheadOfTime(G.accuracy_matrices_program(game)),
+        evaluate=AheadOfTime(G.accuracy_matrices_program(game), background=True),
     )
 
 

@@ -6,11 +6,16 @@ tracing of the next. An evaluation that runs several different rollout programs 
 waits for about its slowest compile instead of the sum of all of them. Values are unchanged:
 each program is the one `jax.jit` would have compiled for the same arguments, and it goes
 through JAX's persistent compilation cache the same way.
+
+Compiles that run beside work someone waits for (the training's first chunk, the training
+itself) run at a lower CPU priority (`background_pool`), so on a machine of few cores they take
+the cycles that work leaves idle instead of slowing it down.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -36,6 +41,33 @@ def compile_threads() -> int | None:
     return int(env)
 
 
+BACKGROUND_NICENESS = 10
+"""The nice value of background compile threads (`background_pool`): on Linux each thread has
+its own, so a busy foreground thread gets about ten times their CPU share."""
+
+
+def lower_thread_priority(niceness: int = BACKGROUND_NICENESS) -> None:
+    """Lowers the calling thread's CPU priority to ``niceness`` (never raises it).
+
+    Linux schedules each thread with its own nice value (``setpriority`` on the thread's id);
+    elsewhere, or where the call is refused, this does nothing.
+    """
+    try:
+        tid = threading.get_native_id()
+        current = os.getpriority(os.PRIO_PROCESS, tid)
+        if current < niceness:
+            os.setpriority(os.PRIO_PROCESS, tid, niceness)
+    except (AttributeError, OSError):
+        pass
+
+
+def background_pool(workers: int, name: str) -> ThreadPoolExecutor:
+    """A thread pool whose threads run at `BACKGROUND_NICENESS` (see `lower_thread_priority`)."""
+    return ThreadPoolExecutor(
+        max_workers=workers, thread_name_prefix=name, initializer=lower_thread_priority
+    )
+
+
 def abstract(tree: Any) -> Any:
     """``tree`` with every leaf replaced by its `jax.ShapeDtypeStruct` (shape and dtype only)."""
     return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)
@@ -51,7 +83,8 @@ class Programs:
             b = programs.add(jax.jit(g), y, z)
             fx, gyz = programs.run(a), programs.run(b)   # host values
 
-    A program may be lowered for `jax.ShapeDtypeStruct` placeholders of some leading arguments
+    The compiles run in the background (`background_pool`). A program may be lowered for
+    `jax.ShapeDtypeStruct` placeholders of some leading arguments
     (values that do not exist yet, e.g. parameters still training) and run later on the real
     ones: ``programs.add(jax.jit(f), x_like, y)`` then ``programs.run(handle, x)``.
 
@@ -66,7 +99,7 @@ class Programs:
 
     def __init__(self, workers: int | None = None):
         workers = workers or compile_threads() or max(2, os.cpu_count() or 2)
-        self._pool = ThreadPoolExecutor(max_workers=workers)
+        self._pool = background_pool(workers, "compile")
         self._compiled: list[Future] = []
         self._args: list[tuple | None] = []
         self.seconds: dict[int, dict[str, float]] = {}
@@ -126,10 +159,16 @@ class AheadOfTime:
     compiles beside whatever runs next (e.g. the first training chunk's compile). Calls with
     arguments of the same shapes, dtypes and placement run that compiled program; any other
     call falls back to the plain `jax.jit` function. Values are the same either way.
+
+    Args:
+        fn: the function (jitted here unless it is a `jax.jit` function already).
+        background: compile at a lower CPU priority (`background_pool`), for a program that
+            compiles beside work that is waited for first (False: the work waited for).
     """
 
-    def __init__(self, fn: Callable):
+    def __init__(self, fn: Callable, background: bool = False):
         self.jitted = fn if hasattr(fn, "lower") else jax.jit(fn)  # a jitted one stays as it is
+        self.background = background
         self._pool: ThreadPoolExecutor | None = None
         self._compiled: Future | None = None
 
@@ -146,7 +185,10 @@ class AheadOfTime:
         """Lowers for ``args`` and starts compiling on a worker thread (once)."""
         if self._compiled is None:
             lowered = self.jitted.lower(*args)
-            self._pool = ThreadPoolExecutor(max_workers=1)
+            if self.background:
+                self._pool = background_pool(1, "compile")
+            else:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
             self._compiled = self._pool.submit(lowered.compile)
 
     def __call__(self, *args: Any) -> Any:

@@ -14,6 +14,7 @@ import contextlib
 import os
 import tempfile
 import warnings
+import weakref
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ import mujoco
 import numpy as np
 
 from mjcomm import game as G
+from mjcomm.programs import AheadOfTime
 
 MIN_FRAMES = 30
 """Fewest frames a clip has; shorter rollouts are interpolated up to this."""
@@ -36,8 +38,51 @@ class RenderError(RuntimeError):
     """No OpenGL backend could draw a frame; the message says what to install or set."""
 
 
+_GESTURE_PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def gesture_program(game: G.Game) -> AheadOfTime:
+    """The jitted rollout of `gesture_states`, one per game: ``(sender (S,), intents (I,),
+    key) -> (qpos (S, I, 1 + T * k, nq), energy (S, I))``; `start_gestures` compiles it ahead."""
+    if game not in _GESTURE_PROGRAMS:
+        qpos0 = jnp.asarray(game.arm.mj_model.qpos0)
+
+        def gestures(sender, intents, key):
+            def one(params):
+                ep = G.generate(game, params, intents, key)
+                sub = ep.trajectory.substep_qpos  # (I, T, k, nq)
+                flat = sub.reshape(sub.shape[0], -1, sub.shape[-1])
+                rest = jnp.broadcast_to(qpos0, (flat.shape[0], 1, flat.shape[-1]))
+                return jnp.concatenate([rest, flat], axis=1), ep.energy
+
+            return jax.vmap(one)(sender)
+
+        _GESTURE_PROGRAMS[game] = AheadOfTime(gestures, background=True)
+    return _GESTURE_PROGRAMS[game]
+
+
+def start_gestures(game: G.Game, n_pairs: int, n_intents: int) -> AheadOfTime:
+    """Traces ``game``'s `gesture_program` for ``n_pairs`` senders and ``n_intents`` intents and
+    compiles it on a background thread (e.g. beside the training); returns the program, to pass
+    to `render_population` (or `mjcomm.report.write_report`) as ``program``."""
+    from mjcomm import run as R
+
+    sender = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct((n_pairs, *x.shape[1:]), x.dtype),
+        R.population_like(game).sender,
+    )
+    program = gesture_program(game)
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    program.start(sender, jax.ShapeDtypeStruct((n_intents,), jnp.int32), key)
+    return program
+
+
 def gesture_states(
-    game: G.Game, sender: Any, intents: jax.Array, key: jax.Array
+    game: G.Game,
+    sender: Any,
+    intents: jax.Array,
+    key: jax.Array,
+    program: AheadOfTime | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rolls out each sender once per intent and returns what the simulator produced.
 
@@ -46,25 +91,15 @@ def gesture_states(
         sender: sender parameters with a leading (S,) axis (the chosen pairs).
         intents: (I,) int32 intents.
         key: PRNG key of the action noise (the same for every sender).
+        program: ``game``'s `gesture_program`, or one built ahead for a game of the same arm
+            and config (`start_gestures`); None: ``game``'s own.
 
     Returns:
         qpos (S, I, 1 + T * k, nq): the rest pose, then qpos after every physics step;
         energy (S, I): Phi of each episode.
     """
-    qpos0 = jnp.asarray(game.arm.mj_model.qpos0)
-
-    @jax.jit
-    def run(sender, intents, key):
-        def one(params):
-            ep = G.generate(game, params, intents, key)
-            sub = ep.trajectory.substep_qpos  # (I, T, k, nq)
-            flat = sub.reshape(sub.shape[0], -1, sub.shape[-1])
-            rest = jnp.broadcast_to(qpos0, (flat.shape[0], 1, flat.shape[-1]))
-            return jnp.concatenate([rest, flat], axis=1), ep.energy
-
-        return jax.vmap(one)(sender)
-
-    qpos, phi = run(sender, jnp.asarray(intents, jnp.int32), key)
+    program = program or gesture_program(game)
+    qpos, phi = program(sender, jnp.asarray(intents, jnp.int32), key)
     return np.asarray(qpos, np.float64), np.asarray(phi, np.float64)
 
 
@@ -253,6 +288,7 @@ def render_population(
     height: int = 240,
     camera: str = "front",
     fps: float | None = None,
+    program: AheadOfTime | None = None,
 ) -> dict:
     """Renders every chosen pair's sender for every chosen intent into ``out``.
 
@@ -265,6 +301,8 @@ def render_population(
         sender: sender parameters of the whole population (leading (P,) axis).
         pairs, intents: which to render.
         fps: clip frame rate; None plays in real time (1 / physics timestep).
+        program: the rollout program built ahead (`start_gestures` for these many pairs and
+            intents); None: ``game``'s own.
 
     Returns:
         The manifest (also written as ``out/render.json``): files, frames, fps, energies.
@@ -273,7 +311,7 @@ def render_population(
 
     out = Path(out)
     chosen = jax.tree_util.tree_map(lambda x: x[np.asarray(pairs)], sender)
-    qpos, phi = gesture_states(game, chosen, jnp.asarray(intents), key)
+    qpos, phi = gesture_states(game, chosen, jnp.asarray(intents), key, program)
     n_frames = max(qpos.shape[2], MIN_FRAMES)
     fps = float(fps or 1.0 / game.arm.timestep)
     cells: dict[tuple[int, int], np.ndarray] = {}

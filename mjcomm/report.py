@@ -73,6 +73,25 @@ def _results_rows(summary: dict, ev: dict | None, config: dict) -> list[list[Any
     return rows
 
 
+CLIP_LIMIT = 10
+"""A report renders every pair and every intent up to this many of each (by default)."""
+
+
+def clip_selection(population_size: int, n_intents: int) -> tuple[list[int], list[int]]:
+    """The pairs and intents a report renders by default: the first `CLIP_LIMIT` of each."""
+    return list(range(min(population_size, CLIP_LIMIT))), list(range(min(n_intents, CLIP_LIMIT)))
+
+
+def start_clips(game: Any) -> Any:
+    """The gesture program of a report of the run of ``game`` (a `mjcomm.game.Game`; its
+    default clips), compiling in the
+    background (`mjcomm.render.start_gestures`); pass it to `write_report` as ``gestures``."""
+    from mjcomm import render
+
+    pairs, intents = clip_selection(game.config.population_size, game.config.n_intents)
+    return render.start_gestures(game, len(pairs), len(intents))
+
+
 def write_report(
     run_dir: Path,
     *,
@@ -82,6 +101,7 @@ def write_report(
     intents: list[int] | None = None,
     clip_size: tuple[int, int] = (320, 240),
     camera: str = "front",
+    gestures: Any = None,
 ) -> Path:
     """Writes ``run_dir/report/index.html`` with its plots and clips; returns its path.
 
@@ -90,7 +110,9 @@ def write_report(
             observer and the energy distributions.
         force: replace an existing report.
         clips: render gesture clips (MuJoCo offscreen); False leaves them out.
-        pairs, intents: which to render (default: every pair up to 10, every intent up to 10).
+        pairs, intents: which to render (default: `clip_selection`).
+        gestures: the clips' rollout program built ahead (`start_clips`, for these pairs and
+            intents); None builds it here.
 
     Raises:
         RunDirError: not a run, an unfinished run, or an existing report without ``force``.
@@ -133,8 +155,11 @@ def write_report(
         clip_manifest = None
         if clips:
             game, params = R.load_population(run_dir)
-            pairs = pairs if pairs is not None else list(range(min(config["population_size"], 10)))
-            intents = intents if intents is not None else list(range(min(config["n_intents"], 10)))
+            default_pairs, default_intents = clip_selection(
+                config["population_size"], config["n_intents"]
+            )
+            pairs = pairs if pairs is not None else default_pairs
+            intents = intents if intents is not None else default_intents
             (tmp / "clips").mkdir()
             clip_manifest = render.render_population(
                 game,
@@ -146,6 +171,7 @@ def write_report(
                 width=clip_size[0],
                 height=clip_size[1],
                 camera=camera,
+                program=gestures,
             )
         page = _page(run_dir, record, summary, ev, config, figures, clip_manifest)
         (tmp / "index.html").write_text(page)

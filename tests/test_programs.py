@@ -1,5 +1,8 @@
 """Programs compiled side by side give what `jax.jit` gives, once each."""
 
+import os
+import threading
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,3 +60,22 @@ def test_a_program_lowered_for_placeholders_runs_on_the_real_arguments():
         assert set(programs.seconds[a]) == {"compile_wait_s", "run_s"} and programs.done(a)
         with pytest.raises(TypeError):
             programs.run(b, x[:2])  # not the placeholder's shape
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="per-thread nice values: Linux")
+def test_background_compiles_run_at_a_lower_priority_than_the_caller():
+    """`background_pool` threads take the nice value `BACKGROUND_NICENESS`; the calling thread
+    keeps its own (Linux gives each thread its own nice value)."""
+    from mjcomm import programs as P
+
+    def own_niceness():
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    before = own_niceness()
+    with P.background_pool(1, "test") as pool:
+        assert pool.submit(own_niceness).result() == max(before, P.BACKGROUND_NICENESS)
+    ahead = P.AheadOfTime(lambda x: x + 1, background=True)
+    ahead.start(jnp.zeros(3))
+    assert ahead._pool.submit(own_niceness).result() == max(before, P.BACKGROUND_NICENESS)
+    np.testing.assert_array_equal(ahead(jnp.zeros(3)), np.ones(3))
+    assert own_niceness() == before

@@ -100,6 +100,24 @@ def test_the_clip_shows_the_simulated_states(rendered, tiny_run):
     assert diff < 3.0
 
 
+def test_gestures_built_ahead_are_the_ones_built_after(tiny_run):
+    """`start_gestures` compiles the report's rollouts for placeholders (beside the training,
+    from the training's own game); run on a loaded population's senders they give the states
+    `gesture_states` gives without it, and the call runs the program compiled ahead."""
+    game, params = R.load_population(tiny_run)
+    trained_game, _ = R.load_population(tiny_run)  # another Game object of the same run
+    program = render.start_gestures(trained_game, 2, 3)
+    sender = jax.tree_util.tree_map(lambda x: x[np.array([0, 2])], params.sender)
+    key = jax.random.PRNGKey(3)
+    ahead = render.gesture_states(game, sender, np.arange(3), key, program)
+    assert program.started  # its own compile ran, no fallback to a fresh jit
+    after = render.gesture_states(game, sender, np.arange(3), key)
+    for a, b in zip(ahead, after, strict=True):
+        np.testing.assert_array_equal(a, b)
+    c = game.config
+    assert ahead[0].shape == (2, 3, 1 + c.horizon * c.substeps, game.arm.mj_model.nq)
+
+
 class _Refs(html.parser.HTMLParser):
     def __init__(self):
         super().__init__()
@@ -228,7 +246,7 @@ def test_quickstart_ends_with_the_report(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(cli, "eval_run", lambda *a, **k: calls.append("eval") or {})
     monkeypatch.setattr(cli, "format_eval", lambda ev, title: "evaluation")
 
-    def fake_report(run_dir, force):
+    def fake_report(run_dir, force, gestures=None):
         calls.append(("report", Path(run_dir), force))
         return Path(run_dir) / "report" / "index.html"
 
