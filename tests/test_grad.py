@@ -9,6 +9,8 @@ from mjcomm import arm as A
 from mjcomm import config as C
 from mjcomm import game as G
 
+from .conftest import REPO
+
 
 @pytest.fixture(scope="module")
 def x64():
@@ -18,7 +20,9 @@ def x64():
 
 def test_rollout_gradient_matches_central_differences(x64):
     """Without remat here; the game-loss test below goes through the default remat=True, so
-    both backward passes are checked against finite differences (remat changes no value)."""
+    both backward passes are checked against finite differences (remat changes no value).
+    The bundled arm4's physics here; the game-loss test composes the same step on the test
+    arm."""
     arm = A.load_arm("arm4")  # loaded under x64: the MJX model is float64
     assert arm.model.body_mass.dtype == jnp.float64
     rng = np.random.default_rng(0)
@@ -47,7 +51,8 @@ def test_rollout_gradient_matches_central_differences(x64):
 
 def test_game_loss_gradient_matches_directional_differences(x64):
     """The whole pair loss (sender -> physics -> noisy view -> receiver -> CE + lambda energy),
-    differentiated with respect to sender and receiver parameters."""
+    differentiated with respect to sender and receiver parameters, on the test arm (arm4's
+    physics gradient is checked above; this checks what the game composes around it)."""
     cfg = C.from_dict(
         dict(
             n_intents=3,
@@ -61,7 +66,7 @@ def test_game_loss_gradient_matches_directional_differences(x64):
             log_every=1,
         )
     )
-    arm = A.load_arm("arm4")
+    arm = A.load_arm(REPO / "tests" / "assets" / "arm1.xml")
     game = G.make_game(arm, cfg)
     params = G.init_pair(game, jax.random.PRNGKey(0))
     # Make the sender's output layer non-trivial so the physics path matters.
