@@ -2,10 +2,10 @@
 
 Runs ``mjcomm quickstart`` in this process with JAX's compile log on and writes, beside the
 quickstart's own run, ``profile.md``: wall time at which each phase started (training, evaluation,
-report) and every tracing, lowering and XLA compilation that took over half a second. Point
-``MJCOMM_JAX_CACHE`` at an empty folder to profile a first run (a new user's cold cache).
+report) and every tracing, lowering and XLA compilation that took over half a second, with the
+commit and machine. ``--cold`` profiles a first run (a new, empty compilation cache).
 
-    MJCOMM_JAX_CACHE=$(mktemp -d) python eval/profile_quickstart.py --out runs/qs-profile
+    python eval/profile_quickstart.py --cold --out runs/qs-profile
 """
 
 from __future__ import annotations
@@ -41,7 +41,17 @@ class _Log(logging.Handler):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="runs/qs-profile", help="the quickstart's run directory")
+    parser.add_argument(
+        "--cold",
+        action="store_true",
+        help="use a new, empty compilation cache (a new user's first run) instead of yours",
+    )
     args = parser.parse_args()
+    if args.cold:
+        import os
+        import tempfile
+
+        os.environ["MJCOMM_JAX_CACHE"] = tempfile.mkdtemp(prefix="mjcomm-cold-cache-")
     logging.getLogger("jax").addHandler(_Log())
     logging.getLogger("jax").setLevel(logging.WARNING)
     logging.getLogger("jax").propagate = False
@@ -66,12 +76,21 @@ def main() -> None:
     finally:
         builtins.print = plain_print
     total = _now()
+    import os
+    import platform
+
+    from mjcomm import checkpoint as ckpt
+
+    prov = ckpt.provenance()
+    cache = "empty at start" if args.cold else "as found"
     lines = [
         "# Profile of `mjcomm quickstart`",
         "",
         f"Command: `{' '.join(['python', *sys.argv])}`; wall time {total:.0f} s "
-        f"(mjcomm imported at {0:.0f} s). Every tracing, lowering and compile over 0.5 s, and "
-        "the quickstart's own lines, at the second they ended:",
+        f"(mjcomm imported at {0:.0f} s). Commit {prov['commit']}; {os.cpu_count()} CPU cores "
+        f"({platform.processor() or platform.machine()}), jax {prov['versions'].get('jax')}; "
+        f"compilation cache {cache}. Every tracing, lowering and compile over 0.5 s, and the "
+        "quickstart's own lines, at the second they ended:",
         "",
         "| t (s) | event |",
         "| --- | --- |",
