@@ -185,10 +185,11 @@ class AheadOfTime:
         """Lowers for ``args`` and starts compiling on a worker thread (once)."""
         if self._compiled is None:
             lowered = self.jitted.lower(*args)
-            if self.background:
-                self._pool = background_pool(1, "compile")
-            else:
-                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
+            self._pool = (
+                background_pool(1, "compile")
+                if self.background
+                else ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
+            )
             self._compiled = self._pool.submit(lowered.compile)
 
     def __call__(self, *args: Any) -> Any:

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from mjcomm import game as G
-from mjcomm.programs import AheadOfTime
+from mjcomm.programs import AheadOfTime, abstract
 
 MIN_FRAMES = 30
 """Fewest frames a clip has; shorter rollouts are interpolated up to this."""
@@ -66,13 +66,14 @@ def start_gestures(game: G.Game, n_pairs: int, n_intents: int) -> AheadOfTime:
     compiles it on a background thread (e.g. beside the training); returns the program, to pass
     to `render_population` (or `mjcomm.report.write_report`) as ``program``."""
     from mjcomm import run as R
+    from mjcomm import seeds
 
     sender = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct((n_pairs, *x.shape[1:]), x.dtype),
         R.population_like(game).sender,
     )
     program = gesture_program(game)
-    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    key = abstract(seeds.stream_key(game.config.seed, "render"))  # the report's key stream
     program.start(sender, jax.ShapeDtypeStruct((n_intents,), jnp.int32), key)
     return program
 
