@@ -11,7 +11,6 @@ functions over its leading pair axis.
 from __future__ import annotations
 
 import dataclasses
-import weakref
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -489,21 +488,3 @@ def run_accuracy_matrices(
         return accuracy_matrix(game, p.sender, p.receiver, key, batch_size, cnd)
 
     return jax.vmap(one)(runs, cond, keys)
-
-
-_MATRICES_PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def accuracy_matrices_program(game: Game) -> Callable:
-    """`run_accuracy_matrices` at the config's ``eval_batch_size``, jitted once per game, as
-    ``(params (R * P,), conditions (R * P,), keys (R, 2)) -> (R, P, P)``. Training's evaluation
-    and `mjcomm.metrics.Evaluation` share it, so a process traces it once and, at the same
-    shapes, compiles it once (the second compile is a hit in JAX's compilation cache)."""
-    if game not in _MATRICES_PROGRAMS:
-        batch = game.config.eval_batch_size
-
-        def accuracy_matrices(params, conditions, keys):
-            return run_accuracy_matrices(game, params, conditions, keys, batch)
-
-        _MATRICES_PROGRAMS[game] = jax.jit(accuracy_matrices)
-    return _MATRICES_PROGRAMS[game]

@@ -20,6 +20,7 @@ the causal check.
 from __future__ import annotations
 
 import itertools
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, NamedTuple
@@ -30,9 +31,10 @@ import numpy as np
 import optax
 
 from mjcomm import agents
+from mjcomm import episodes as E
 from mjcomm import game as G
 from mjcomm.intents import majority_baseline, sample_intents
-from mjcomm.programs import Programs, abstract
+from mjcomm.programs import AheadOfTime, abstract
 
 OBSERVER_INPUTS = ("trajectory", "energy")
 
@@ -168,10 +170,40 @@ def train_observers(
         ({kind: (iterations, F) test accuracy after each iteration}, {kind: (F,) final test
         accuracy with the test messages shuffled across episodes}).
     """
-    train_mask = jnp.asarray(train_mask, dtype=jnp.float32)
     key, k_shuffle = jax.random.split(key)
+    tested, update = observer_steps(train_mask, n_intents, learning_rate)
     optimizer = optax.adam(learning_rate)
     opt_state = {k: jax.vmap(optimizer.init)(p) for k, p in params.items()}
+
+    def step(carry, i):
+        p, s = carry
+        obs, intents = sample(jax.random.fold_in(key, i))
+        p, s, acc = update(p, s, obs, intents)
+        return (p, s), acc
+
+    (p, _), before = jax.lax.scan(step, (params, opt_state), jnp.arange(iterations))
+    obs, intents = sample(jax.random.fold_in(key, iterations))
+    final = tested(p, obs, intents)
+    curves = {kind: jnp.concatenate([before[kind][1:], final[kind][None]]) for kind in p}
+    perm = jax.random.permutation(k_shuffle, intents.shape[1])
+    shuffled = tested(p, {kind: o[:, perm] for kind, o in obs.items()}, intents)
+    return curves, shuffled
+
+
+def observer_steps(
+    train_mask: jax.Array, n_intents: jax.Array, learning_rate: float
+) -> tuple[Callable, Callable]:
+    """The two steps of `train_observers` (pure): ``tested(p, obs, intents) -> {kind: (F,)}``,
+    each fold's accuracy on the actors it does not train on, and ``update(p, opt_state, obs,
+    intents) -> (p, opt_state, tested before the update)``, one Adam step per fold and kind.
+
+    Args:
+        train_mask: (F, A); fold f trains on actors with 1 and tests on the rest.
+        n_intents: () the number of intents (logits beyond it are masked).
+        learning_rate: Adam's.
+    """
+    train_mask = jnp.asarray(train_mask, dtype=jnp.float32)
+    optimizer = optax.adam(learning_rate)
 
     def logits_of(p, obs):
         return G.mask_logits(agents.receiver_logits(p, obs), n_intents)  # (A, B, N)
@@ -195,10 +227,8 @@ def train_observers(
             for kind in p
         }
 
-    def step(carry, i):
-        p, s = carry
-        obs, intents = sample(jax.random.fold_in(key, i))
-        acc = tested(p, obs, intents)  # of the observers after i updates
+    def update(p, s, obs, intents):
+        acc = tested(p, obs, intents)  # of the observers before this update
         new_p, new_s = {}, {}
         for kind in p:
             grads = jax.vmap(jax.grad(fold_loss), in_axes=(0, 0, None, None))(
@@ -206,15 +236,9 @@ def train_observers(
             )
             updates, s_k = jax.vmap(optimizer.update)(grads, s[kind], p[kind])
             new_p[kind], new_s[kind] = optax.apply_updates(p[kind], updates), s_k
-        return (new_p, new_s), acc
+        return new_p, new_s, acc
 
-    (p, _), before = jax.lax.scan(step, (params, opt_state), jnp.arange(iterations))
-    obs, intents = sample(jax.random.fold_in(key, iterations))
-    final = tested(p, obs, intents)
-    curves = {kind: jnp.concatenate([before[kind][1:], final[kind][None]]) for kind in p}
-    perm = jax.random.permutation(k_shuffle, intents.shape[1])
-    shuffled = tested(p, {kind: o[:, perm] for kind, o in obs.items()}, intents)
-    return curves, shuffled
+    return tested, update
 
 
 def observer_iterations(config) -> int:
@@ -263,14 +287,136 @@ def by_length(lengths: np.ndarray, fn: Callable[[int, np.ndarray], Any]) -> list
     return out
 
 
+def observer_draws(
+    game: G.Game,
+    conditions: G.Condition,
+    keys: jax.Array,
+    block: jax.Array,
+    per_block: int,
+    batch: int,
+) -> E.Draws:
+    """The draws of `train_observers` with `episode_sampler` for iterations ``block *
+    per_block`` to ``(block + 1) * per_block - 1`` of every run: iteration i of run r draws with
+    ``fold_in(keys[r], i)`` one key per actor, and each actor ``batch`` intents, their action
+    noise and an observation key from it.
+
+    Args:
+        conditions: (R,) the runs' conditions; keys: (R, 2) the observers' draw keys.
+
+    Returns:
+        `Draws` with leading (R * P,) axes: intents and noise (R * P, per_block * batch), the
+        iterations one after another; observe_keys (R * P, per_block, 2).
+    """
+    p_run = game.config.population_size
+
+    def per_run(cond, key):
+        def per_iteration(t):
+            k_i = jax.random.fold_in(key, block * per_block + t)
+
+            def per_actor(k):
+                ki, ka, ko = jax.random.split(k, 3)
+                intents = sample_intents(ki, cond.probs, batch)
+                return intents, G.action_noise(game, ka, batch, cond), ko
+
+            return jax.vmap(per_actor)(jax.random.split(k_i, p_run))
+
+        def join(x):  # (K, P, batch, ...) -> (P, K * batch, ...), the iterations in turn
+            return jnp.swapaxes(x, 0, 1).reshape(p_run, per_block * batch, *x.shape[3:])
+
+        intents, noise, ko = jax.vmap(per_iteration)(jnp.arange(per_block))
+        return join(intents), jax.tree_util.tree_map(join, noise), ko.swapaxes(0, 1)
+
+    draws = jax.vmap(per_run)(conditions, keys)
+    return E.Draws(*jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), draws))
+
+
+def observer_block(
+    game: G.Game,
+    state: tuple[dict, dict],
+    recorded: E.Recorded,
+    draws: E.Draws,
+    block: jax.Array,
+    conditions: G.Condition,
+    masks: jax.Array,
+    iterations: jax.Array,
+    shuffle_keys: jax.Array,
+    learning_rate: float,
+    per_block: int,
+    batch: int,
+) -> tuple[tuple[dict, dict], dict, dict]:
+    """``per_block`` iterations of `train_observers` for every run, on episodes drawn by
+    `observer_draws` (same ``block``) and played by `mjcomm.episodes.episodes_program`.
+
+    Iteration i tests each fold's observers on its draw, the same on the draw with the
+    observations permuted across the batch (``jax.random.permutation(shuffle_keys[r], batch)``),
+    then updates them if i < ``iterations[r]``; so the tests at draw n are those of
+    `train_observers` after n iterations.
+
+    Args:
+        state: ({kind: observers (R, F, ...)}, {kind: their Adam states}).
+        recorded, draws: (R * P, >= per_block * batch) episodes and their draws.
+        conditions: (R,) the runs' conditions; masks: (R, F, P) the folds' training actors;
+        iterations: (R,) each run's observer iterations; shuffle_keys: (R, 2).
+
+    Returns:
+        the new state, and {kind: (R, per_block, F)} test accuracies and the same on shuffled
+        observations.
+    """
+    p_run, m = game.config.population_size, per_block * batch
+    kinds = tuple(state[0])
+    rec, intents = G.split_runs((recorded, draws.intents), p_run)
+    keys = G.split_runs(draws.observe_keys, p_run)
+
+    def per_run(p, s, rec_r, intents_r, keys_r, cond, mask, n, k_shuffle):
+        tested, update = observer_steps(mask, cond.n_intents, learning_rate)
+        perm = jax.random.permutation(k_shuffle, batch)
+
+        def split(x):  # (P, >= per_block * batch, ...) -> (per_block, P, batch, ...)
+            x = x[:, :m].reshape(p_run, per_block, batch, *x.shape[2:])
+            return jnp.swapaxes(x, 0, 1)
+
+        steps = (jax.tree_util.tree_map(split, rec_r), split(intents_r), keys_r.swapaxes(0, 1))
+
+        def step(carry, xs):
+            p, s = carry
+            (rec_t, intents_t, ko_t), t = xs
+            i = block * per_block + t
+
+            def observed(r, it, k):
+                ep = E.as_episodes(r, it)
+                return {kind: G.observe(game, ep, k, kind) for kind in kinds}
+
+            obs = jax.vmap(observed)(rec_t, intents_t, ko_t)  # {kind: (P, batch, D)}
+            shuffled = tested(p, {kind: o[:, perm] for kind, o in obs.items()}, intents_t)
+            new_p, new_s, acc = update(p, s, obs, intents_t)
+            keep = i < n
+            p, s = G.tree_where(keep, (new_p, new_s), (p, s))
+            return (p, s), (acc, shuffled)
+
+        (p, s), (acc, shuffled) = jax.lax.scan(step, (p, s), (steps, jnp.arange(per_block)))
+        return p, s, acc, shuffled
+
+    p, s, acc, shuffled = jax.vmap(per_run)(
+        state[0], state[1], rec, intents, keys, conditions, masks, iterations, shuffle_keys
+    )
+    return (p, s), acc, shuffled
+
+
 class Evaluation:
     """The full evaluation (what `mjcomm eval` writes to eval.json) of R runs at once, its
     programs lowered and compiling before the trained parameters exist.
 
-    Building it traces every program for placeholders of the parameters and compiles each on
-    a worker thread (`mjcomm.programs`), so it can be built beside training (e.g. on a thread
-    of its own) and its compiles overlap the training; `run` then evaluates the trained
-    parameters. ``Evaluation(...).run(params)`` gives what `evaluate_runs` gives.
+    Every rollout runs in the game's one rollout program (`mjcomm.episodes.episodes_program`,
+    (R * P, eval_batch_size) episodes a call); small programs draw its inputs and read its
+    outputs: the accuracy matrices (shared with training's evaluation), the causal check, the
+    energy diagnostics and the external observer, ``eval_batch_size // observer_batch_size``
+    of its iterations a call. The draws are the fused functions' (`mjcomm.game.accuracy_matrix`,
+    `intent_energies`, `train_observers` with `episode_sampler`) from the same keys.
+
+    Building it traces every program for placeholders of the parameters and starts their
+    compiles on worker threads, so it can be built beside training (e.g. on a thread of its
+    own) and its compiles overlap the training; `run` then evaluates the trained parameters.
+    ``Evaluation(...).run(params)`` gives what `evaluate_runs` gives.
 
     Args:
         game: the game every run shares (`mjcomm.game.make_game` with all ``configs``).
@@ -296,17 +442,14 @@ class Evaluation:
         c = game.config
         p_run, n_runs = c.population_size, len(configs)
         self.game, self.configs, self.seconds = game, list(configs), {}
+        self._done = False
         params_like = abstract(params_like)
+        self._conditions = conditions
         run_cond = G.split_runs(conditions, p_run)
         run_cond = jax.tree_util.tree_map(lambda x: x[:, 0], run_cond)  # (R,): one per run
         self._run_cond = run_cond
         sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
-        k_cp, k_obs, k_init, k_shuf, k_phi = (sub[:, i] for i in range(5))
-        batch = c.eval_batch_size
-
-        def senders_of(params, idx: np.ndarray):
-            """(len(idx), P) senders of the runs ``idx``, from (R * P,) pairs (in a program)."""
-            return jax.tree_util.tree_map(lambda x: x[idx], G.split_runs(params.sender, p_run))
+        self._k_cp, k_obs, k_init, self._k_shuf, self._k_phi = (sub[:, i] for i in range(5))
 
         # the external observer: every run's folds and both kinds, on shared episodes
         self.folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
@@ -317,6 +460,7 @@ class Evaluation:
         for r, run_folds in enumerate(self.folds):
             for f, (train, _) in enumerate(run_folds):
                 mask[r, f, train] = True
+        self._masks = jnp.asarray(mask)
         self.iters = np.array([observer_iterations(cfg) for cfg in configs])
         self._obs_batch = obs_batch = configs[0].observer_batch_size
         kinds = OBSERVER_INPUTS
@@ -336,74 +480,89 @@ class Evaluation:
             )
             for i, kind in enumerate(kinds)
         }
+        optimizer = optax.adam(c.learning_rate)
+        opt = {k: jax.vmap(jax.vmap(optimizer.init))(p) for k, p in init.items()}
+        self._observer_state = (init, opt)
+        # train_observers' keys: the draws' and the shuffled test's
+        obs_keys = jax.vmap(jax.random.split)(k_obs)
+        self._obs_draw_keys, self._obs_shuffle_keys = obs_keys[:, 0], obs_keys[:, 1]
+        self._per_block = per_block = max(1, c.eval_batch_size // obs_batch)
+        self._blocks = -(-(int(self.iters.max()) + 1) // per_block)  # draws 0 .. max iterations
 
-        # every program is lowered here and compiled on a worker thread at once (mjcomm.programs):
-        # they are all different rollouts, each run once, so compiling dominates on a GPU
-        self._programs = programs = Programs()
-
-        def on_runs(idx: np.ndarray, fn: Callable, *args) -> int:
-            """``fn(senders, *args)`` vmapped over the runs ``idx`` (``args`` with leading (R,)
-            axes), queued for the parameters."""
-            taken = jax.tree_util.tree_map(lambda x: x[idx], args)
-            program = jax.jit(lambda p, *a: jax.vmap(fn)(senders_of(p, idx), *a))
-            return programs.add(program, params_like, *taken)
-
-        def observe_run(senders, cnd, m, p, k, n_iterations):
-            sample = episode_sampler(game, senders, cnd, obs_batch, kinds)
-            return train_observers(sample, m, p, cnd.n_intents, n_iterations, c.learning_rate, k)
-
-        # one program per observer length (e.g. 500 for N <= 5, 1000 for N = 10), so no run's
-        # observers sit out the iterations of a longer one
-        self._observers = {
-            n: on_runs(
-                idx,
-                lambda *a, n=n: observe_run(*a, n),
-                run_cond,
-                jnp.asarray(mask),
-                init,
-                k_obs,
-            )
-            for n, idx in length_groups(self.iters).items()
-        }
-
-        def shuffled_sp(p, cnd, k):
-            def one(sender, receiver, k1):
-                ki, ka, ko, kp = jax.random.split(k1, 4)
-                intents = sample_intents(ki, cnd.probs, batch)
-                episodes = G.generate(game, sender, intents, ka, cnd)
-                obs = G.receiver_view(game, episodes, ko, cnd.energy_input)
-                obs = obs[jax.random.permutation(kp, batch)]
-                logits = G.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
-                return jnp.mean(jnp.argmax(logits, -1) == intents)
-
-            return jax.vmap(one)(p.sender, p.receiver, jax.random.split(k, p_run))
-
-        self._shuffled = programs.add(
-            jax.jit(lambda p, cnd, k: jax.vmap(shuffled_sp)(G.split_runs(p, p_run), cnd, k)),
-            params_like,
-            run_cond,
-            k_shuf,
+        # every program is traced here and compiled on a worker thread (mjcomm.programs)
+        self._matrices = E.accuracy_matrices_program(game)
+        self._shuffled = E.accuracy_matrices_program(game, shuffled=True)
+        self._episodes = E.episodes_program(game)
+        self._observer_draw = AheadOfTime(
+            lambda cond, k, j: observer_draws(game, cond, k, j, per_block, obs_batch),
+            background=True,
         )
-
-        # energy diagnostics at each run's own N (one program per N), as when it is evaluated alone
+        self._observer_block = AheadOfTime(
+            lambda state, rec, draws, j, cond, masks, n, ks: observer_block(
+                game,
+                state,
+                rec,
+                draws,
+                j,
+                cond,
+                masks,
+                n,
+                ks,
+                c.learning_rate,
+                per_block,
+                obs_batch,
+            ),
+            background=True,
+        )
+        # energy diagnostics at each run's own N, as when it is evaluated alone
         self.n_intents = np.array([cfg.n_intents for cfg in configs])
-        self._energies = {
-            n: on_runs(
-                idx,
-                lambda senders, cnd, k, n=n: intent_energies(
-                    game, senders, k, n, self.per_intent_of(n), cnd
-                ),
-                run_cond,
-                k_phi,
+        self._energy_draws = {
+            n: AheadOfTime(
+                lambda k, cond, n=n: jax.vmap(
+                    lambda kr, cr: E.energy_draws(game, kr, n, self.per_intent_of(n), p_run, cr)
+                )(k, cond),
+                background=True,
             )
-            for n, idx in length_groups(self.n_intents).items()
+            for n in length_groups(self.n_intents)
         }
-        # the accuracy matrices last: training's evaluation shares the program
-        # (`mjcomm.game.accuracy_matrices_program`), so built beside the training it is
-        # compiled by then and comes from the compilation cache
-        self._matrices = programs.add(
-            G.accuracy_matrices_program(game), params_like, conditions, k_cp
+        self._start(params_like)
+
+    def _start(self, params_like: G.PairParams) -> None:
+        """Traces every program for the placeholders and starts its compile."""
+        cond, j = self._conditions, jnp.zeros((), jnp.int32)
+        self._matrices.start(params_like, cond, self._k_cp)
+        self._shuffled.start(params_like, cond, self._k_shuf)
+        draws = self._observer_draw.start(self._run_cond, self._obs_draw_keys, j)
+        m = self._per_block * self._obs_batch
+        rec = self._episodes.start(*E.episodes_args_like(self.game, params_like.sender))
+        if m != self.game.config.eval_batch_size:  # record() cuts or pads to the batch
+            rec = jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct((x.shape[0], m, *x.shape[2:]), x.dtype), rec
+            )
+        self._observer_block.start(
+            self._observer_state,
+            rec,
+            draws,
+            j,
+            self._run_cond,
+            self._masks,
+            jnp.asarray(self.iters),
+            self._obs_shuffle_keys,
         )
+        for n, idx in length_groups(self.n_intents).items():
+            self._energy_draws[n].start(self._k_phi[idx], self._pick(self._run_cond, idx))
+        self._stages = [
+            self._matrices,
+            self._shuffled,
+            self._observer_draw,
+            self._observer_block,
+            self._episodes,
+            *self._energy_draws.values(),
+        ]
+
+    @staticmethod
+    def _pick(tree, idx):
+        return jax.tree_util.tree_map(lambda x: x[idx], tree)
 
     def per_intent_of(self, n: int) -> int:
         """Episodes per intent of the energy diagnostics at N = n."""
@@ -411,11 +570,61 @@ class Evaluation:
 
     def ready(self) -> bool:
         """Whether every program has compiled."""
-        return self._programs.done()
+        return all(stage.ready() for stage in self._all_stages())
+
+    def _all_stages(self) -> list[AheadOfTime]:
+        out = []
+        for stage in self._stages:
+            out.extend(stage.stages() if isinstance(stage, E.StagedProgram) else [stage])
+        return out
 
     def close(self) -> None:
-        """Waits for queued compiles and stops the worker threads."""
-        self._programs.close()
+        """Waits for the compiles started."""
+        for stage in self._all_stages():
+            stage.wait()
+
+    def _energies(self, params: G.PairParams) -> list:
+        """(P, n, per_intent) energies of each run at its own N (`intent_energies`' draws)."""
+        p_run, game = self.game.config.population_size, self.game
+        n_runs = len(self.configs)
+        phi: list = [None] * n_runs
+        for n, idx in length_groups(self.n_intents).items():
+            draws = self._energy_draws[n](self._k_phi[idx], self._pick(self._run_cond, idx))
+
+            def all_runs(x, idx=idx):  # (len(idx), P, M, ...) -> (R * P, M, ...)
+                # the other runs' senders play intent 0 without noise; their rows are dropped
+                x = jnp.zeros((n_runs, *x.shape[1:]), x.dtype).at[idx].set(x)
+                return x.reshape(-1, *x.shape[2:])
+
+            intents, noise = jax.tree_util.tree_map(all_runs, draws)
+            rec = E.record(game, params.sender, intents, noise, self._episodes)
+            energy = np.asarray(rec.energy).reshape(n_runs, p_run, n, -1)
+            for r in idx:
+                phi[r] = energy[r]
+        return phi
+
+    def _observers(self, params: G.PairParams) -> tuple[np.ndarray, dict, dict]:
+        state = self._observer_state
+        accs, shuffled = [], []
+        n_iters = jnp.asarray(self.iters)
+        for j in range(self._blocks):
+            j = jnp.asarray(j, jnp.int32)
+            draws = self._observer_draw(self._run_cond, self._obs_draw_keys, j)
+            rec = E.record(self.game, params.sender, draws.intents, draws.noise, self._episodes)
+            state, acc, shuf = self._observer_block(
+                state,
+                rec,
+                draws,
+                j,
+                self._run_cond,
+                self._masks,
+                n_iters,
+                self._obs_shuffle_keys,
+            )
+            accs.append(acc)
+            shuffled.append(shuf)
+        cat = lambda *xs: np.concatenate([np.asarray(x) for x in xs], axis=1)  # noqa: E731
+        return jax.tree_util.tree_map(cat, *accs), jax.tree_util.tree_map(cat, *shuffled)
 
     def run(self, params: G.PairParams) -> list[dict]:
         """Evaluates ``params`` (of the shapes given at construction); once per `Evaluation`.
@@ -423,30 +632,32 @@ class Evaluation:
         Returns:
             One eval dict per run (see `evaluate_population`).
         """
-        programs, configs, kinds = self._programs, self.configs, OBSERVER_INPUTS
-        try:
-            matrices = np.asarray(programs.run(self._matrices, params))
-            observed = by_length(self.iters, lambda n, _: programs.run(self._observers[n], params))
-            receivers_shuffled = np.asarray(programs.run(self._shuffled, params))
-            phi = by_length(self.n_intents, lambda n, _: programs.run(self._energies[n], params))
-        finally:
-            self.close()
-        self.seconds = {
-            k: float(sum(t[k] for t in programs.seconds.values()))
-            for k in ("compile_wait_s", "run_s")
-        }
+        if self._done:
+            raise ValueError("this Evaluation has already run: build another to run again")
+        self._done = True
+        configs, kinds = self.configs, OBSERVER_INPUTS
+        t0 = time.perf_counter()
+        self.close()
+        t1 = time.perf_counter()
+        cond = self._conditions
+        matrices = np.asarray(self._matrices(params, cond, self._k_cp))
+        receivers_shuffled = np.asarray(self._shuffled(params, cond, self._k_shuf))
+        phi = self._energies(params)
+        acc, shuffled_acc = self._observers(params)  # {kind: (R, draws, F)}
+        self.seconds = {"compile_wait_s": t1 - t0, "run_s": time.perf_counter() - t1}
         results = []
         for r, cfg in enumerate(configs):
             probs = np.asarray(self._run_cond.probs[r])[: cfg.n_intents]
+            n = int(self.iters[r])
             observer = {
                 "folds": [{"train": tr, "test": te} for tr, te in self.folds[r]],
-                "iterations": int(self.iters[r]),
+                "iterations": n,
                 "batch_per_actor": self._obs_batch,
             }
-            curves, shuffled = observed[r]
             for kind in kinds:
-                observer[kind] = ObserverResult(np.asarray(curves[kind])).summary()
-                observer[kind]["shuffled_messages"] = float(np.mean(shuffled[kind]))
+                # the test at draw i follows i updates: draws 1 .. n, as train_observers
+                observer[kind] = ObserverResult(acc[kind][r, 1 : n + 1]).summary()
+                observer[kind]["shuffled_messages"] = float(np.mean(shuffled_acc[kind][r, n]))
             results.append(
                 {
                     "majority_baseline": majority_baseline(probs),
@@ -459,7 +670,7 @@ class Evaluation:
                         "receivers_shuffled": receivers_shuffled[r].tolist(),
                         "observer_shuffled": {k: observer[k]["shuffled_messages"] for k in kinds},
                     },
-                    "energy": energy_diagnostics(np.asarray(phi[r])),
+                    "energy": energy_diagnostics(phi[r]),
                     "energy_episodes_per_intent": self.per_intent_of(cfg.n_intents),
                 }
             )

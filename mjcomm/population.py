@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mjcomm import episodes as E
 from mjcomm import game as G
 from mjcomm import seeds
 from mjcomm.programs import AheadOfTime, abstract
@@ -59,7 +60,7 @@ class Trainer(NamedTuple):
     and ``first_nonfinite`` (offset in the chunk of the first iteration that was not).
     evaluate(params, conditions, keys (R, 2)) -> (R, P_run, P_run) accuracy matrices of each
     run's sender i with its receiver j, the pairs cut into R runs of ``population_size``
-    consecutive pairs (`mjcomm.game.accuracy_matrices_program`).
+    consecutive pairs (`mjcomm.episodes.accuracy_matrices_program`).
     """
 
     init: Callable[[jax.Array, G.Condition], PopulationState]
@@ -137,7 +138,7 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         init=jax.jit(jax.vmap(init_pair)),
         step=jax.jit(jax.vmap(chunk)),
         # `train` compiles it beside the first chunk; the final evaluation shares it
-        evaluate=AheadOfTime(G.accuracy_matrices_program(game), background=True),
+        evaluate=E.accuracy_matrices_program(game),
     )
 
 

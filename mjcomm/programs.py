@@ -1,11 +1,10 @@
-"""Compile several jitted programs side by side, then run each.
+"""Compile jitted programs ahead, on worker threads, before their first call.
 
 XLA compiles outside Python's GIL, so programs lowered one after another on the calling thread
 (tracing holds the GIL) can be compiled at the same time on worker threads, each beside the
-tracing of the next. An evaluation that runs several different rollout programs once each then
-waits for about its slowest compile instead of the sum of all of them. Values are unchanged:
-each program is the one `jax.jit` would have compiled for the same arguments, and it goes
-through JAX's persistent compilation cache the same way.
+tracing of the next and beside the work that runs meanwhile (`AheadOfTime`). Values are
+unchanged: each program is the one `jax.jit` would have compiled for the same arguments, and
+it goes through JAX's persistent compilation cache the same way.
 
 Compiles that run beside work someone waits for (the training's first chunk, the training
 itself) run at a lower CPU priority (`background_pool`), so on a machine of few cores they take
@@ -73,83 +72,19 @@ def abstract(tree: Any) -> Any:
     return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)
 
 
-class Programs:
-    """A batch of jitted programs, each compiled on a worker thread as soon as it is lowered.
+_SHARED: list[ThreadPoolExecutor] = []
+_SHARED_LOCK = threading.Lock()
 
-    Usage::
 
-        with Programs() as programs:
-            a = programs.add(jax.jit(f), x)
-            b = programs.add(jax.jit(g), y, z)
-            fx, gyz = programs.run(a), programs.run(b)   # host values
-
-    The compiles run in the background (`background_pool`). A program may be lowered for
-    `jax.ShapeDtypeStruct` placeholders of some leading arguments
-    (values that do not exist yet, e.g. parameters still training) and run later on the real
-    ones: ``programs.add(jax.jit(f), x_like, y)`` then ``programs.run(handle, x)``.
-
-    Attributes:
-        seconds: {handle: {"compile_wait_s", "run_s"}} for every program run so far: seconds
-            `run` waited for its compile (0 when it was done), then ran it (outputs fetched).
-
-    Args:
-        workers: compile threads (default: ``MJCOMM_COMPILE_THREADS`` if set, else the
-            machine's CPU count, at least 2; 1 compiles one program at a time).
-    """
-
-    def __init__(self, workers: int | None = None):
-        workers = workers or compile_threads() or max(2, os.cpu_count() or 2)
-        self._pool = background_pool(workers, "compile")
-        self._compiled: list[Future] = []
-        self._args: list[tuple | None] = []
-        self.seconds: dict[int, dict[str, float]] = {}
-
-    def add(self, fn: Callable, *args: Any) -> int:
-        """Traces and lowers ``fn`` (a `jax.jit` function) for ``args`` here, queues its compile.
-
-        Returns:
-            A handle for `run`.
-        """
-        lowered = fn.lower(*args)
-        self._compiled.append(self._pool.submit(lowered.compile))
-        self._args.append(args)
-        return len(self._args) - 1
-
-    def done(self, handle: int | None = None) -> bool:
-        """Whether the program's compile (every program's, when None) has finished."""
-        if handle is None:
-            return all(f.done() for f in self._compiled)
-        return self._compiled[handle].done()
-
-    def run(self, handle: int, *leading: Any) -> Any:
-        """Waits for the program's compile, runs it once and returns the outputs on the host
-        (numpy). Its arguments are ``leading`` in place of the first ones given to `add`, then
-        the rest of those; they are released afterwards.
-
-        Raises:
-            ValueError: the program has already run.
-            TypeError: ``leading`` of other shapes or dtypes than the placeholders at `add`.
-        """
-        args = self._args[handle]
-        if args is None:
-            raise ValueError(f"program {handle} has already run: add it again to rerun it")
-        t0 = time.perf_counter()
-        compiled = self._compiled[handle].result()
-        t1 = time.perf_counter()
-        out = jax.device_get(compiled(*leading, *args[len(leading) :]))
-        self.seconds[handle] = {"compile_wait_s": t1 - t0, "run_s": time.perf_counter() - t1}
-        self._args[handle] = None
-        return out
-
-    def close(self) -> None:
-        """Waits for queued compiles and stops the worker threads."""
-        self._pool.shutdown(wait=True)
-
-    def __enter__(self) -> Programs:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+def background_compiles() -> ThreadPoolExecutor:
+    """The process's pool of background compile threads (`background_pool`): as many as
+    ``MJCOMM_COMPILE_THREADS`` says, else the machine's CPU count (at least 2). Every
+    `AheadOfTime` with ``background=True`` compiles on it."""
+    with _SHARED_LOCK:
+        if not _SHARED:
+            workers = compile_threads() or max(2, os.cpu_count() or 2)
+            _SHARED.append(background_pool(workers, "compile"))
+        return _SHARED[0]
 
 
 class AheadOfTime:
@@ -162,8 +97,9 @@ class AheadOfTime:
 
     Args:
         fn: the function (jitted here unless it is a `jax.jit` function already).
-        background: compile at a lower CPU priority (`background_pool`), for a program that
-            compiles beside work that is waited for first (False: the work waited for).
+        background: compile on the shared pool of lower-priority threads
+            (`background_compiles`), for a program that compiles beside work that is waited for
+            first (False: on a thread of its own at the caller's priority, the work waited for).
     """
 
     def __init__(self, fn: Callable, background: bool = False):
@@ -171,6 +107,7 @@ class AheadOfTime:
         self.background = background
         self._pool: ThreadPoolExecutor | None = None
         self._compiled: Future | None = None
+        self._lock = threading.Lock()
 
     @property
     def started(self) -> bool:
@@ -181,16 +118,34 @@ class AheadOfTime:
     def lower(self, *args: Any):
         return self.jitted.lower(*args)
 
-    def start(self, *args: Any) -> None:
-        """Lowers for ``args`` and starts compiling on a worker thread (once)."""
-        if self._compiled is None:
-            lowered = self.jitted.lower(*args)
-            self._pool = (
-                background_pool(1, "compile")
-                if self.background
-                else ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
-            )
-            self._compiled = self._pool.submit(lowered.compile)
+    def start(self, *args: Any) -> Any:
+        """Traces and lowers for ``args`` and starts compiling on a worker thread (the first
+        time; later calls only trace, which JAX caches).
+
+        Returns:
+            The output's shapes and dtypes for ``args`` (`jax.ShapeDtypeStruct` leaves).
+        """
+        traced = self.jitted.trace(*args)
+        with self._lock:
+            if self._compiled is None:
+                lowered = traced.lower()
+                if self.background:
+                    self._compiled = background_compiles().submit(lowered.compile)
+                else:
+                    self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile")
+                    self._compiled = self._pool.submit(lowered.compile)
+        return traced.out_info
+
+    def ready(self) -> bool:
+        """Whether no compile is pending (done, or never started)."""
+        return self._compiled is None or self._compiled.done()
+
+    def wait(self) -> float:
+        """Waits for the compile `start` began (if any); returns the seconds waited."""
+        t0 = time.perf_counter()
+        if self._compiled is not None:
+            self._compiled.result()
+        return time.perf_counter() - t0
 
     def __call__(self, *args: Any) -> Any:
         if self._compiled is not None:

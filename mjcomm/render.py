@@ -14,7 +14,6 @@ import contextlib
 import os
 import tempfile
 import warnings
-import weakref
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -24,8 +23,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mjcomm import episodes as E
 from mjcomm import game as G
-from mjcomm.programs import AheadOfTime, abstract
+from mjcomm.programs import AheadOfTime
 
 MIN_FRAMES = 30
 """Fewest frames a clip has; shorter rollouts are interpolated up to this."""
@@ -38,44 +38,14 @@ class RenderError(RuntimeError):
     """No OpenGL backend could draw a frame; the message says what to install or set."""
 
 
-_GESTURE_PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def gesture_program(game: G.Game) -> AheadOfTime:
-    """The jitted rollout of `gesture_states`, one per game: ``(sender (S,), intents (I,),
-    key) -> (qpos (S, I, 1 + T * k, nq), energy (S, I))``; `start_gestures` compiles it ahead."""
-    if game not in _GESTURE_PROGRAMS:
-        qpos0 = jnp.asarray(game.arm.mj_model.qpos0)
-
-        def gestures(sender, intents, key):
-            def one(params):
-                ep = G.generate(game, params, intents, key)
-                sub = ep.trajectory.substep_qpos  # (I, T, k, nq)
-                flat = sub.reshape(sub.shape[0], -1, sub.shape[-1])
-                rest = jnp.broadcast_to(qpos0, (flat.shape[0], 1, flat.shape[-1]))
-                return jnp.concatenate([rest, flat], axis=1), ep.energy
-
-            return jax.vmap(one)(sender)
-
-        _GESTURE_PROGRAMS[game] = AheadOfTime(gestures, background=True)
-    return _GESTURE_PROGRAMS[game]
-
-
-def start_gestures(game: G.Game, n_pairs: int, n_intents: int) -> AheadOfTime:
-    """Traces ``game``'s `gesture_program` for ``n_pairs`` senders and ``n_intents`` intents and
-    compiles it on a background thread (e.g. beside the training); returns the program, to pass
-    to `render_population` (or `mjcomm.report.write_report`) as ``program``."""
+def start_gestures(game: G.Game) -> AheadOfTime:
+    """Traces the rollout program of `gesture_states` (the game's
+    `mjcomm.episodes.episodes_program`, which its evaluation shares) for the game's population
+    and compiles it on a background thread (e.g. beside the training); returns the program, to
+    pass to `render_population` (or `mjcomm.report.write_report`) as ``program``."""
     from mjcomm import run as R
-    from mjcomm import seeds
 
-    sender = jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct((n_pairs, *x.shape[1:]), x.dtype),
-        R.population_like(game).sender,
-    )
-    program = gesture_program(game)
-    key = abstract(seeds.stream_key(game.config.seed, "render"))  # the report's key stream
-    program.start(sender, jax.ShapeDtypeStruct((n_intents,), jnp.int32), key)
-    return program
+    return E.start_episodes(game, R.population_like(game).sender)
 
 
 def gesture_states(
@@ -87,21 +57,32 @@ def gesture_states(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rolls out each sender once per intent and returns what the simulator produced.
 
+    The episodes are those of `mjcomm.game.generate` with ``key`` for every sender, played in
+    the game's rollout program (`mjcomm.episodes.episodes_program`, padded to its shapes).
+
     Args:
         game: the game.
-        sender: sender parameters with a leading (S,) axis (the chosen pairs).
+        sender: sender parameters with a leading (S,) axis (the chosen pairs, S <= P).
         intents: (I,) int32 intents.
         key: PRNG key of the action noise (the same for every sender).
-        program: ``game``'s `gesture_program`, or one built ahead for a game of the same arm
-            and config (`start_gestures`); None: ``game``'s own.
+        program: ``game``'s rollout program, or one built ahead for a game of the same arm and
+            config (`start_gestures`); None: ``game``'s own.
 
     Returns:
         qpos (S, I, 1 + T * k, nq): the rest pose, then qpos after every physics step;
         energy (S, I): Phi of each episode.
     """
-    program = program or gesture_program(game)
-    qpos, phi = program(sender, jnp.asarray(intents, jnp.int32), key)
-    return np.asarray(qpos, np.float64), np.asarray(phi, np.float64)
+    n_chosen = jax.tree_util.tree_leaves(sender)[0].shape[0]
+    n_pairs = max(game.config.population_size, n_chosen)
+    padded = jax.tree_util.tree_map(
+        lambda x: x[np.minimum(np.arange(n_pairs), n_chosen - 1)], sender
+    )
+    intents, noise = E.gesture_draws(game, jnp.asarray(intents, jnp.int32), key, n_pairs)
+    rec = E.record(game, padded, intents, noise, program)
+    sub = np.asarray(rec.substep_qpos[:n_chosen], np.float64)  # (S, I, T, k, nq)
+    flat = sub.reshape(*sub.shape[:2], -1, sub.shape[-1])
+    rest = np.broadcast_to(game.arm.mj_model.qpos0, (*flat.shape[:2], 1, flat.shape[-1]))
+    return np.concatenate([rest, flat], axis=2), np.asarray(rec.energy[:n_chosen], np.float64)
 
 
 def resample(qpos: np.ndarray, n_frames: int) -> np.ndarray:
@@ -302,8 +283,7 @@ def render_population(
         sender: sender parameters of the whole population (leading (P,) axis).
         pairs, intents: which to render.
         fps: clip frame rate; None plays in real time (1 / physics timestep).
-        program: the rollout program built ahead (`start_gestures` for these many pairs and
-            intents); None: ``game``'s own.
+        program: the rollout program built ahead (`start_gestures`); None: ``game``'s own.
 
     Returns:
         The manifest (also written as ``out/render.json``): files, frames, fps, energies.

@@ -83,13 +83,12 @@ def clip_selection(population_size: int, n_intents: int) -> tuple[list[int], lis
 
 
 def start_clips(game: Any) -> Any:
-    """The gesture program of a report of the run of ``game`` (a `mjcomm.game.Game`; its
-    default clips), compiling in the
-    background (`mjcomm.render.start_gestures`); pass it to `write_report` as ``gestures``."""
+    """The gesture program of a report of the run of ``game`` (a `mjcomm.game.Game`), compiling
+    in the background (`mjcomm.render.start_gestures`); pass it to `write_report` as
+    ``gestures``."""
     from mjcomm import render
 
-    pairs, intents = clip_selection(game.config.population_size, game.config.n_intents)
-    return render.start_gestures(game, len(pairs), len(intents))
+    return render.start_gestures(game)
 
 
 def write_report(

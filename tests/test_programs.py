@@ -1,4 +1,4 @@
-"""Programs compiled side by side give what `jax.jit` gives, once each."""
+"""Programs compiled ahead on worker threads give what `jax.jit` gives."""
 
 import os
 import threading
@@ -8,29 +8,30 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjcomm.programs import Programs
+from mjcomm.programs import AheadOfTime
 
 
-def test_programs_match_jit_and_run_once():
-    def f(x):
-        return jnp.cumsum(jnp.sin(x) * 3.0)
+def test_ahead_of_time_matches_jit_and_gives_its_output_shapes():
+    """`AheadOfTime.start` returns the output's shapes for placeholders; the call then runs the
+    program compiled ahead on the real arguments and gives what `jax.jit` gives."""
 
     def g(x, y):
-        return {"dot": x @ y, "max": jnp.max(y, axis=0)}
+        return {"dot": jnp.tanh(x) @ y, "max": jnp.max(y, axis=0)}
 
-    x = jnp.linspace(0.0, 1.0, 7)
-    y = jnp.arange(21.0).reshape(7, 3)
-    with Programs(workers=2) as programs:
-        a = programs.add(jax.jit(f), x)
-        b = programs.add(jax.jit(g), x, y)
-        out_b, out_a = programs.run(b), programs.run(a)  # in any order
-        with pytest.raises(ValueError, match="already run"):
-            programs.run(a)
-    assert isinstance(out_a, np.ndarray)
-    np.testing.assert_array_equal(out_a, np.asarray(jax.jit(f)(x)))
-    expected = jax.jit(g)(x, y)
+    x = jnp.linspace(-1.0, 1.0, 12).reshape(3, 4)
+    y = jnp.arange(8.0).reshape(4, 2)
+    ahead = AheadOfTime(g, background=True)
+    shapes = ahead.start(jax.ShapeDtypeStruct(x.shape, x.dtype), y)
+    assert shapes["dot"].shape == (3, 2) and shapes["max"].shape == (2,)
+    assert ahead.wait() >= 0.0 and ahead.ready()
+    got, want = ahead(x, y), jax.jit(g)(x, y)
+    assert ahead.started  # no fall back to the plain jit function
     for key in ("dot", "max"):
-        np.testing.assert_array_equal(out_b[key], np.asarray(expected[key]))
+        np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]))
+    np.testing.assert_array_equal(
+        np.asarray(ahead(x[:2], y)["dot"]), np.asarray(g(x[:2], y)["dot"])
+    )
+    assert not ahead.started  # other shapes: the plain jit function
 
 
 def test_compile_threads_from_the_environment(monkeypatch):
@@ -47,21 +48,6 @@ def test_compile_threads_from_the_environment(monkeypatch):
             compile_threads()
 
 
-def test_a_program_lowered_for_placeholders_runs_on_the_real_arguments():
-    def f(x, y):
-        return jnp.tanh(x) @ y
-
-    x = jnp.linspace(-1.0, 1.0, 12).reshape(3, 4)
-    y = jnp.arange(8.0).reshape(4, 2)
-    with Programs(workers=1) as programs:
-        a = programs.add(jax.jit(f), jax.ShapeDtypeStruct(x.shape, x.dtype), y)
-        b = programs.add(jax.jit(f), jax.ShapeDtypeStruct(x.shape, x.dtype), y)
-        np.testing.assert_array_equal(programs.run(a, x), np.asarray(jax.jit(f)(x, y)))
-        assert set(programs.seconds[a]) == {"compile_wait_s", "run_s"} and programs.done(a)
-        with pytest.raises(TypeError):
-            programs.run(b, x[:2])  # not the placeholder's shape
-
-
 @pytest.mark.skipif(not hasattr(os, "setpriority"), reason="per-thread nice values: Linux")
 def test_background_compiles_run_at_a_lower_priority_than_the_caller():
     """`background_pool` threads take the nice value `BACKGROUND_NICENESS`; the calling thread
@@ -75,7 +61,8 @@ def test_background_compiles_run_at_a_lower_priority_than_the_caller():
     with P.background_pool(1, "test") as pool:
         assert pool.submit(own_niceness).result() == max(before, P.BACKGROUND_NICENESS)
     ahead = P.AheadOfTime(lambda x: x + 1, background=True)
-    ahead.start(jnp.zeros(3))
-    assert ahead._pool.submit(own_niceness).result() == max(before, P.BACKGROUND_NICENESS)
+    ahead.start(jnp.zeros(3))  # compiles on the shared background pool
+    pool = P.background_compiles()
+    assert pool.submit(own_niceness).result() == max(before, P.BACKGROUND_NICENESS)
     np.testing.assert_array_equal(ahead(jnp.zeros(3)), np.ones(3))
     assert own_niceness() == before

@@ -106,7 +106,7 @@ def test_gestures_built_ahead_are_the_ones_built_after(tiny_run):
     `gesture_states` gives without it, and the call runs the program compiled ahead."""
     game, params = R.load_population(tiny_run)
     trained_game, _ = R.load_population(tiny_run)  # another Game object of the same run
-    program = render.start_gestures(trained_game, 2, 3)
+    program = render.start_gestures(trained_game)
     sender = jax.tree_util.tree_map(lambda x: x[np.array([0, 2])], params.sender)
     key = jax.random.PRNGKey(3)
     ahead = render.gesture_states(game, sender, np.arange(3), key, program)
