@@ -108,6 +108,7 @@ class AheadOfTime:
         self._pool: ThreadPoolExecutor | None = None
         self._compiled: Future | None = None
         self._lock = threading.Lock()
+        self._call_lock = threading.Lock()
 
     @property
     def started(self) -> bool:
@@ -154,7 +155,11 @@ class AheadOfTime:
                 self._pool.shutdown(wait=False)
                 self._pool = None
             try:
-                return compiled(*args)
+                # one call at a time, to its end: a program is shared (e.g. the game's
+                # rollouts, `mjcomm.episodes`), and two threads running one XLA:CPU
+                # executable at once stalled for good (jaxlib 0.10, measured)
+                with self._call_lock:
+                    return jax.block_until_ready(compiled(*args))
             except (TypeError, ValueError):  # other shapes, dtypes or shardings than at start
                 self._compiled = None
         return self.jitted(*args)
