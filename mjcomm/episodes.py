@@ -22,7 +22,6 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mjcomm import agents
 from mjcomm import game as G
@@ -159,6 +158,8 @@ def record(
     program = program or episodes_program(game)
     b = game.config.eval_batch_size
     m = intents.shape[1]
+    if m == b:  # one call, nothing to cut or pad
+        return program(senders, intents, noise)
     parts = []
     for start in range(0, m, b):
         stop = min(start + b, m)
@@ -334,11 +335,6 @@ def accuracy_matrices_program(game: G.Game, shuffled: bool = False) -> AccuracyM
         return per_game[shuffled]
 
 
-def stack_noise(noises: list[G.ActionNoise]) -> G.ActionNoise:
-    """Concatenates action noise along the episode axis (axis 1)."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=1), *noises)
-
-
 def energy_draws(game: G.Game, key: jax.Array, n: int, per_intent: int, n_senders: int, condition):
     """The draws of `mjcomm.metrics.intent_energies`: intents 0..n-1 ``per_intent`` times each,
     sender p's action noise from the p-th key of ``jax.random.split(key, n_senders)``.
@@ -360,8 +356,3 @@ def gesture_draws(game: G.Game, intents: jax.Array, key: jax.Array, n_senders: i
     noise = G.action_noise(game, key, intents.shape[0])
     tile = lambda x: jnp.broadcast_to(x, (n_senders, *x.shape))  # noqa: E731
     return tile(intents), jax.tree_util.tree_map(tile, noise)
-
-
-def np_energy(recorded: Recorded) -> np.ndarray:
-    """(S, M) energies on the host, float64."""
-    return np.asarray(recorded.energy, np.float64)
