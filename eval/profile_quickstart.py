@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import builtins
 import logging
+import os
 import re
 import sys
 import time
@@ -48,7 +49,6 @@ def main() -> None:
     )
     args = parser.parse_args()
     if args.cold:
-        import os
         import tempfile
 
         os.environ["MJCOMM_JAX_CACHE"] = tempfile.mkdtemp(prefix="mjcomm-cold-cache-")
@@ -57,8 +57,11 @@ def main() -> None:
     logging.getLogger("jax").propagate = False
     plain_print = builtins.print
 
+    here = str(Path.cwd()) + os.sep
+
     def print_and_note(*a, **k):  # the quickstart's phase lines, time-stamped
-        text = " ".join(str(x) for x in a)
+        # paths relative to where it ran: the record names no folder of this machine
+        text = " ".join(str(x) for x in a).replace(here, "")
         if k.get("file") in (None, sys.stdout) and text.strip() and not text.startswith(" "):
             EVENTS.append((_now(), text.strip().splitlines()[0][:100]))
         plain_print(*a, **k)
@@ -76,7 +79,6 @@ def main() -> None:
     finally:
         builtins.print = plain_print
     total = _now()
-    import os
     import platform
 
     from mjcomm import checkpoint as ckpt
