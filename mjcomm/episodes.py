@@ -174,7 +174,7 @@ def record(
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=1), *parts)
 
 
-def _run_conditions(conditions: G.Condition, p_run: int) -> G.Condition:
+def run_conditions(conditions: G.Condition, p_run: int) -> G.Condition:
     """(R,) the conditions of runs of ``p_run`` consecutive pairs (a run's pairs share one)."""
     return jax.tree_util.tree_map(lambda x: x[:, 0], G.split_runs(conditions, p_run))
 
@@ -200,7 +200,7 @@ def matrix_draws(
         observation key, then the permutation key) with ``shuffled``.
     """
     p_run = game.config.population_size
-    run_cond = _run_conditions(conditions, p_run)
+    run_cond = run_conditions(conditions, p_run)
 
     def per_run(cond, key):
         def per_sender(k):
@@ -226,7 +226,7 @@ def read_matrices(
     ``shuffled`` (draws of ``matrix_draws(..., shuffled=True)``), instead (R, P): each pair's
     self-play accuracy with its observations permuted across the batch (the causal check)."""
     p_run = game.config.population_size
-    run_cond = _run_conditions(conditions, p_run)
+    run_cond = run_conditions(conditions, p_run)
     runs = G.split_runs((receivers, recorded, draws), p_run)
 
     def per_run(run, cond):

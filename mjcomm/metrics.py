@@ -445,9 +445,7 @@ class Evaluation:
         self._done = False
         params_like = abstract(params_like)
         self._conditions = conditions
-        run_cond = G.split_runs(conditions, p_run)
-        run_cond = jax.tree_util.tree_map(lambda x: x[:, 0], run_cond)  # (R,): one per run
-        self._run_cond = run_cond
+        self._run_cond = E.run_conditions(conditions, p_run)  # (R,): one per run
         sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
         self._k_cp, k_obs, k_init, self._k_shuf, self._k_phi = (sub[:, i] for i in range(5))
 
