@@ -47,6 +47,17 @@ PAPER = {
 }
 
 
+def table_key(config: dict) -> tuple[int, bool]:
+    """(N, curriculum on) of a run's config dict: the observer table a run fills."""
+    return config["n_intents"], config["curriculum_iterations"] > 0
+
+
+def cell(config: dict) -> tuple[int, bool, str]:
+    """(N, curriculum on, what receivers read in training): the row of the observer tables a
+    run's config dict fills; two runs of one table set must differ in it."""
+    return (*table_key(config), config["receiver_input"])
+
+
 def collect(run_dirs: list[Path]) -> dict:
     """{(N, curriculum): {"baseline": b, "cells": {train_input: {observer_input: (mean, std,
     run_dir)}}}} from the runs' config.json and eval.json."""
@@ -59,7 +70,7 @@ def collect(run_dirs: list[Path]) -> dict:
             )
         cfg = json.loads(cfg_path.read_text())["config"]
         ev = json.loads(ev_path.read_text())
-        key = (cfg["n_intents"], cfg["curriculum_iterations"] > 0)
+        key = table_key(cfg)
         table = tables.setdefault(key, {"baseline": ev["majority_baseline"], "cells": {}})
         row = table["cells"].setdefault(cfg["receiver_input"], {})
         for obs in INPUTS:
@@ -136,8 +147,7 @@ def paper_cell(config: dict, observer_input: str) -> float | None:
     name = paper_experiment(config)
     if name is None or name in ("paper_n10_uniform", "paper_n10_zipf", "paper_n10_uniform_energy"):
         return None
-    key = (config["n_intents"], config["curriculum_iterations"] > 0)
-    table = PAPER.get(key)
+    table = PAPER.get(table_key(config))
     if table is None:
         return None
     return table.get(config["receiver_input"], {}).get(observer_input)

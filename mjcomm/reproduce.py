@@ -193,7 +193,7 @@ def describe_per_invocation(values: list[str | None]) -> str:
 
 
 class ReproduceError(ValueError):
-    """A bad ``--only`` name or ``--scale``."""
+    """A bad ``--only`` name, ``--scale`` or ``--set`` override."""
 
 
 def select(only: list[str] | None) -> tuple[list[str], bool]:
@@ -246,7 +246,28 @@ def experiment_configs(names: list[str], scale: float, overrides: list[str]) -> 
         if overrides:
             cfg = C.from_dict(C.parse_overrides(overrides), base=cfg)
         out[name] = cfg
+    check_table_cells(out, overrides)
     return out
+
+
+def check_table_cells(configs: dict[str, C.Config], overrides: list[str]) -> None:
+    """Raises ReproduceError, before anything runs, where ``--set`` overrides give two of the
+    observer experiments the same cell of the observer tables (`mjcomm.paper.cell`), e.g.
+    ``curriculum_iterations=0`` turns every curriculum run into its no-curriculum twin."""
+    from mjcomm import paper
+
+    given = f"--set {' '.join(overrides)} gives" if overrides else "the configs give"
+    seen: dict = {}
+    for name in (n for n in configs if n in OBSERVER):
+        n, curriculum, reads = key = paper.cell(configs[name].to_dict())
+        if key in seen:
+            raise ReproduceError(
+                f"{given} {seen[key]} and {name} the same cell of the "
+                f"observer tables (N={n}, curriculum {'on' if curriculum else 'off'}, "
+                f"receivers read {reads}): drop that override, or leave the tables out with "
+                "--only curves beyond discrete"
+            )
+        seen[key] = name
 
 
 def grid_groups(configs: dict[str, C.Config]) -> list[dict[str, C.Config]]:

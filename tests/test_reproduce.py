@@ -41,6 +41,31 @@ def test_scale_shrinks_only_sizes_and_iterations():
         Rp.scaled(paper, 0)
 
 
+def test_an_override_that_merges_two_table_cells_is_refused_before_anything_runs(
+    tmp_path, monkeypatch
+):
+    def trained(*args, **kwargs):
+        raise AssertionError("the reproduction started")
+
+    monkeypatch.setattr(Rp, "_reproduce", trained)
+    out = tmp_path / "repro"
+    with pytest.raises(
+        Rp.ReproduceError,
+        match=r"paper_n2_traj_nocurr and paper_n2_traj_curr.*"
+        r"\(N=2, curriculum off, receivers read trajectory\)",
+    ):
+        Rp.reproduce(out, overrides=["curriculum_iterations=0"], progress=False)
+    assert not out.exists()
+    with pytest.raises(
+        Rp.ReproduceError, match="n_intents=5 gives paper_n2_traj_nocurr and paper_n5"
+    ):
+        Rp.experiment_configs(Rp.select(["n2", "n5"])[0], 1.0, ["n_intents=5"])
+    # overrides that keep the cells apart, and selections without the tables, pass
+    assert len(Rp.experiment_configs(Rp.OBSERVER, 1.0, ["iterations=100"])) == 12
+    curves = Rp.experiment_configs(Rp.select(["curves", "beyond"])[0], 1.0, ["n_intents=5"])
+    assert {c.n_intents for c in curves.values()} == {5}
+
+
 def test_markdown_puts_every_cell_beside_the_paper():
     result = {
         "command": "mjcomm reproduce --out x",
