@@ -273,6 +273,36 @@ def length_groups(lengths: np.ndarray) -> dict[int, np.ndarray]:
     return {int(n): np.flatnonzero(lengths == n) for n in np.unique(lengths)}
 
 
+def pack_runs(per_group: dict[int, Any], groups: dict[int, np.ndarray]) -> tuple[Any, list[int]]:
+    """The draws of R runs, made per group of runs (`length_groups`), as one batch.
+
+    Args:
+        per_group: {n: pytree whose leaves have leading axes (len(groups[n]), P, M_n)}.
+        groups: {n: the indices of its runs}; together they are 0 .. R-1.
+
+    Returns:
+        The pytree with leading axes (R * P, M), M the largest M_n, run r's pairs at rows
+        r*P .. (r+1)*P - 1 and its M_r draws first along axis 1, then zeros; and [M_r] in run
+        order (the columns to keep).
+    """
+    width = max(jax.tree_util.tree_leaves(t)[0].shape[2] for t in per_group.values())
+    parts, order, widths = [], [], {}
+    for n, idx in groups.items():
+        m = jax.tree_util.tree_leaves(per_group[n])[0].shape[2]
+
+        def pad(x, m=m):
+            return jnp.pad(x, [(0, 0), (0, 0), (0, width - m)] + [(0, 0)] * (x.ndim - 3))
+
+        parts.append(jax.tree_util.tree_map(pad, per_group[n]))
+        order.extend(idx.tolist())
+        widths.update({int(r): m for r in idx})
+    back = np.argsort(np.asarray(order))  # run r's place in group order
+    packed = jax.tree_util.tree_map(
+        lambda *xs: jnp.concatenate(xs)[back].reshape(-1, width, *xs[0].shape[3:]), *parts
+    )
+    return packed, [widths[r] for r in range(len(order))]
+
+
 def by_length(lengths: np.ndarray, fn: Callable[[int, np.ndarray], Any]) -> list:
     """Runs ``fn(n, idx)`` once per distinct length n, for the items ``idx`` of that length.
 
@@ -582,24 +612,20 @@ class Evaluation:
             stage.wait()
 
     def _energies(self, params: G.PairParams) -> list:
-        """(P, n, per_intent) energies of each run at its own N (`intent_energies`' draws)."""
-        p_run, game = self.game.config.population_size, self.game
-        n_runs = len(self.configs)
-        phi: list = [None] * n_runs
-        for n, idx in length_groups(self.n_intents).items():
-            draws = self._energy_draws[n](self._k_phi[idx], self._pick(self._run_cond, idx))
-
-            def all_runs(x, idx=idx):  # (len(idx), P, M, ...) -> (R * P, M, ...)
-                # the other runs' senders play intent 0 without noise; their rows are dropped
-                x = jnp.zeros((n_runs, *x.shape[1:]), x.dtype).at[idx].set(x)
-                return x.reshape(-1, *x.shape[2:])
-
-            intents, noise = jax.tree_util.tree_map(all_runs, draws)
-            rec = E.record(game, params.sender, intents, noise, self._episodes)
-            energy = np.asarray(rec.energy).reshape(n_runs, p_run, n, -1)
-            for r in idx:
-                phi[r] = energy[r]
-        return phi
+        """(P, n, per_intent) energies of each run at its own N (`intent_energies`' draws),
+        every sender's episodes played in one batch (`pack_runs`)."""
+        groups = length_groups(self.n_intents)
+        draws = {
+            n: self._energy_draws[n](self._k_phi[idx], self._pick(self._run_cond, idx))
+            for n, idx in groups.items()
+        }
+        (intents, noise), widths = pack_runs(draws, groups)
+        rec = E.record(self.game, params.sender, intents, noise, self._episodes)
+        energy = np.asarray(rec.energy).reshape(len(self.configs), -1, intents.shape[1])
+        return [
+            energy[r, :, :w].reshape(energy.shape[1], n, -1)
+            for r, (n, w) in enumerate(zip(self.n_intents.tolist(), widths, strict=True))
+        ]
 
     def _observers(self, params: G.PairParams) -> tuple[np.ndarray, dict, dict]:
         state = self._observer_state

@@ -131,3 +131,23 @@ def test_by_length_gives_every_item_its_own_lengths_result():
     assert sorted(calls) == [2, 4, 7]
     for r, n in enumerate([4, 2, 4, 7]):
         np.testing.assert_array_equal(out[r]["curve"], np.arange(n) + 100 * r)
+
+
+def test_pack_runs_puts_each_runs_draws_at_its_rows_then_zeros():
+    """Runs 0 and 2 drew M = 2 draws per pair, run 1 drew 3 (P = 2 pairs): one batch of
+    (R * P, 3), each run's pairs at its rows, its own draws first, zeros after."""
+    lengths = np.array([2, 5, 2])
+    groups = M.length_groups(lengths)
+    value = lambda run, m: np.arange(2 * m).reshape(2, m) + 100 * run + 1  # noqa: E731
+    per_group = {
+        2: {"i": jnp.asarray(np.stack([value(0, 2), value(2, 2)]))},
+        5: {"i": jnp.asarray(value(1, 3)[None])},
+    }
+    per_group[2]["x"] = per_group[2]["i"][..., None] * jnp.ones(4)  # a trailing axis kept
+    per_group[5]["x"] = per_group[5]["i"][..., None] * jnp.ones(4)
+    packed, widths = M.pack_runs(per_group, groups)
+    assert widths == [2, 3, 2]
+    want = np.zeros((6, 3), int)
+    want[0:2, :2], want[2:4, :3], want[4:6, :2] = value(0, 2), value(1, 3), value(2, 2)
+    np.testing.assert_array_equal(np.asarray(packed["i"]), want)
+    np.testing.assert_array_equal(np.asarray(packed["x"]), want[..., None] * np.ones(4))
