@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# GPU work of issue 40 in stages, each one device call of at most 9 minutes that resumes where the
+# last one stopped (on the same warm machine: its outputs sit in the git-ignored runs/gpu/).
+#
+#   bash eval/gpu_runs.sh reproduce   # stage 1: `mjcomm reproduce` (everything), SIGTERM at 510 s, then --resume
+#   bash eval/gpu_runs.sh bench       # stage 2: `mjcomm bench` at the paper's shape
+#
+# Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md). What a stage
+# made is packed into $OUT (when set) so that it comes back: small files in one tarball, the
+# populations in tarballs of at most 15 MiB.
+set -uo pipefail
+stage=${1:?usage: bash eval/gpu_runs.sh reproduce|bench}
+limit=${LIMIT_S:-510}
+root=runs/gpu
+mkdir -p "$root"
+log="$root/calls.jsonl"
+t0=$(date +%s)
+gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1)
+commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
+case "$stage" in
+  reproduce)
+    out="$root/reproduce"
+    args=(--out "$out" --quiet)
+    [ -f "$out/reproduce.log.jsonl" ] && args+=(--resume)
+    timeout -s TERM -k 60 "$limit" python -m mjcomm reproduce "${args[@]}" 2>&1 | tee -a "$root/reproduce_console.txt"
+    rc=${PIPESTATUS[0]}
+    ;;
+  bench)
+    out="$root/bench"
+    mkdir -p "$out"
+    timeout -s TERM -k 30 "$limit" python -m mjcomm bench --pairs 10 --batch 1024 --out "$out/bench_paper.json" 2>&1 | tee -a "$root/bench_console.txt"
+    rc=${PIPESTATUS[0]}
+    ;;
+  *) echo "unknown stage '$stage': use reproduce or bench" >&2; exit 2 ;;
+esac
+t1=$(date +%s)
+printf '{"stage": "%s", "rc": %d, "wall_s": %d, "gpu": "%s", "commit": "%s", "ended": "%s"}\n' \
+  "$stage" "$rc" "$((t1 - t0))" "$gpu" "$commit" "$(date -u +%FT%TZ)" >> "$log"
+if [ -n "${OUT:-}" ]; then
+  tar czf "$OUT/small.tar.gz" --exclude='population*' --exclude='grids' --exclude='*.npz' "$root" 2>/dev/null
+  if ls "$root"/reproduce/runs/*/population* >/dev/null 2>&1; then
+    tar cf - "$root"/reproduce/runs/*/population* | split -b 15M - "$OUT/populations.tar.part-"
+  fi
+fi
+exit "$rc"
