@@ -203,9 +203,9 @@ def plain_pair_loss(game, params, key: jax.Array) -> jax.Array:
     ki, ka, ko = jax.random.split(key, 3)
     intents = sample_intents(ki, cond.probs, game.config.batch_size)
     episodes = plain_episodes(game, params.sender, intents, ka)
-    obs = G.receiver_view(game, episodes, ko, cond.energy_input)
+    obs = G.receiver_view(game, episodes, ko, cond.energy_input, cond.energy_unit)
     logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), cond.n_intents)
-    phi = jnp.mean(episodes.energy) / game.energy_unit
+    phi = jnp.mean(episodes.energy) / cond.energy_unit
     return jnp.mean(G.cross_entropy(logits, intents)) + cond.energy_weight * phi
 
 

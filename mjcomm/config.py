@@ -18,9 +18,11 @@ from typing import Any
 from mjcomm.arm import ENERGY_KINDS, bundled_file
 from mjcomm.intents import DISTRIBUTIONS, INTENT_CURRICULA
 from mjcomm.linalg import LINALG_KINDS
+from mjcomm.price import VIEWS
 
 RECEIVER_INPUTS = ("trajectory", "energy")
 ACTION_NOISES = ("command", "disturbance")
+ENERGY_UNITS = ("full_torque", "visible")
 
 
 class ConfigError(ValueError):
@@ -70,6 +72,15 @@ class Config:
     energy_kind: str = _f(
         "torque_sq", "Phi: 'torque_sq' (sum tau^2 dt) or 'work' (sum |tau omega| dt)."
     )
+    energy_unit: str = _f(
+        "full_torque",
+        "Phi_unit of the energy penalty: 'full_torque' (full torque on every actuator for the "
+        "whole episode) or 'visible' (the price of the smallest visible message: the energy of "
+        "the cheapest gesture a receiver tells from rest at d' = 3 under the run's view, "
+        "observation noise and action noise, mjcomm.price; lambda = 1 then makes it cost one "
+        "nat; needs energy_kind='torque_sq'). Energy receivers read Phi / full torque either way.",
+        role="condition",
+    )
     receiver_input: str = _f(
         "trajectory",
         "What receivers read: 'trajectory' (noisy joint states) or 'energy' (Phi).",
@@ -98,6 +109,12 @@ class Config:
         0.6096, "sigma_p, std of noise on observed joint positions, metres (paper: 2 ft)."
     )
     sigma_rot: float = _f(0.4, "sigma_r, std of noise on observed joint rotations, radians.")
+    view: str = _f(
+        "positions_rotations",
+        "What a trajectory view shows of each articulated body per policy step: "
+        "'positions_rotations' (position and rotation vector, the paper's) or 'positions' "
+        "(position alone, what a camera sees of a symmetric link; sigma_rot is then unused).",
+    )
     remat: bool = _f(
         True,
         "Rematerialise every physics step in the backward pass (less memory and memory "
@@ -347,6 +364,11 @@ def validate(cfg: Config) -> None:
         cfg.energy_kind in ENERGY_KINDS,
         f"energy_kind={cfg.energy_kind!r}: use one of {ENERGY_KINDS}",
     )
+    need(
+        cfg.energy_unit in ENERGY_UNITS,
+        f"energy_unit={cfg.energy_unit!r}: use one of {ENERGY_UNITS}",
+    )
+    need(cfg.view in VIEWS, f"view={cfg.view!r}: use one of {VIEWS}")
     need(cfg.linalg in LINALG_KINDS, f"linalg={cfg.linalg!r}: use one of {LINALG_KINDS}")
     need(
         cfg.remat or cfg.linalg != "fused_batch_last",
@@ -382,6 +404,21 @@ def validate(cfg: Config) -> None:
         value = getattr(cfg, name)
         need(math.isfinite(value), f"{name}={value}: must be a finite number")
         need(value >= 0, f"{name}={value}: must be >= 0")
+    if cfg.energy_unit == "visible":
+        need(
+            cfg.energy_kind == "torque_sq",
+            f"energy_unit='visible' with energy_kind={cfg.energy_kind!r}: the price of a visible "
+            "message is defined for 'torque_sq'; set energy_kind='torque_sq' or "
+            "energy_unit='full_torque'",
+        )
+        noise = ("sigma_pos",) + (("sigma_rot",) if cfg.view == "positions_rotations" else ())
+        for name in noise:
+            need(
+                getattr(cfg, name) > 0,
+                f"energy_unit='visible' with {name}=0: a noise-free view makes every gesture "
+                f"visible at no cost; give {name} a positive value or use "
+                "energy_unit='full_torque'",
+            )
     need(
         cfg.observer_iterations >= 0,
         f"observer_iterations={cfg.observer_iterations}: must be >= 0 (0: the paper's default)",

@@ -233,7 +233,8 @@ def read_matrices(
         receivers_r, recorded_r, draws_r = run
 
         def view(rec, intents, ko):
-            return G.receiver_view(game, as_episodes(rec, intents), ko, cond.energy_input)
+            ep = as_episodes(rec, intents)
+            return G.receiver_view(game, ep, ko, cond.energy_input, cond.energy_unit)
 
         keys = draws_r.observe_keys
         obs = jax.vmap(view)(recorded_r, draws_r.intents, keys[:, 0] if shuffled else keys)

@@ -22,6 +22,7 @@ from mjcomm import agents
 from mjcomm.arm import Arm, Trajectory, energy, energy_scale, rollout
 from mjcomm.config import Config
 from mjcomm.intents import curriculum_stage, intent_probs, sample_intents, staged_probs
+from mjcomm.price import message_price
 
 
 class Condition(NamedTuple):
@@ -34,6 +35,7 @@ class Condition(NamedTuple):
         probs: (N_max,) intent probabilities; zero beyond the pair's own ``n_intents``.
         n_intents: () int32, the pair's N (intents >= N do not exist for it).
         energy_weight: () lambda of the energy penalty.
+        energy_unit: () Phi_unit of the energy penalty (`penalty_unit`), in the units of Phi.
         energy_input: () bool, the receiver reads Phi / Phi_unit instead of the trajectory.
         curriculum_iterations: () int32 torque-curriculum iterations before protocol training.
         iterations: () int32 protocol-training iterations.
@@ -47,6 +49,7 @@ class Condition(NamedTuple):
     probs: jax.Array
     n_intents: jax.Array
     energy_weight: jax.Array
+    energy_unit: jax.Array
     energy_input: jax.Array
     curriculum_iterations: jax.Array
     iterations: jax.Array
@@ -64,9 +67,13 @@ class Game:
         config: the run configuration (for a grid of runs: the first run's; only the fields
             the runs share are read from it).
         n_intents: N_max, the intent axis of every per-intent array (the run's N for one run).
-        receiver_size: D, a receiver's input size: T*J*6 if any receiver reads the trajectory,
-            else 1. Energy receivers of a mixed grid read Phi / Phi_unit padded with zeros.
-        energy_unit: Phi_unit (see `mjcomm.arm.energy_scale`), in the units of Phi.
+        receiver_size: D, a receiver's input size: the trajectory view's size if any receiver
+            reads the trajectory (`observation_size`), else 1. Energy receivers of a mixed grid
+            read Phi / Phi_unit padded with zeros.
+        energy_unit: Phi_unit of ``config`` (`penalty_unit`), in the units of Phi. Each pair
+            carries its own (`Condition.energy_unit`): the penalty divides by it and energy
+            receivers and observers read Phi in it; this one serves the torque curriculum and
+            callers that pass no condition.
         probs: (N,) intent probabilities of ``config`` (its own N).
         disturbs: whether any run applies its action noise as a joint disturbance (only then
             do rollouts carry one).
@@ -81,14 +88,16 @@ class Game:
     disturbs: bool = False
 
     def observation_size(self, kind: str) -> int:
-        """Size of an observation of one kind: T*J*6 for 'trajectory', 1 for 'energy'."""
+        """Size of an observation of one kind: T*J*C for 'trajectory' (C = 6 channels per body
+        for ``view = "positions_rotations"``, 3 for ``"positions"``), 1 for 'energy'."""
         if kind == "trajectory":
-            return self.config.horizon * self.arm.n_joints * 6
+            return self.config.horizon * self.arm.n_joints * view_channels(self.config.view)
         return 1
 
     def condition(self, config: Config | None = None) -> Condition:
         """The `Condition` of ``config`` (default: the game's own), padded to N_max."""
-        return make_condition(config or self.config, self.n_intents)
+        c = config or self.config
+        return make_condition(c, self.n_intents, penalty_unit(self.arm, c))
 
     def conditions(self, n_pairs: int | None = None) -> Condition:
         """The game's own condition broadcast to (P,) (P = population_size when None)."""
@@ -96,7 +105,32 @@ class Game:
         return stack_conditions([self.condition()] * n)
 
 
-def make_condition(config: Config, n_max: int) -> Condition:
+def view_channels(view: str) -> int:
+    """Channels a trajectory view shows of each body per policy step (see `observe`)."""
+    return 6 if view == "positions_rotations" else 3
+
+
+def penalty_unit(arm: Arm, config: Config) -> float:
+    """Phi_unit under ``config``'s rules: the energy penalty is lambda * Phi / Phi_unit, and
+    energy receivers and observers read Phi / Phi_unit.
+
+    ``energy_unit = "full_torque"``: full torque on every actuator for the whole episode
+    (`mjcomm.arm.energy_scale`). ``"visible"``: the price of the smallest visible message, the
+    energy of the cheapest gesture a receiver tells from rest at d' = 3 under the run's view,
+    observation noise and action noise (`mjcomm.price.message_price`), so lambda = 1 makes that
+    gesture cost one nat.
+    """
+    c = config
+    if c.energy_unit == "visible":
+        return message_price(
+            arm, c.horizon, c.substeps, c.sigma_pos, c.sigma_rot, c.sigma_action, c.view
+        ).energy
+    return energy_scale(arm, c.horizon, c.substeps, c.energy_kind)
+
+
+def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
+    """The `Condition` of ``config`` padded to ``n_max`` intents, with the penalty's unit
+    ``energy_unit`` (`penalty_unit`)."""
     probs = np.zeros(n_max)
     probs[: config.n_intents] = intent_probs(
         config.n_intents, config.distribution, config.zipf_exponent
@@ -105,6 +139,7 @@ def make_condition(config: Config, n_max: int) -> Condition:
         probs=jnp.asarray(probs, dtype=jnp.float32),
         n_intents=jnp.asarray(config.n_intents, jnp.int32),
         energy_weight=jnp.asarray(config.energy_weight, jnp.float32),
+        energy_unit=jnp.asarray(energy_unit, jnp.float32),
         energy_input=jnp.asarray(config.receiver_input == "energy"),
         curriculum_iterations=jnp.asarray(config.curriculum_iterations, jnp.int32),
         iterations=jnp.asarray(config.iterations, jnp.int32),
@@ -139,9 +174,10 @@ def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> 
     configs = configs or [config]
     n_max = max(c.n_intents for c in configs)
     kinds = {c.receiver_input for c in configs}
-    size = config.horizon * arm.n_joints * 6 if "trajectory" in kinds else 1
+    view_size = config.horizon * arm.n_joints * view_channels(config.view)
+    size = view_size if "trajectory" in kinds else 1
     probs = intent_probs(config.n_intents, config.distribution, config.zipf_exponent)
-    unit = energy_scale(arm, config.horizon, config.substeps, config.energy_kind)
+    unit = penalty_unit(arm, config)
     disturbs = any(c.action_noise == "disturbance" for c in configs)
     if disturbs:
         arm.actuator_moment()  # raises ArmError for an arm whose actuators cannot be disturbed
@@ -341,29 +377,44 @@ def generate(
     return play(game, sender, intents, noise, policy)
 
 
-def observe(game: Game, episodes: Episodes, key: jax.Array, kind: str) -> jax.Array:
+def observe(
+    game: Game,
+    episodes: Episodes,
+    key: jax.Array,
+    kind: str,
+    energy_unit: jax.Array | float | None = None,
+) -> jax.Array:
     """What an observer of one kind reads, (B, D).
 
-    'trajectory': joint positions with N(0, sigma_p) noise and rotations with N(0, sigma_r)
-    noise, flattened over (T, J, 6). 'energy': Phi / Phi_unit, shape (B, 1).
+    'trajectory': joint positions with N(0, sigma_p) noise and, for ``view =
+    "positions_rotations"``, rotations with N(0, sigma_r) noise, flattened over (T, J, C).
+    'energy': Phi / ``energy_unit`` (a pair's `Condition.energy_unit`; default the game's own),
+    shape (B, 1).
     """
     c = game.config
     if kind == "energy":
-        return (episodes.energy / game.energy_unit)[:, None]
+        unit = game.energy_unit if energy_unit is None else energy_unit
+        return (episodes.energy / unit)[:, None]
     traj = episodes.trajectory
     kp, kr = jax.random.split(key)
     pos = traj.joint_pos + c.sigma_pos * jax.random.normal(kp, traj.joint_pos.shape)
+    if c.view == "positions":
+        return pos.reshape(pos.shape[0], -1)
     rot = traj.joint_rot + c.sigma_rot * jax.random.normal(kr, traj.joint_rot.shape)
     view = jnp.concatenate([pos, rot], axis=-1)
     return view.reshape(view.shape[0], -1)
 
 
 def receiver_view(
-    game: Game, episodes: Episodes, key: jax.Array, energy_input: jax.Array
+    game: Game,
+    episodes: Episodes,
+    key: jax.Array,
+    energy_input: jax.Array,
+    energy_unit: jax.Array | float | None = None,
 ) -> jax.Array:
-    """What a receiver reads, (B, D = game.receiver_size): its trajectory view, or Phi / Phi_unit
-    (zero-padded to D) when ``energy_input``."""
-    phi = observe(game, episodes, key, "energy")
+    """What a receiver reads, (B, D = game.receiver_size): its trajectory view, or Phi /
+    ``energy_unit`` (the pair's; default the game's own) zero-padded to D when ``energy_input``."""
+    phi = observe(game, episodes, key, "energy", energy_unit)
     if game.receiver_size == 1:
         return phi
     view = observe(game, episodes, key, "trajectory")
@@ -401,10 +452,11 @@ def pair_loss(
     """One iteration's loss for one pair on a fresh batch, and its metrics.
 
     Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
-    mean(Phi) / Phi_unit; with the frequency curriculum, protocol step ``step`` (0-based) draws
-    only the k most frequent intents (`active_intents`), Zipf renormalised over them, and the
-    receiver's logits are masked to them. Torque curriculum (``curriculum`` true): intents
-    uniform over the pair's N, loss = mean(Phi) / Phi_unit (the receiver gets no gradient).
+    mean(Phi) / condition.energy_unit; with the frequency curriculum, protocol step ``step``
+    (0-based) draws only the k most frequent intents (`active_intents`), Zipf renormalised over
+    them, and the receiver's logits are masked to them. Torque curriculum (``curriculum``
+    true): intents uniform over the pair's N, loss = mean(Phi) / game.energy_unit (the receiver
+    gets no gradient).
 
     Returns:
         loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
@@ -418,11 +470,12 @@ def pair_loss(
     k = jnp.where(curriculum, condition.n_intents, k)
     intents = sample_intents(ki, probs, c.batch_size)
     episodes = generate(game, params.sender, intents, ka, condition)
-    obs = receiver_view(game, episodes, ko, condition.energy_input)
+    obs = receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
     logits = mask_logits(agents.receiver_logits(params.receiver, obs), k)
     ce = jnp.mean(cross_entropy(logits, intents))
-    phi = jnp.mean(episodes.energy) / game.energy_unit
-    loss = jnp.where(curriculum, phi, ce + condition.energy_weight * phi)
+    mean_phi = jnp.mean(episodes.energy)
+    penalty = condition.energy_weight * (mean_phi / condition.energy_unit)
+    loss = jnp.where(curriculum, mean_phi / game.energy_unit, ce + penalty)
     metrics = {
         "accuracy": jnp.where(
             curriculum, jnp.nan, jnp.mean(jnp.argmax(logits, axis=-1) == intents)
@@ -464,7 +517,7 @@ def accuracy_matrix(
         ki, ka, ko = jax.random.split(k, 3)
         intents = sample_intents(ki, cond.probs, batch_size)
         episodes = generate(game, sender, intents, ka, cond)
-        obs = receiver_view(game, episodes, ko, cond.energy_input)
+        obs = receiver_view(game, episodes, ko, cond.energy_input, cond.energy_unit)
         logits = jax.vmap(agents.receiver_logits, in_axes=(0, None))(receivers, obs)
         logits = mask_logits(logits, cond.n_intents)
         return jnp.mean(jnp.argmax(logits, axis=-1) == intents[None], axis=-1)

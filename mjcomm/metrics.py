@@ -260,7 +260,8 @@ def episode_sampler(
             ki, ka, ko = jax.random.split(k, 3)
             intents = sample_intents(ki, condition.probs, batch)
             episodes = G.generate(game, sender, intents, ka, condition)
-            return {kind: G.observe(game, episodes, ko, kind) for kind in kinds}, intents
+            unit = condition.energy_unit
+            return {kind: G.observe(game, episodes, ko, kind, unit) for kind in kinds}, intents
 
         return jax.vmap(one)(senders, jax.random.split(key, n_actors))
 
@@ -414,7 +415,7 @@ def observer_block(
 
             def observed(r, it, k):
                 ep = E.as_episodes(r, it)
-                return {kind: G.observe(game, ep, k, kind) for kind in kinds}
+                return {kind: G.observe(game, ep, k, kind, cond.energy_unit) for kind in kinds}
 
             obs = jax.vmap(observed)(rec_t, intents_t, ko_t)  # {kind: (P, batch, D)}
             shuffled = tested(p, {kind: o[:, perm] for kind, o in obs.items()}, intents_t)

@@ -662,7 +662,7 @@ def drive(
             matrices[r],
             params,
             last[r],
-            training.game.energy_unit,
+            G.penalty_unit(training.game.arm, run.config),
             train_seconds,
             n_devices,
             resumed_from,

@@ -1,0 +1,155 @@
+"""The price of a visible message (mjcomm.price) against closed forms and the game's rollouts."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from mjcomm import config as C
+from mjcomm import game as G
+from mjcomm import price as P
+from mjcomm.arm import energy_scale, load_arm
+from mjcomm.intents import intent_probs
+
+ARM1 = Path(__file__).resolve().parent / "assets" / "arm1.xml"
+
+
+def test_cheapest_gestures_match_the_closed_form_of_independent_channels():
+    """G = diag(g), torque noise std s: each direction is one channel with d'^2 = g^2 u^2 /
+    (1 + g^2 s^2), so Phi = d'^2 e (1 + g^2 s^2) / g^2; sorted cheapest first, and the same
+    after rotating view and torque space by orthogonal matrices when s is isotropic."""
+    g = np.array([0.5, 4.0, 2.0, 0.1])
+    e, dprime = 0.12, 3.0
+    s = np.full(4, 0.7)
+    expected = np.sort(dprime**2 * e * (1 + g**2 * s**2) / g**2)
+    assert_allclose(P.cheapest_gestures(np.diag(g), s, e, dprime), expected, rtol=1e-12)
+    # without action noise: Phi = d'^2 e / g^2
+    assert_allclose(
+        P.cheapest_gestures(np.diag(g), 0 * s, e, dprime), np.sort(dprime**2 * e / g**2)
+    )
+    rng = np.random.default_rng(0)
+    u, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    v, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    rotated = u[:, :4] @ np.diag(g) @ v.T
+    assert_allclose(P.cheapest_gestures(rotated, s, e, dprime), expected, rtol=1e-9)
+    # a channel the view cannot see costs infinitely much
+    assert np.isinf(P.cheapest_gestures(np.diag([1.0, 0.0]), np.zeros(2), e, dprime)[-1])
+
+
+def test_action_noise_caps_the_separation_at_one_over_its_std():
+    """However strong a channel's gain, the motion the action noise causes grows with it: the
+    price tends to d'^2 e s^2 (the gesture must beat the noise it rides on)."""
+    phi = P.cheapest_gestures(np.diag([1e6]), np.array([0.3]), 0.12, 3.0)[0]
+    assert_allclose(phi, 9 * 0.12 * 0.09, rtol=1e-6)
+
+
+def test_the_view_gain_is_the_games_own_view_of_a_small_gesture(arm):
+    """The C MuJoCo view that the price linearises, over the noise stds, is the MJX game's
+    noise-free view, channel for channel, for both views (the same noise draws cancel in the
+    difference from rest), and G u
+    (float64 central differences) predicts it for a small held torque sequence: the price is
+    computed on the very view the receivers read (arm4: its bodies' positions move)."""
+    T, k, sp, sr = 2, 2, 0.5, 0.25
+    u = 0.3 * np.random.default_rng(1).normal(size=(T, arm.nu))
+    half = 0.5 * (arm.ctrl_high - arm.ctrl_low)
+    m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
+    scale = np.asarray([sp] * 3 + [sr] * 3)
+    for view in P.VIEWS:
+        cfg = C.Config(horizon=T, substeps=k, sigma_pos=sp, sigma_rot=sr, view=view)
+        game = G.make_game(arm, cfg)
+        gain = P.view_gain(arm, T, k, sp, sr, view)
+        assert gain.shape == (game.observation_size("trajectory"), T * arm.nu)
+
+        def held(torques, game=game):
+            """The game's view of ``torques`` (T, nu) held, one episode, fixed noise draws."""
+            table = jnp.arctanh(jnp.asarray(torques / half, jnp.float32))
+
+            def policy(_params, obs):
+                return table[jnp.round(obs[arm.nq + arm.nv] * T).astype(jnp.int32)]
+
+            noise = G.ActionNoise(jnp.zeros((1, T, arm.nu)), None)
+            ep = G.play(game, None, jnp.zeros((1,), jnp.int32), noise, policy)
+            return np.asarray(G.observe(game, ep, jax.random.key(0), "trajectory")[0])
+
+        chans = slice(0, 6) if view == "positions_rotations" else slice(0, 3)
+        units = np.tile(scale[chans], T * arm.n_joints)  # the game's view is in metres, radians
+        mjx_diff = (held(u) - held(0 * u)) / units
+        full = P.noise_free_view(m, d, u, k, arm.joint_body_ids, scale)[..., chans]
+        rest = P.noise_free_view(m, d, 0 * u, k, arm.joint_body_ids, scale)[..., chans]
+        c_diff = (full - rest).ravel()
+        assert np.abs(c_diff).max() > 1e-3  # the gesture is seen
+        assert_allclose(mjx_diff, c_diff, atol=2e-4 * np.abs(c_diff).max() + 1e-5)
+        assert_allclose(gain @ u.ravel(), c_diff, atol=2e-2 * np.abs(c_diff).max())
+
+
+def test_the_cheapest_direction_reaches_dprime_3_in_the_full_model(arm):
+    """On arm4 with observation noise alone, the gesture along the cheapest direction scaled to
+    Phi_1 reaches d' = 3 from rest in the nonlinear C MuJoCo model, and costs Phi_1."""
+    T, k = 5, 6
+    gain = P.view_gain(arm, T, k, 0.6096, 0.4)
+    _, s, vt = np.linalg.svd(gain, full_matrices=False)
+    price = P.message_price(arm, T, k, 0.6096, 0.4, 0.0)
+    k_dt = k * arm.timestep
+    u = vt[0] * np.sqrt(price.energy / k_dt)
+    m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
+    scale = np.asarray([0.6096] * 3 + [0.4] * 3)
+    full = P.noise_free_view(m, d, u.reshape(T, -1), k, arm.joint_body_ids, scale)
+    rest = P.noise_free_view(m, d, 0 * u.reshape(T, -1), k, arm.joint_body_ids, scale)
+    assert_allclose(np.linalg.norm(full - rest), 3.0, rtol=1e-2)
+    assert_allclose(np.sum(u**2) * k_dt, price.energy, rtol=1e-9)
+    assert_allclose(price.energy, 3.0**2 * k_dt / s[0] ** 2, rtol=1e-9)
+
+
+def test_the_pairing_bound_by_hand():
+    """Zipf N = 5 (p ~ 1, 1/2, ..., 1/5): rest holds intent 0, levels {1, 2} and {3, 4}; the
+    observer is right on intents 0, 1, 3: (1 + 1/2 + 1/4) / (137/60). Uniform N = 4: levels
+    {0}, {1, 2}, {3}: 3/4. N = 2: each intent on a level of its own: 1."""
+    assert_allclose(P.pairing_bound(intent_probs(5, "zipf", 1.0)), 1.75 / (137 / 60))
+    assert_allclose(P.pairing_bound(intent_probs(4, "uniform", 1.0)), 0.75)
+    assert_allclose(P.pairing_bound(intent_probs(2, "zipf", 1.0)), 1.0)
+    with pytest.raises(ValueError, match="descending"):
+        P.pairing_bound(np.array([0.2, 0.8]))
+
+
+def test_the_visible_unit_prices_the_penalty_and_the_energy_view():
+    """energy_unit='visible': each pair's unit is the message price of its own rules (sigma_a is
+    a condition), pair_loss adds lambda * mean(Phi) / that unit, and energy receivers read Phi
+    in it; 'full_torque' keeps full torque for the episode."""
+    arm = load_arm(ARM1)
+    base = dict(horizon=2, substeps=2, hidden_size=8, batch_size=16, n_intents=2,
+                arm=str(ARM1), energy_weight=0.7, action_noise="disturbance")
+    cfg = C.Config(**base, energy_unit="visible")
+    game = G.make_game(arm, cfg)
+    price = P.message_price(arm, 2, 2, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action)
+    assert_allclose(game.energy_unit, price.energy, rtol=1e-12)
+    assert_allclose(float(game.condition().energy_unit), price.energy, rtol=1e-6)
+    other = cfg.replace(sigma_action=0.05)
+    assert float(game.condition(other).energy_unit) < price.energy
+    full = game.condition(cfg.replace(energy_unit="full_torque"))
+    assert_allclose(float(full.energy_unit), energy_scale(arm, 2, 2), rtol=1e-6)
+    params = G.init_pair(game, jax.random.key(3))
+    for cond in (game.condition(), full):
+        loss, metrics = jax.jit(lambda p, c: G.pair_loss(game, p, c, jax.random.key(4)))(
+            params, cond
+        )
+        penalty = 0.7 * float(metrics["energy"]) / float(cond.energy_unit)
+        ce = float(metrics["cross_entropy"])
+        assert_allclose(float(loss) - ce, penalty, rtol=1e-4, atol=1e-6)
+        assert penalty > 0
+        episodes = G.Episodes(None, None, jnp.array([2.0 * float(cond.energy_unit)]))
+        view = G.observe(game, episodes, None, "energy", cond.energy_unit)
+        assert_allclose(np.asarray(view), [[2.0]], rtol=1e-6)
+
+
+def test_bad_rules_are_refused_with_the_fix():
+    with pytest.raises(C.ConfigError, match="energy_kind='torque_sq'"):
+        C.from_dict({"energy_unit": "visible", "energy_kind": "work"})
+    with pytest.raises(C.ConfigError, match="sigma_rot=0"):
+        C.from_dict({"energy_unit": "visible", "sigma_rot": 0})
+    C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "positions"})  # unused there
+    with pytest.raises(C.ConfigError, match="view='camera'"):
+        C.from_dict({"view": "camera"})
