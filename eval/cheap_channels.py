@@ -1,22 +1,24 @@
-"""What a distinguishable gesture costs on the bundled arm, against the noise floor of the energy.
+"""The price of a visible message under each set of rules, against the energy penalty's scale.
 
-A trajectory-reading receiver tells two gestures apart when their views differ by a few noise
-standard deviations. This recipe linearises the arm at rest in plain C MuJoCo (float64): the
-view v (joint positions over sigma_p and rotation vectors over sigma_r, T policy steps) as a
-linear map G of the torque sequence u (T x nu, each held for k physics steps). In that regime a
-gesture u reaches a separation d' = |G u| (in noise units) at the energy Phi = |u|^2 k dt
-(``torque_sq``), so the cheapest gestures are the generalised eigenvectors of (G^T G, k dt I):
-the m-th cheapest direction needs Phi_m = d'^2 k dt / s_m^2 (s_m: the m-th singular value of G).
-Two facts follow and are printed:
+For each rules variant (arm x view) this recipe computes, with `mjcomm.price` (C MuJoCo,
+float64, linearised at rest), the energy of the cheapest gestures a receiver tells from rest at
+d' = 3, counting the observation noise alone and then the action noise's spread as well
+(sigma_a of the shipped rules, as the motion it causes). It prints each price as the energy term
+lambda * Phi / Phi_unit in nats under the shipped unit (full torque for the episode, lambda =
+0.5), which is what the penalty makes a sender pay for the smallest visible message; with
+``energy_unit = "visible"`` that term is lambda by definition. Also:
 
-- the energy of the cheapest gestures at d' = 3 (two gestures told apart 93% of the time)
-  against the mean and the spread (std) of the energy that the paper's action noise alone
-  costs (sigma_a = 0.3 in the command, Monte Carlo over C MuJoCo episodes of a zero command);
-- +u and -u cost the same energy and are 2 d' apart, so in this regime the energy cannot
-  separate the two intents of any such pair, whatever the training.
+- which single actuator, held for the whole episode, is cheapest to see (the twist hinges on
+  arm4), and a check of the linearisation in the full nonlinear model: the cheapest direction
+  at its price reaches d' = 3 from rest, and so does its negative, at the same energy;
+- the pairing bound (`mjcomm.price.pairing_bound`): +u and -u cost the same energy, so an
+  energy-minimising sender can put two intents on each energy level, and an observer of the
+  energy alone then does no better than this, for Zipf intents at N = 2, 5, 10;
+- the energy floor of the paper's command noise (zero command, sigma_a in the command): the
+  energy's own spread, which an energy observer must read the intent through.
 
 Usage:
-    python eval/cheap_channels.py --out DIR [--arm arm4] [--episodes 400]
+    python eval/cheap_channels.py --out DIR [--arms arm4 arm4_notwist] [--episodes 400]
 
 Writes ``DIR/cheap_channels.json`` (the figures, settings, command, provenance) and
 ``DIR/table.md``; an existing ``DIR`` is refused. Seconds on one CPU core.
@@ -31,32 +33,15 @@ from pathlib import Path
 import numpy as np
 
 
-def view_of(m, d, torques: np.ndarray, substeps: int, body_ids, sigma_pos, sigma_rot, push=None):
-    """The noise-free view (T, J, 6) in noise units of a held torque sequence (T, nu)."""
-    import mujoco
-
-    mujoco.mj_resetData(m, d)
-    mujoco.mj_forward(m, d)
-    out, energy = [], 0.0
-    for t, tau in enumerate(torques):
-        d.ctrl[:] = tau
-        if push is not None:
-            d.qfrc_applied[:] = push[t]
-        for _ in range(substeps):
-            mujoco.mj_step(m, d)
-            energy += float(np.sum(d.actuator_force**2)) * m.opt.timestep
-        mujoco.mj_kinematics(m, d)
-        rot = np.zeros((len(body_ids), 3))
-        for i, b in enumerate(body_ids):
-            mujoco.mju_quat2Vel(rot[i], d.xquat[b], 1.0)
-        out.append(np.concatenate([d.xpos[body_ids] / sigma_pos, rot / sigma_rot], axis=1))
-    return np.asarray(out), energy
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="a new directory")
-    parser.add_argument("--arm", default="arm4", help="bundled arm name or MJCF path")
+    parser.add_argument(
+        "--arms",
+        nargs="+",
+        default=["arm4", "arm4_notwist"],
+        help="bundled arm names or MJCF paths",
+    )
     parser.add_argument("--episodes", type=int, default=400, help="Monte Carlo noise episodes")
     args = parser.parse_args(argv)
     if args.out.exists():
@@ -69,123 +54,197 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm import arm as A
     from mjcomm import checkpoint as ckpt
     from mjcomm import config as C
+    from mjcomm import price as P
+    from mjcomm.intents import intent_probs
 
     cfg = C.Config()
-    try:
-        arm = A.load_arm(args.arm)
-    except A.ArmError as e:
-        sys.exit(f"cheap_channels: {e}")
-    m = arm.mj_model
-    d = mujoco.MjData(m)
-    T, k, nu = cfg.horizon, cfg.substeps, arm.nu
-    dt = m.opt.timestep
-    body_ids = arm.joint_body_ids
-    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(nu)]
-    half = 0.5 * (arm.ctrl_high - arm.ctrl_low)
+    T, k = cfg.horizon, cfg.substeps
+    lam = 0.5  # the paper's lambda
+    arms = {}
+    for name in args.arms:
+        try:
+            arms[name] = A.load_arm(name)
+        except A.ArmError as e:
+            sys.exit(f"cheap_channels: {e}")
 
-    def view(u):
-        return view_of(m, d, u, k, body_ids, cfg.sigma_pos, cfg.sigma_rot)[0].ravel()
+    variants, per_actuator, checks = [], {}, {}
+    for name, arm in arms.items():
+        unit = A.energy_scale(arm, T, k)
+        for view in P.VIEWS:
+            price = P.message_price(
+                arm, T, k, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action, view
+            )
+            variants.append(
+                {
+                    "arm": name,
+                    "view": view,
+                    "actuators": arm.nu,
+                    "energy_unit_full_torque": unit,
+                    "price_observation_noise": float(price.observation_only[0]),
+                    "price": price.energy,
+                    "cheapest_directions": [float(x) for x in price.directions[:6]],
+                    "nats_at_paper_lambda": lam * price.energy / unit,
+                    "nats_at_paper_lambda_observation_noise": lam
+                    * float(price.observation_only[0])
+                    / unit,
+                }
+            )
+        # which actuator is cheapest to see, held alone, and the full-model check (paper's view)
+        m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
+        gain = P.view_gain(arm, T, k, cfg.sigma_pos, cfg.sigma_rot)
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(arm.nu)]
+        rows = []
+        for a in range(arm.nu):
+            u = np.zeros((T, arm.nu))
+            u[:, a] = 1.0
+            response = gain @ u.ravel()  # noise units per N m held
+            rows.append(
+                {
+                    "actuator": names[a],
+                    "energy_at_dprime_3": float(
+                        P.DPRIME**2 / np.sum(response**2) * T * k * arm.timestep
+                    ),
+                    "torque_at_dprime_3": float(P.DPRIME / np.linalg.norm(response)),
+                    "half_range": float(0.5 * (arm.ctrl_high[a] - arm.ctrl_low[a])),
+                }
+            )
+        per_actuator[name] = sorted(rows, key=lambda r: r["energy_at_dprime_3"])
+        _, _, vt = np.linalg.svd(gain, full_matrices=False)
+        price0 = P.message_price(arm, T, k, cfg.sigma_pos, cfg.sigma_rot, 0.0)
+        u = vt[0] * np.sqrt(price0.energy / (k * arm.timestep))
+        scale = np.asarray([cfg.sigma_pos] * 3 + [cfg.sigma_rot] * 3)
 
-    rest = view(np.zeros((T, nu)))
-    h = 1e-4  # N m: deep in the linear regime (central differences)
-    columns = []
-    for i in range(T * nu):
-        e = np.zeros(T * nu)
-        e[i] = h
-        columns.append((view(e.reshape(T, nu)) - view(-e.reshape(T, nu))) / (2 * h))
-    gain = np.stack(columns, axis=1)  # (view, T * nu): noise units per N m
-    s = np.linalg.svd(gain, compute_uv=False)
-    dprime = 3.0
-    cheapest = dprime**2 * k * dt / s**2  # Phi of the m-th cheapest direction at d' = 3
+        def sep(torques, m=m, d=d, arm=arm, scale=scale):
+            view = P.noise_free_view(m, d, torques.reshape(T, -1), k, arm.joint_body_ids, scale)
+            zero = 0 * torques.reshape(T, -1)
+            rest = P.noise_free_view(m, d, zero, k, arm.joint_body_ids, scale)
+            return view, float(np.linalg.norm(view - rest))
 
-    # the cheapest single-actuator gesture: one actuator's torque held for the whole episode
-    per_actuator = []
-    for a in range(nu):
-        u = np.zeros((T, nu))
-        u[:, a] = 1.0
-        response = gain @ u.ravel()  # per N m of held torque
-        phi_unit = T * k * dt  # Phi of 1 N m held
-        per_actuator.append(
-            {
-                "actuator": names[a],
-                "energy_at_dprime_3": float(dprime**2 / np.sum(response**2) * phi_unit),
-                "torque_at_dprime_3": float(dprime / np.linalg.norm(response)),
-                "half_range": float(half[a]),
-            }
-        )
-    per_actuator.sort(key=lambda r: r["energy_at_dprime_3"])
+        (plus, reached), (minus, reached_neg) = sep(u), sep(-u)
+        checks[name] = {
+            "price_observation_noise": price0.energy,
+            "energy": float(np.sum(u**2) * k * arm.timestep),
+            "dprime_reached": reached,
+            "dprime_reached_by_negative": reached_neg,
+            "dprime_between_the_two": float(np.linalg.norm(plus - minus)),
+        }
 
-    # the energy floor of the paper's noise: a zero command with sigma_a in the command
+    bounds = {
+        str(n): {
+            "pairing_bound": P.pairing_bound(intent_probs(n, "zipf", 1.0)),
+            "majority": float(intent_probs(n, "zipf", 1.0)[0]),
+        }
+        for n in (2, 5, 10)
+    }
+
+    # the energy floor of the paper's command noise on the first arm
+    first = next(iter(arms.values()))
+    m, d = first.mj_model, mujoco.MjData(first.mj_model)
+    half = 0.5 * (first.ctrl_high - first.ctrl_low)
     rng = np.random.default_rng(0)
     floor = []
     for _ in range(args.episodes):
-        eps = cfg.sigma_action * rng.normal(size=(T, nu))
-        floor.append(view_of(m, d, half * np.tanh(eps), k, body_ids, 1.0, 1.0)[1])
+        eps = cfg.sigma_action * rng.normal(size=(T, first.nu))
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_forward(m, d)
+        phi = 0.0
+        for tau in half * np.tanh(eps):
+            d.ctrl[:] = tau
+            for _ in range(k):
+                mujoco.mj_step(m, d)
+                phi += float(np.sum(d.actuator_force**2)) * m.opt.timestep
+        floor.append(phi)
     floor = np.asarray(floor)
-    # linearity check: a gesture along the cheapest direction at d' = 3 in the full model
-    _, _, vt = np.linalg.svd(gain, full_matrices=False)
-    u = vt[0] * np.sqrt(cheapest[0] / (k * dt))
-    full_view, full_energy = view_of(m, d, u.reshape(T, nu), k, body_ids, 1.0, 1.0)
-    reached = float(np.linalg.norm(view(u.reshape(T, nu)) - rest))
-    reached_neg = float(np.linalg.norm(view(-u.reshape(T, nu)) - rest))
-    neg_energy = view_of(m, d, -u.reshape(T, nu), k, body_ids, 1.0, 1.0)[1]
 
     result = {
-        "arm": args.arm,
         "settings": {
             "horizon": T,
             "substeps": k,
             "sigma_pos": cfg.sigma_pos,
             "sigma_rot": cfg.sigma_rot,
             "sigma_action": cfg.sigma_action,
-            "dprime": dprime,
+            "dprime": P.DPRIME,
+            "lambda": lam,
             "episodes": args.episodes,
         },
-        "energy_unit": A.energy_scale(arm, T, k),
-        "noise_floor": {"mean": float(floor.mean()), "std": float(floor.std(ddof=1))},
-        "cheapest_directions_energy_at_dprime_3": [float(x) for x in cheapest[:12]],
-        "cheapest_direction_check": {
-            "energy": full_energy,
-            "energy_of_its_negative": neg_energy,
-            "dprime_reached": reached,
-            "dprime_reached_by_negative": reached_neg,
-            "dprime_between_the_two": float(
-                np.linalg.norm(view(u.reshape(T, nu)) - view(-u.reshape(T, nu)))
-            ),
-        },
+        "variants": variants,
         "per_actuator": per_actuator,
+        "cheapest_direction_check": checks,
+        "pairing_bound": bounds,
+        "command_noise_floor": {
+            "arm": next(iter(arms)),
+            "mean": float(floor.mean()),
+            "std": float(floor.std(ddof=1)),
+        },
         "command": " ".join(["python eval/cheap_channels.py", *(argv or sys.argv[1:])]),
         "provenance": ckpt.provenance(),
     }
-    del full_view
     args.out.mkdir(parents=True)
     ckpt.atomic_write_json(args.out / "cheap_channels.json", result)
-    f = result["noise_floor"]
-    chk = result["cheapest_direction_check"]
-    lines = [
-        f"Noise floor (sigma_a = {cfg.sigma_action} in the command, zero command, "
-        f"{args.episodes} C MuJoCo episodes): Phi = {f['mean']:.2f} ± {f['std']:.2f} "
-        f"(Phi_unit = {result['energy_unit']:.1f})",
-        "",
-        "Energy of the m-th cheapest gesture direction at d' = 3 (linearised at rest): "
-        + ", ".join(f"{x:.3g}" for x in cheapest[:8]),
-        "",
-        f"Check in the full model: the cheapest direction at d' = 3 costs {chk['energy']:.3g} "
-        f"and reaches d' = {chk['dprime_reached']:.2f}; its negative costs "
-        f"{chk['energy_of_its_negative']:.3g}, reaches {chk['dprime_reached_by_negative']:.2f}, "
-        f"and the two are d' = {chk['dprime_between_the_two']:.2f} apart.",
-        "",
-        "| actuator | Phi at d' = 3, held alone | torque (N m) | half range (N m) |",
-        "| --- | --- | --- | --- |",
-    ]
-    for r in per_actuator:
-        lines.append(
-            f"| {r['actuator']} | {r['energy_at_dprime_3']:.3g} | {r['torque_at_dprime_3']:.3g} "
-            f"| {r['half_range']:g} |"
-        )
-    text = "\n".join(lines)
+    text = format_table(result)
     (args.out / "table.md").write_text(text + "\n")
     print(text)
+
+
+def format_table(result: dict) -> str:
+    """table.md of a cheap_channels.json."""
+    s = result["settings"]
+    lines = [
+        f"The price of a visible message: the energy (sum tau^2 dt, N^2 m^2 s) of the cheapest "
+        f"gesture a receiver tells from rest at d' = {s['dprime']:g} (T = {s['horizon']}, "
+        f"k = {s['substeps']}, sigma_p = {s['sigma_pos']}, sigma_r = {s['sigma_rot']}, "
+        f"sigma_a = {s['sigma_action']}), and the energy term it costs under the shipped unit "
+        f"(full torque for the episode) at lambda = {s['lambda']:g}.",
+        "",
+        "| arm | view | Phi_unit (full torque) | price, observation noise | price, with the action "
+        "noise | nats at lambda = 0.5 | next cheapest directions |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in result["variants"]:
+        nxt = ", ".join(f"{x:.3g}" for x in v["cheapest_directions"][1:4])
+        lines.append(
+            f"| {v['arm']} | {v['view']} | {v['energy_unit_full_torque']:.1f} | "
+            f"{v['price_observation_noise']:.3g} | {v['price']:.3g} | "
+            f"{v['nats_at_paper_lambda']:.2g} | {nxt} |"
+        )
+    lines += [
+        "",
+        "With energy_unit = 'visible' the price (with the action noise) is Phi_unit, so the "
+        "smallest visible message costs lambda nats.",
+        "",
+        "Pairing bound (+u and -u cost the same): the best accuracy of an observer of the energy "
+        "alone when intents share energy levels two by two (Zipf intents):",
+        "",
+        "| N | majority | pairing bound |",
+        "| --- | --- | --- |",
+    ]
+    for n, b in result["pairing_bound"].items():
+        lines.append(f"| {n} | {b['majority']:.3f} | {b['pairing_bound']:.3f} |")
+    f = result["command_noise_floor"]
+    lines += [
+        "",
+        f"Energy floor of the paper's command noise ({f['arm']}, zero command, sigma_a = "
+        f"{s['sigma_action']} in the command, {s['episodes']} C MuJoCo episodes): Phi = "
+        f"{f['mean']:.2f} ± {f['std']:.2f}.",
+    ]
+    for name, chk in result["cheapest_direction_check"].items():
+        lines += [
+            "",
+            f"{name}, check in the full model (positions and rotations, observation noise): the "
+            f"cheapest direction at its price {chk['price_observation_noise']:.3g} reaches "
+            f"d' = {chk['dprime_reached']:.2f}; its negative reaches "
+            f"{chk['dprime_reached_by_negative']:.2f} at the same energy, and the two are "
+            f"d' = {chk['dprime_between_the_two']:.2f} apart.",
+            "",
+            "| actuator held alone | Phi at d' = 3 | torque (N m) | half range (N m) |",
+            "| --- | --- | --- | --- |",
+        ]
+        for r in result["per_actuator"][name]:
+            lines.append(
+                f"| {r['actuator']} | {r['energy_at_dprime_3']:.3g} | "
+                f"{r['torque_at_dprime_3']:.3g} | {r['half_range']:g} |"
+            )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
