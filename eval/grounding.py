@@ -17,6 +17,12 @@ Studies:
 - ``method``: the frequency-ordered method beside the paper's at N = 2, 5 and 10, receivers
   reading the trajectory or the energy; each variant with ``--seeds`` independent populations
   (mean and std over them).
+- ``rules``: energy that matters when receivers watch. The energy in the unit of the price of a
+  visible message (``energy_unit = "visible"``, `mjcomm.price`: lambda = 1 makes the cheapest
+  gesture a receiver tells from rest cost one nat), lambda in {0.01, 0.1, 1, 10}, at N = 2 and
+  5, trajectory receivers, trained with the project's method (frequency curriculum +
+  disturbance noise) and the paper's. The arm and the view are experiment keys (one grid
+  each): pick them with ``--set arm=arm4_notwist`` and ``--set view=positions``.
 
 Per run the table gives SP, CP (mean, jackknife s.e.m.), the external observers' accuracy on
 held-out senders (trained on the other folds' senders, reading the energy or the trajectory),
@@ -24,12 +30,15 @@ the frequency-energy Spearman (mean over pairs; +1: the most frequent intent is 
 and the mean energy per intent.
 
 Usage:
-    python eval/grounding.py --study {noise,map,method} --out DIR [--scale cpu|gpu]
+    python eval/grounding.py --study {noise,map,method,rules} --out DIR
+        [--scale cpu|cpu_learn|gpu]
         [--seeds S] [--set key=value ...] [--resume]
 
 ``--scale cpu`` (the default; the noise study takes about 5 minutes on 2 CPU cores) shows only
-that the recipe runs, nothing is learnt at that scale; ``--scale gpu`` is the scale of the
-committed GPU results (5 pairs, batch 512).
+that the recipe runs, nothing is learnt at that scale; ``--scale cpu_learn`` is the smallest at
+which pairs learn (3 pairs, batch 64, 200 iterations: the quickstart's sizes; the rules study
+takes about 25 minutes on 2 CPU cores); ``--scale gpu`` is the scale of the committed GPU
+results (5 pairs, batch 512).
 Training checkpoints every 250 iterations; ``--resume`` goes on from the last checkpoint (and
 evaluates only runs without an eval.json). It writes ``DIR/runs/NAME`` per run, ``DIR/grid``,
 ``DIR/grounding.json`` (rows, settings, command, provenance) and ``DIR/table.md``.
@@ -61,6 +70,17 @@ SCALES = {
         observer_iterations=100,
         observer_batch_size=32,
     ),
+    "cpu_learn": dict(
+        population_size=3,
+        batch_size=64,
+        hidden_size=64,
+        iterations=200,
+        learning_rate=0.003,
+        log_every=25,
+        eval_batch_size=512,
+        observer_iterations=150,
+        observer_batch_size=128,
+    ),
     "gpu": dict(
         population_size=5,
         batch_size=512,
@@ -74,6 +94,8 @@ SCALES = {
 """Settings of each scale; everything else is the paper's (`mjcomm.config.Config` defaults)."""
 
 MAP_LAMBDAS = (0.02, 0.1, 0.5, 2.0)
+RULES_LAMBDAS = (0.01, 0.1, 1.0, 10.0)
+"""lambda of the rules study, in the unit of the price of a visible message."""
 MAP_SIGMAS = (0.1, 0.3, 1.0)
 METHODS = {
     "paper": dict(action_noise="command", intent_curriculum="none"),
@@ -84,7 +106,7 @@ METHODS = {
 """The training methods compared: the paper's, each of the two changes alone, and both."""
 
 
-DEFAULT_N = {"noise": (5,), "map": (2, 5), "method": (2, 5, 10)}
+DEFAULT_N = {"noise": (5,), "map": (2, 5), "method": (2, 5, 10), "rules": (2, 5)}
 """The N values of each study unless ``--n-intents`` says otherwise (noise and method)."""
 
 
@@ -108,6 +130,13 @@ def variants(
             )
             for n, lam, sa in itertools.product((2, 5), MAP_LAMBDAS, MAP_SIGMAS)
         }
+    if study == "rules":
+        return {
+            f"{m}_n{n}_lam{lam:g}": dict(
+                PAPER, n_intents=n, energy_weight=lam, energy_unit="visible", **METHODS[m]
+            )
+            for m, n, lam in itertools.product(methods, n_values, RULES_LAMBDAS)
+        }
     if study == "method":
         out = {}
         for m, n, kind in itertools.product(methods, n_values, ("trajectory", "energy")):
@@ -116,11 +145,14 @@ def variants(
     raise ValueError(study)
 
 
-STUDIES = ("noise", "map", "method")
+STUDIES = ("noise", "map", "method", "rules")
+RULES_METHODS = ("frequency_disturbance", "paper")
+"""The rules study's default methods: the project's best and the paper's."""
 
 
-def row(name: str, variant: str, cfg, ev: dict) -> dict:
-    """One table row from a run's config and eval.json."""
+def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> dict:
+    """One table row from a run's config, eval.json and summary.json."""
+    summary = summary or {}
     energy = np.asarray(ev["energy"]["mean"], dtype=float)  # (P, N)
     return {
         "run": name,
@@ -131,6 +163,10 @@ def row(name: str, variant: str, cfg, ev: dict) -> dict:
         "action_noise": cfg.action_noise,
         "intent_curriculum": cfg.intent_curriculum,
         "energy_weight": cfg.energy_weight,
+        "energy_unit": cfg.energy_unit,
+        "penalty_unit": summary.get("energy_unit"),
+        "arm": cfg.arm,
+        "view": cfg.view,
         "sigma_action": cfg.sigma_action,
         "majority": round(float(ev["majority_baseline"]), 3),
         "sp": round(float(ev["sp_mean"]), 3),
@@ -189,6 +225,35 @@ def table(rows: list[dict], seeds: int) -> str:
     for a in aggregate(rows):
         cells = " | ".join(f"{a[c]:.3f} ± {a[c + '_std']:.3f}" for c in COLUMNS)
         lines.append(f"| {a['variant']} | {a['n_intents']} | {a['majority']:.3f} | {cells} | |")
+    return "\n".join(lines)
+
+
+def rules_table(rows: list[dict]) -> str:
+    """Markdown of the rules study: per method, N and lambda (in the price unit), the figures and
+    the energy per intent in units of the price of a visible message, with the pairing bound
+    (`mjcomm.price.pairing_bound`) beside the energy observer."""
+    from mjcomm.intents import intent_probs
+    from mjcomm.price import pairing_bound
+
+    arm, view = rows[0]["arm"], rows[0]["view"]
+    lines = [
+        f"arm {arm}, view {view}; Phi_unit = the price of a visible message "
+        f"({rows[0]['penalty_unit']:.3g} at sigma_a = {rows[0]['sigma_action']:g}); "
+        "energy per intent in that unit (1 = the cheapest gesture seen from rest at d' = 3).",
+        "",
+        "| method | N | lambda | majority | SP | CP (sem) | observer: energy (bound) | "
+        "observer: trajectory | Spearman | energy per intent / Phi_unit |",
+        "|" + " --- |" * 10,
+    ]
+    for r in rows:
+        bound = pairing_bound(intent_probs(r["n_intents"], "zipf", 1.0))
+        energy = ", ".join(f"{e / r['penalty_unit']:.2g}" for e in r["energy_per_intent"])
+        lines.append(
+            f"| {method_of(r)} | {r['n_intents']} | {r['energy_weight']:g} | "
+            f"{r['majority']:.3f} | {r['sp']:.3f} | {r['cp']:.3f} ({r['cp_sem']:.3f}) | "
+            f"{r['observer_energy']:.3f} ({bound:.3f}) | {r['observer_trajectory']:.3f} | "
+            f"{r['spearman']:+.2f} | {energy} |"
+        )
     return "\n".join(lines)
 
 
@@ -278,8 +343,8 @@ def main(argv: list[str] | None = None) -> None:
         "--methods",
         nargs="+",
         choices=tuple(METHODS),
-        default=list(METHODS),
-        help="training methods (noise, method)",
+        default=None,
+        help="training methods (noise, method: all four; rules: frequency_disturbance paper)",
     )
     parser.add_argument(
         "--n-intents",
@@ -305,7 +370,8 @@ def main(argv: list[str] | None = None) -> None:
     try:
         overrides = C.parse_overrides(args.set)
         configs, variant_of = {}, {}
-        studied = variants(args.study, tuple(args.methods), tuple(args.n_intents or ()))
+        methods = args.methods or (RULES_METHODS if args.study == "rules" else METHODS)
+        studied = variants(args.study, tuple(methods), tuple(args.n_intents or ()))
         for variant, over in studied.items():
             for seed in range(args.seeds):
                 name = variant if args.seeds == 1 else f"{variant}_s{seed}"
@@ -324,10 +390,17 @@ def main(argv: list[str] | None = None) -> None:
     if todo:
         Gr.evaluate_grid(configs, dirs, grid if not done else None)
     rows = [
-        row(name, variant_of[name], cfg, json.loads((dirs[name] / "eval.json").read_text()))
+        row(
+            name,
+            variant_of[name],
+            cfg,
+            json.loads((dirs[name] / "eval.json").read_text()),
+            json.loads((dirs[name] / "summary.json").read_text()),
+        )
         for name, cfg in configs.items()
     ]
-    text = table(rows, args.seeds)
+    rules = args.study == "rules" and args.seeds == 1
+    text = rules_table(rows) if rules else table(rows, args.seeds)
     if args.study == "method":
         text += "\n\nExternal observer on held-out senders, beside the paper:\n\n" + beside_paper(
             rows

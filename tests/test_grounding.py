@@ -32,6 +32,14 @@ def test_each_study_is_one_valid_grid_of_the_variants_it_names():
     ]
     assert method["frequency_disturbance_n5_energy"]["intent_curriculum"] == "frequency"
     assert method["paper_n5_energy"]["action_noise"] == "command"
+    rules = grounding.variants("rules", grounding.RULES_METHODS)
+    assert len(rules) == 2 * 2 * 4  # methods x N x lambda
+    lam = {v["energy_weight"] for v in rules.values()}
+    assert max(lam) / min(lam) >= 1000  # three decades, in the price unit
+    assert {v["energy_unit"] for v in rules.values()} == {"visible"}
+    for view in ("positions_rotations", "positions"):  # the view is an experiment key
+        scale = {**grounding.SCALES["cpu_learn"], "view": view}
+        Gr.check_grid({n: C.from_dict({**scale, **v}) for n, v in rules.items()})
 
 
 def _row(variant, seed, noise, curriculum, obs_energy, cp):
