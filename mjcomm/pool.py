@@ -27,6 +27,7 @@ import numpy as np
 from jax import export
 from jax.custom_batching import custom_vmap
 
+from mjcomm.config import as_recorded
 from mjcomm.methods import Agents, Task, rules_of
 
 POOL_VERSION = 1
@@ -226,8 +227,10 @@ def load_pool(folder: Path, tasks: list[Task] | None = None) -> Pool:
         if task.name not in entries:
             raise PoolError(f"pool {folder} has no task {task.name!r} (it has {sorted(entries)})")
         recorded = entries[task.name]["rules"]
-        if recorded != json.loads(json.dumps(rules_of(task.config))):
-            diff = sorted(k for k, v in rules_of(task.config).items() if recorded.get(k) != v)
+        # a rule key added since the pool was built, at the value its absence means, matches
+        rules = as_recorded(rules_of(task.config), recorded)
+        if recorded != json.loads(json.dumps(rules)):
+            diff = sorted(k for k, v in rules.items() if recorded.get(k) != v)
             raise PoolError(f"pool {folder}, task {task.name}: built under other rules ({diff})")
     names = [t.name for t in tasks] if tasks else sorted(entries)
     for name in names:

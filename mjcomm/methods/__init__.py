@@ -46,8 +46,10 @@ RULE_KEYS = (
     "sigma_pos",
     "sigma_rot",
     "energy_kind",
+    "energy_unit",
     "energy_weight",
     "receiver_input",
+    "view",
 )
 """The `Config` keys that are a task's rules; every other key is a method's own business."""
 
