@@ -153,3 +153,30 @@ def test_bad_rules_are_refused_with_the_fix():
     C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "positions"})  # unused there
     with pytest.raises(C.ConfigError, match="view='camera'"):
         C.from_dict({"view": "camera"})
+
+
+def test_a_half_turn_about_the_vertical_pairs_every_gesture_with_one_of_equal_price(arm):
+    """Gravity does not break the tie: on arm4 (hanging, symmetric links) the torques u' that
+    flip every x and y hinge's torque and keep the z hinges' are u seen after a half turn about
+    the vertical axis, in the full nonlinear C MuJoCo model: the same energy, the same
+    distance from rest in the view (positions (x, y, z) -> (-x, -y, z)), and a different view,
+    so an energy observer cannot tell the two apart while a receiver can."""
+    T, k = 5, 6
+    names = [mujoco.mj_id2name(arm.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+             for a in range(arm.nu)]
+    flip = np.array([-1.0 if n.endswith(("_x", "_y")) else 1.0 for n in names])
+    u = np.random.default_rng(2).uniform(-1, 1, size=(T, arm.nu)) * arm.ctrl_high
+    m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
+    ones = np.ones(6)
+    view = P.noise_free_view(m, d, u, k, arm.joint_body_ids, ones)
+    mirrored = P.noise_free_view(m, d, u * flip, k, arm.joint_body_ids, ones)
+    rest = P.noise_free_view(m, d, 0 * u, k, arm.joint_body_ids, ones)
+    half_turn = np.array([-1.0, -1.0, 1.0])
+    assert_allclose(mirrored[..., :3], view[..., :3] * half_turn, atol=1e-9)
+    assert_allclose(
+        np.linalg.norm(mirrored[..., :3] - rest[..., :3]),
+        np.linalg.norm(view[..., :3] - rest[..., :3]),
+        rtol=1e-9,
+    )
+    assert np.abs(mirrored[..., :3] - view[..., :3]).max() > 0.1  # a different gesture
+    assert_allclose(np.sum((u * flip) ** 2), np.sum(u**2))  # torque_sq: the same energy
