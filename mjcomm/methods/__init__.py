@@ -113,12 +113,15 @@ class Task:
 
     @property
     def view_size(self) -> int:
-        """D_r, the receiver's view: T * J * 6 for trajectories, 1 for energy."""
+        """D_r, the receiver's view: T * J * 6 for trajectories (T * J * 3 for ``view =
+        "positions"``), 1 for energy."""
         return self.game.observation_size(self.config.receiver_input)
 
     @property
     def energy_unit(self) -> float:
-        """Phi_unit, the energy's unit (full torque on every actuator for the episode)."""
+        """Phi_unit under the task's rules (`mjcomm.game.penalty_unit`): full torque on every
+        actuator for the episode, or with ``energy_unit = "visible"`` the price of a visible
+        message; the penalty is lambda * Phi / Phi_unit."""
         return self.game.energy_unit
 
 
