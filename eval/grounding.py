@@ -40,8 +40,13 @@ which pairs learn (3 pairs, batch 64, 200 iterations: the quickstart's sizes; th
 takes about 25 minutes on 2 CPU cores); ``--scale gpu`` is the scale of the committed GPU
 results (5 pairs, batch 512).
 Training checkpoints every 250 iterations; ``--resume`` goes on from the last checkpoint (and
-evaluates only runs without an eval.json). It writes ``DIR/runs/NAME`` per run, ``DIR/grid``,
-``DIR/grounding.json`` (rows, settings, command, provenance) and ``DIR/table.md``.
+evaluates only runs without an eval.json). ``--runs-per-grid K`` trains the variants as grids
+of at most K runs, one after the other (``DIR/grid0``, ``DIR/grid1``, ...): on 2 CPU cores
+with jaxlib 0.10, the rules study at ``--scale cpu_learn`` stalled for good in XLA:CPU at its
+first chunk (0% CPU, every thread waiting) as one grid of 16 runs and as one of 8, and ran
+through as grids of 4 (``--runs-per-grid 4``, the documented command). It writes
+``DIR/runs/NAME`` per run, ``DIR/grid`` (or ``DIR/grid0``, ...), ``DIR/grounding.json`` (rows,
+settings, command, provenance) and ``DIR/table.md``.
 """
 
 from __future__ import annotations
@@ -353,15 +358,25 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="N values (noise: 5, method: 2 5 10)",
     )
+    parser.add_argument(
+        "--runs-per-grid",
+        type=int,
+        default=0,
+        metavar="K",
+        help="train the variants as grids of at most K runs each, one after the other "
+        "(0: one grid of all; the rules study at --scale cpu_learn uses 4: see the docstring)",
+    )
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--resume", action="store_true", help="go on in an existing --out")
     args = parser.parse_args(argv)
     if args.out.exists() and not args.resume:
         sys.exit(f"grounding: --out {str(args.out)!r} exists: choose a new directory or --resume")
-    if args.resume and not (args.out / "grid").is_dir():
+    if args.resume and not any(args.out.glob("grid*")):
         sys.exit(f"grounding: --resume: {str(args.out)!r} holds no grid: drop --resume")
     if args.seeds < 1:
         sys.exit(f"grounding: --seeds {args.seeds}: use 1 or more")
+    if args.runs_per_grid < 0:
+        sys.exit(f"grounding: --runs-per-grid {args.runs_per_grid}: use 0 (one grid) or more")
 
     from mjcomm import checkpoint as ckpt
     from mjcomm import config as C
@@ -382,13 +397,18 @@ def main(argv: list[str] | None = None) -> None:
     except (C.ConfigError, Gr.GridError) as e:
         sys.exit(f"grounding: {e}")
     dirs = {name: args.out / "runs" / name for name in configs}
-    grid = Gr.Grid(configs)
-    done = all((d / "summary.json").is_file() for d in dirs.values())
-    if not done:
-        Gr.train_grid(configs, dirs, args.out / "grid", checkpoint_every=250, grid=grid)
-    todo = {n: c for n, c in configs.items() if not (dirs[n] / "eval.json").is_file()}
-    if todo:
-        Gr.evaluate_grid(configs, dirs, grid if not done else None)
+    names = list(configs)
+    k = args.runs_per_grid or len(names)
+    parts = [names[i : i + k] for i in range(0, len(names), k)]
+    for i, part in enumerate(parts):
+        sub = {n: configs[n] for n in part}
+        grid_dir = args.out / ("grid" if len(parts) == 1 else f"grid{i}")
+        grid = Gr.Grid(sub)
+        done = all((dirs[n] / "summary.json").is_file() for n in part)
+        if not done:
+            Gr.train_grid(sub, dirs, grid_dir, checkpoint_every=250, grid=grid)
+        if any(not (dirs[n] / "eval.json").is_file() for n in part):
+            Gr.evaluate_grid(sub, dirs, grid if not done else None)
     rows = [
         row(
             name,
@@ -408,6 +428,7 @@ def main(argv: list[str] | None = None) -> None:
     result = {
         "study": args.study,
         "scale": args.scale,
+        "runs_per_grid": k,
         "settings": SCALES[args.scale] | overrides,
         "rows": rows,
         "aggregate": aggregate(rows),
