@@ -4,12 +4,14 @@
 #
 #   bash eval/gpu_runs.sh reproduce   # stage 1: `mjcomm reproduce` (everything), SIGTERM at 510 s, then --resume
 #   bash eval/gpu_runs.sh bench       # stage 2: `mjcomm bench` at the paper's shape
+#   bash eval/gpu_runs.sh rules       # the energy issue's GPU confirmation: the rules study at
+#                                     # --scale gpu, N = 2, 5, 10 (ARM=arm4_notwist, VIEW=positions)
 #
 # Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md). What a stage
 # made is packed into $OUT (when set) so that it comes back: small files in one tarball, the
 # populations in tarballs of at most 15 MiB.
 set -uo pipefail
-stage=${1:?usage: bash eval/gpu_runs.sh reproduce|bench}
+stage=${1:?usage: bash eval/gpu_runs.sh reproduce|bench|rules}
 limit=${LIMIT_S:-510}
 root=runs/gpu
 mkdir -p "$root"
@@ -31,7 +33,15 @@ case "$stage" in
     timeout -s TERM -k 30 "$limit" python -m mjcomm bench --pairs 10 --batch 1024 --out "$out/bench_paper.json" 2>&1 | tee -a "$root/bench_console.txt"
     rc=${PIPESTATUS[0]}
     ;;
-  *) echo "unknown stage '$stage': use reproduce or bench" >&2; exit 2 ;;
+  rules)
+    arm=${ARM:-arm4}; view=${VIEW:-positions_rotations}
+    out="$root/rules_${arm}_${view}"
+    args=(--study rules --scale gpu --n-intents 2 5 10 --out "$out" --set "arm=$arm" --set "view=$view")
+    [ -d "$out" ] && args+=(--resume)
+    timeout -s TERM -k 30 "$limit" python eval/grounding.py "${args[@]}" 2>&1 | tee -a "$root/rules_console.txt"
+    rc=${PIPESTATUS[0]}
+    ;;
+  *) echo "unknown stage '$stage': use reproduce, bench or rules" >&2; exit 2 ;;
 esac
 t1=$(date +%s)
 printf '{"stage": "%s", "rc": %d, "wall_s": %d, "gpu": "%s", "commit": "%s", "ended": "%s"}\n' \
