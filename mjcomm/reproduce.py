@@ -773,6 +773,12 @@ def _wall_line(result: dict) -> str:
     return text
 
 
+def is_reproduction(out: Path) -> bool:
+    """Whether ``out`` is a folder `reproduce` wrote (its invocation log or its result), the only
+    kind ``--force`` may delete."""
+    return (out / LOG_NAME).is_file() or (out / "reproduce.json").is_file()
+
+
 def reproduce(
     out: Path,
     *,
@@ -809,6 +815,11 @@ def reproduce(
         raise R.RunDirError(
             f"--out {str(out)!r} already holds files: pass --resume to continue that "
             "reproduction or --force to start over"
+        )
+    if used and force and not resume and not is_reproduction(out):
+        raise R.RunDirError(
+            f"--out {str(out)!r} holds files but no reproduction (no {LOG_NAME} or "
+            "reproduce.json): --force deletes only a reproduction's folder; choose a new --out"
         )
     # every check before anything is written or removed
     plan = plan_imports(out, configs, list(runs_from or []), fresh=not resume)

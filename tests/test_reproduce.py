@@ -157,9 +157,24 @@ def test_a_reproduction_in_a_process_other_than_the_primary_writes_nothing(tmp_p
     Rp.reproduce(tmp_path / "new", only=["discrete"], command="c", progress=False, log=print)
     assert not (tmp_path / "new").exists()
     (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "keep.txt").write_text("x")
+    (tmp_path / "old" / "reproduce.json").write_text("{}")
     Rp.reproduce(tmp_path / "old", only=["discrete"], force=True, progress=False, log=print)
-    assert [p.name for p in (tmp_path / "old").iterdir()] == ["keep.txt"]
+    assert [p.name for p in (tmp_path / "old").iterdir()] == ["reproduce.json"]
+
+
+def test_force_deletes_only_a_reproductions_folder(tmp_path):
+    """--force starts a reproduction over, deleting its folder; a folder that holds no
+    reproduction (a mistyped --out .) is refused with the fix, and nothing in it is touched."""
+    from mjcomm.run import RunDirError
+
+    (tmp_path / "work").mkdir()
+    (tmp_path / "work" / "thesis.tex").write_text("x")
+    with pytest.raises(RunDirError, match="no reproduction .*choose a new --out"):
+        Rp.reproduce(tmp_path / "work", only=["discrete"], force=True, progress=False, log=print)
+    assert [p.name for p in (tmp_path / "work").iterdir()] == ["thesis.tex"]
+    assert not Rp.is_reproduction(tmp_path / "work")
+    (tmp_path / "work" / Rp.LOG_NAME).write_text("")
+    assert Rp.is_reproduction(tmp_path / "work")
 
 
 def test_invocation_log_counts_a_cut_off_invocation_to_its_last_line(tmp_path):
