@@ -33,6 +33,15 @@ from pathlib import Path
 import numpy as np
 
 
+def _finite(x: float) -> float | None:
+    """``x``, or None where no gesture is visible (an infinite price; JSON has no infinity)."""
+    return float(x) if np.isfinite(x) else None
+
+
+def _fmt(x: float | None, spec: str) -> str:
+    return "none visible" if x is None else format(x, spec)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="a new directory")
@@ -80,13 +89,13 @@ def main(argv: list[str] | None = None) -> None:
                     "view": view,
                     "actuators": arm.nu,
                     "energy_unit_full_torque": unit,
-                    "price_observation_noise": float(price.observation_only[0]),
-                    "price": price.energy,
-                    "cheapest_directions": [float(x) for x in price.directions[:6]],
-                    "nats_at_paper_lambda": lam * price.energy / unit,
-                    "nats_at_paper_lambda_observation_noise": lam
-                    * float(price.observation_only[0])
-                    / unit,
+                    "price_observation_noise": _finite(price.observation_only[0]),
+                    "price": _finite(price.energy),
+                    "cheapest_directions": [_finite(x) for x in price.directions[:6]],
+                    "nats_at_paper_lambda": _finite(lam * price.energy / unit),
+                    "nats_at_paper_lambda_observation_noise": _finite(
+                        lam * price.observation_only[0] / unit
+                    ),
                 }
             )
         # which actuator is cheapest to see, held alone, and the full-model check (paper's view)
@@ -201,11 +210,11 @@ def format_table(result: dict) -> str:
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for v in result["variants"]:
-        nxt = ", ".join(f"{x:.3g}" for x in v["cheapest_directions"][1:4])
+        nxt = ", ".join(_fmt(x, ".3g") for x in v["cheapest_directions"][1:4])
         lines.append(
             f"| {v['arm']} | {v['view']} | {v['energy_unit_full_torque']:.1f} | "
-            f"{v['price_observation_noise']:.3g} | {v['price']:.3g} | "
-            f"{v['nats_at_paper_lambda']:.2g} | {nxt} |"
+            f"{_fmt(v['price_observation_noise'], '.3g')} | {_fmt(v['price'], '.3g')} | "
+            f"{_fmt(v['nats_at_paper_lambda'], '.2g')} | {nxt} |"
         )
     lines += [
         "",

@@ -20,7 +20,7 @@ import numpy as np
 
 from mjcomm import agents
 from mjcomm.arm import Arm, Trajectory, energy, energy_scale, rollout
-from mjcomm.config import Config
+from mjcomm.config import Config, ConfigError
 from mjcomm.intents import curriculum_stage, intent_probs, sample_intents, staged_probs
 from mjcomm.price import message_price
 
@@ -122,9 +122,16 @@ def penalty_unit(arm: Arm, config: Config) -> float:
     """
     c = config
     if c.energy_unit == "visible":
-        return message_price(
+        price = message_price(
             arm, c.horizon, c.substeps, c.sigma_pos, c.sigma_rot, c.sigma_action, c.view
         ).energy
+        if not np.isfinite(price):
+            raise ConfigError(
+                f"energy_unit='visible' with view={c.view!r}: no gesture of this arm moves what "
+                "that view shows, so a visible message has no price; use another view or "
+                "energy_unit='full_torque'"
+            )
+        return price
     return energy_scale(arm, c.horizon, c.substeps, c.energy_kind)
 
 

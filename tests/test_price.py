@@ -180,3 +180,39 @@ def test_a_half_turn_about_the_vertical_pairs_every_gesture_with_one_of_equal_pr
     )
     assert np.abs(mirrored[..., :3] - view[..., :3]).max() > 0.1  # a different gesture
     assert_allclose(np.sum((u * flip) ** 2), np.sum(u**2))  # torque_sq: the same energy
+
+
+def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
+    """eval/cheap_channels.py on the test arm: its table's price is mjcomm.price's for each
+    view, its energy term is lambda * price / full torque, and an existing --out is refused."""
+    import importlib.util
+    import json
+
+    from .conftest import REPO
+
+    spec = importlib.util.spec_from_file_location(
+        "cheap_channels", REPO / "eval" / "cheap_channels.py"
+    )
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    out = tmp_path / "cc"
+    recipe.main(["--out", str(out), "--arms", str(ARM1), "--episodes", "2"])
+    result = json.loads((out / "cheap_channels.json").read_text())
+    arm = load_arm(ARM1)
+    cfg = C.Config()
+    rows = {row["view"]: row for row in result["variants"]}
+    price = P.message_price(arm, cfg.horizon, cfg.substeps, cfg.sigma_pos, cfg.sigma_rot,
+                            cfg.sigma_action)
+    row = rows["positions_rotations"]
+    assert_allclose(row["price"], price.energy, rtol=1e-12)
+    unit = energy_scale(arm, cfg.horizon, cfg.substeps)
+    assert_allclose(row["nats_at_paper_lambda"], 0.5 * price.energy / unit, rtol=1e-12)
+    # the test arm's one joint sits on the mount: positions show nothing, no price (not inf)
+    assert rows["positions"]["price"] is None
+    table = (out / "table.md").read_text()
+    assert table.startswith("The price of a visible message") and "none visible" in table
+    game = G.make_game(arm, C.Config(arm=str(ARM1)))
+    with pytest.raises(C.ConfigError, match="no gesture of this arm moves what that view shows"):
+        game.condition(C.Config(arm=str(ARM1), view="positions", energy_unit="visible"))
+    with pytest.raises(SystemExit, match="exists"):
+        recipe.main(["--out", str(out), "--arms", str(ARM1)])
