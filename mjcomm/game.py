@@ -35,7 +35,8 @@ class Condition(NamedTuple):
         probs: (N_max,) intent probabilities; zero beyond the pair's own ``n_intents``.
         n_intents: () int32, the pair's N (intents >= N do not exist for it).
         energy_weight: () lambda of the energy penalty.
-        energy_unit: () Phi_unit of the energy penalty (`penalty_unit`), in the units of Phi.
+        energy_unit: () Phi_unit (`penalty_unit`), in the units of Phi: the penalty divides Phi
+            by it, and energy receivers and observers read Phi in it.
         energy_input: () bool, the receiver reads Phi / Phi_unit instead of the trajectory.
         curriculum_iterations: () int32 torque-curriculum iterations before protocol training.
         iterations: () int32 protocol-training iterations.
