@@ -59,6 +59,20 @@ SUITES: dict[str, dict] = {
         "population_size": 10,
         "episodes": PAPER_EPISODES,
     },
+    # the energy issue's rules (docs/grounding.md, "Rules"): lambda = 0.1 in units of the price of
+    # a visible message, the action noise a disturbance the motors fight (it costs no energy)
+    "zs-v2": {
+        "n_intents": (2, 5, 10),
+        "rules": {
+            "distribution": "zipf",
+            "receiver_input": "trajectory",
+            "energy_unit": "visible",
+            "energy_weight": 0.1,
+            "action_noise": "disturbance",
+        },
+        "population_size": 10,
+        "episodes": PAPER_EPISODES,
+    },
     # zs-v1's N = 2 task alone, to check a method end to end in minutes
     "zs-smoke": {
         "n_intents": (2,),
@@ -230,6 +244,21 @@ def _accuracy(logits_fn, params, views, intents) -> jax.Array:
         return jnp.mean(jnp.argmax(logits, -1) == intents, axis=-1)
 
     return jax.vmap(per_receiver)(params)
+
+
+def self_play(task: M.Task, agents: M.Agents, key: jax.Array, episodes: int = 2048) -> np.ndarray:
+    """(A,) each pair's self-play accuracy on ``episodes`` fresh episodes of its sender (drawn in
+    batches of 512), under ``task``'s rules."""
+    groups = _Groups(agents, [])
+    batch = min(512, episodes)
+    sample = jax.jit(_sampler(task, groups, batch))
+    total = np.zeros(agents.size)
+    draws = math.ceil(episodes / batch)
+    for i in range(draws):
+        views, _, intents, _ = sample(jax.random.fold_in(key, i))
+        acc = _accuracy(agents.receiver, agents.receiver_params, views, intents)
+        total += np.diag(np.asarray(acc))
+    return total / draws
 
 
 def _fit(task: M.Task, groups: _Groups, n_seeds: int, sizes: Sizes, key: jax.Array) -> dict:
