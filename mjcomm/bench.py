@@ -184,7 +184,7 @@ def plain_episodes(game, sender, intents: jax.Array, key: jax.Array):
     def one(intent, command_noise, push):
         controller = G.sender_controller(game, sender, intent, command_noise)
         traj = plain_rollout(arm, controller, c.horizon, c.substeps, push)
-        return traj, energy(traj, arm.timestep, c.energy_kind)
+        return traj, energy(traj, arm.timestep, c.energy_kind, arm.dof_inertia)
 
     traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance)
     return G.Episodes(intents, traj, phi)

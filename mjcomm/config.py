@@ -70,7 +70,9 @@ class Config:
         role="condition",
     )
     energy_kind: str = _f(
-        "torque_sq", "Phi: 'torque_sq' (sum tau^2 dt) or 'work' (sum |tau omega| dt)."
+        "torque_sq",
+        "Phi: 'torque_sq' (sum tau^2 dt), 'work' (sum |tau omega| dt) or 'kinematic' (the "
+        "paper's sum (I d omega)^2 over policy steps, I the rest pose's dof inertia).",
     )
     energy_unit: str = _f(
         "full_torque",
@@ -78,7 +80,8 @@ class Config:
         "whole episode) or 'visible' (the price of the smallest visible message: the energy of "
         "the cheapest gesture a receiver tells from rest at d' = 3 under the run's view, "
         "observation noise and action noise, mjcomm.price; lambda = 1 then makes it cost one "
-        "nat; needs energy_kind='torque_sq'). Energy receivers read Phi / full torque either way.",
+        "nat; needs energy_kind 'torque_sq' or 'kinematic'). Energy receivers and observers "
+        "read Phi in this unit too.",
         role="condition",
     )
     receiver_input: str = _f(
@@ -406,9 +409,9 @@ def validate(cfg: Config) -> None:
         need(value >= 0, f"{name}={value}: must be >= 0")
     if cfg.energy_unit == "visible":
         need(
-            cfg.energy_kind == "torque_sq",
+            cfg.energy_kind in ("torque_sq", "kinematic"),
             f"energy_unit='visible' with energy_kind={cfg.energy_kind!r}: the price of a visible "
-            "message is defined for 'torque_sq'; set energy_kind='torque_sq' or "
+            "message is defined for 'torque_sq' and 'kinematic'; set one of them or "
             "energy_unit='full_torque'",
         )
         noise = ("sigma_pos",) + (("sigma_rot",) if cfg.view == "positions_rotations" else ())

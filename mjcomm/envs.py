@@ -25,7 +25,14 @@ import jax.numpy as jnp
 from mjcomm import agents
 from mjcomm import config as C
 from mjcomm import game as G
-from mjcomm.arm import Trajectory, load_arm, policy_step_fn, rollout_physics, step_energy
+from mjcomm.arm import (
+    Trajectory,
+    kinematic_step_energy,
+    load_arm,
+    policy_step_fn,
+    rollout_physics,
+    step_energy,
+)
 from mjcomm.intents import sample_intents
 
 
@@ -158,9 +165,12 @@ class GestureEnv:
         low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
         ctrl = agents.squash(action + info["noise_command"][t], low, high)
         out = self._step(state.data.qpos, state.data.qvel, ctrl, info["noise_disturbance"][t])
-        d_phi = step_energy(
-            out.actuator_force[None], out.actuator_velocity[None], arm.timestep, c.energy_kind
-        )
+        if c.energy_kind == "kinematic":
+            d_phi = kinematic_step_energy(state.data.qvel, out.qvel, arm.dof_inertia)
+        else:
+            d_phi = step_energy(
+                out.actuator_force[None], out.actuator_velocity[None], arm.timestep, c.energy_kind
+            )
         data = EnvData(out.qpos, out.qvel, t + 1)
         done = data.t >= c.horizon
         info = dict(

@@ -124,7 +124,14 @@ def penalty_unit(arm: Arm, config: Config) -> float:
     c = config
     if c.energy_unit == "visible":
         price = message_price(
-            arm, c.horizon, c.substeps, c.sigma_pos, c.sigma_rot, c.sigma_action, c.view
+            arm,
+            c.horizon,
+            c.substeps,
+            c.sigma_pos,
+            c.sigma_rot,
+            c.sigma_action,
+            c.view,
+            energy_kind=c.energy_kind,
         ).energy
         if not np.isfinite(price):
             raise ConfigError(
@@ -361,7 +368,7 @@ def play(
             disturbance=push,
             start=start,
         )
-        return traj, energy(traj, arm.timestep, c.energy_kind)
+        return traj, energy(traj, arm.timestep, c.energy_kind, arm.dof_inertia)
 
     # every episode starts at rest; the start state goes in batched (see `rollout`)
     rest = arm.rest_data()

@@ -12,13 +12,16 @@ regime
   covariance in noise units is C = I + G S G^T (S = diag(s^2));
 - a gesture u reaches a separation d'(u)^2 = (G u)^T C^-1 (G u) from rest (equal-covariance
   Mahalanobis distance; two gestures d' = 3 apart are told apart 93% of the time);
-- its energy is Phi(u) = k dt |u|^2 (``torque_sq``: the motors' force is their command).
+- its energy is a quadratic form Phi(u) = u^T E u (`energy_metric`): E = k dt I for
+  ``torque_sq`` (the motors' force is their command), E = K^T diag(I^2) K for ``kinematic``
+  (K: the change of joint velocity in each policy step per unit of u, linearised the same way).
 
-So the cheapest gestures are the generalised eigenvectors of (G^T C^-1 G, k dt I), and the m-th
-cheapest direction costs ``Phi_m = d'^2 k dt / mu_m`` (mu_m: the m-th largest eigenvalue of
-G^T C^-1 G). `Price.energy` is Phi_1: the price of the smallest visible message under the rules.
-With ``energy_unit = "visible"`` (`mjcomm.config.Config`) the game divides Phi by it, so
-lambda = 1 means "the cheapest distinguishable gesture costs one nat".
+So the cheapest gestures are the generalised eigenvectors of (G^T C^-1 G, E), and the m-th
+cheapest direction costs ``Phi_m = d'^2 / mu_m`` (mu_m: the m-th largest generalised eigenvalue;
+``d'^2 k dt / mu_m`` of G^T C^-1 G for ``torque_sq``). `Price.energy` is Phi_1: the price of
+the smallest visible message under the rules. With ``energy_unit = "visible"``
+(`mjcomm.config.Config`) the game divides Phi by it, so lambda = 1 means "the cheapest
+distinguishable gesture costs one nat".
 
 Nothing here is traced: the price is a number of the rules, computed once per arm and setting.
 """
@@ -26,6 +29,7 @@ Nothing here is traced: the price is a number of the rules, computed once per ar
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import mujoco
@@ -45,7 +49,7 @@ class Price(NamedTuple):
     """The price of visible messages under one set of rules.
 
     Attributes:
-        energy: Phi_1, the energy (units of ``torque_sq``, N^2 m^2 s) of the cheapest gesture
+        energy: Phi_1, the energy (in the units of the energy kind) of the cheapest gesture
             that reaches d' = `DPRIME` from rest.
         directions: (M,) Phi_m of the M cheapest gesture directions, ascending (M = T * nu).
         observation_only: (M,) the same when only the observation noise counts (sigma_a = 0).
@@ -54,6 +58,22 @@ class Price(NamedTuple):
     energy: float
     directions: np.ndarray
     observation_only: np.ndarray
+
+
+def _held(
+    m: mujoco.MjModel, d: mujoco.MjData, torques: np.ndarray, substeps: int, read: Callable
+) -> np.ndarray:
+    """``read(d)`` after each policy step of a held torque sequence (T, nu) from rest."""
+    mujoco.mj_resetData(m, d)
+    mujoco.mj_forward(m, d)
+    out = []
+    for tau in torques:
+        d.ctrl[:] = tau
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        mujoco.mj_kinematics(m, d)
+        out.append(read(d))
+    return np.asarray(out)
 
 
 def noise_free_view(
@@ -66,19 +86,26 @@ def noise_free_view(
 ) -> np.ndarray:
     """The noise-free view (T, J, 6) of a held torque sequence (T, nu) from rest, each channel
     divided by ``scale`` (6,) (positions in metres, then rotation vectors in radians)."""
-    mujoco.mj_resetData(m, d)
-    mujoco.mj_forward(m, d)
-    out = []
-    for tau in torques:
-        d.ctrl[:] = tau
-        for _ in range(substeps):
-            mujoco.mj_step(m, d)
-        mujoco.mj_kinematics(m, d)
+
+    def read(d):
         rot = np.zeros((len(body_ids), 3))
         for i, b in enumerate(body_ids):
             mujoco.mju_quat2Vel(rot[i], d.xquat[b], 1.0)
-        out.append(np.concatenate([d.xpos[body_ids], rot], axis=1) / scale)
-    return np.asarray(out)
+        return np.concatenate([d.xpos[body_ids], rot], axis=1) / scale
+
+    return _held(m, d, torques, substeps, read)
+
+
+def _central_jacobian(fn: Callable, n: int, horizon: int, step: float) -> np.ndarray:
+    """(D, n) central-difference Jacobian of ``fn(torques (T, nu)) -> array`` at zero torque,
+    columns as u.reshape(T * nu)."""
+    columns = []
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = step
+        plus, minus = fn(e.reshape(horizon, -1)), fn(-e.reshape(horizon, -1))
+        columns.append(((plus - minus) / (2 * step)).ravel())
+    return np.stack(columns, axis=1)
 
 
 def view_gain(
@@ -109,39 +136,73 @@ def view_gain(
     d = mujoco.MjData(m)
     scale = np.asarray([sigma_pos] * 3 + [sigma_rot] * 3, dtype=float)
     channels = slice(0, 6) if view == "positions_rotations" else slice(0, 3)
+
+    def fn(torques):
+        return noise_free_view(m, d, torques, substeps, arm.joint_body_ids, scale)[..., channels]
+
+    return _central_jacobian(fn, horizon * arm.nu, horizon, step)
+
+
+def energy_metric(
+    arm: Arm, horizon: int, substeps: int, kind: str = "torque_sq", step: float = 1e-4
+) -> np.ndarray:
+    """E, (T * nu, T * nu): the energy Phi(u) = u^T E u of a held torque sequence u from rest,
+    linearised at rest (exact for ``torque_sq``: E = k dt I).
+
+    For ``kinematic``, E = K^T diag(I^2) K with K (T * nv, T * nu) the central-difference
+    Jacobian of the change of joint velocity in each policy step (C MuJoCo, float64) and I
+    `mjcomm.arm.Arm.dof_inertia` repeated over the steps.
+
+    Raises:
+        ValueError: ``work`` (not quadratic in u: it has no price) or an unknown kind.
+    """
     n = horizon * arm.nu
-    columns = []
-    for i in range(n):
-        e = np.zeros(n)
-        e[i] = step
-        plus = noise_free_view(m, d, e.reshape(horizon, -1), substeps, arm.joint_body_ids, scale)
-        minus = noise_free_view(m, d, -e.reshape(horizon, -1), substeps, arm.joint_body_ids, scale)
-        columns.append(((plus - minus)[..., channels] / (2 * step)).ravel())
-    return np.stack(columns, axis=1)
+    if kind == "torque_sq":
+        return substeps * arm.timestep * np.eye(n)
+    if kind != "kinematic":
+        raise ValueError(
+            f"energy kind {kind!r} is not a quadratic form of the torques; the price of a "
+            "visible message is defined for 'torque_sq' and 'kinematic'"
+        )
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+
+    def change_of_velocity(torques):
+        qvel = _held(m, d, torques, substeps, lambda d: d.qvel.copy())
+        return np.diff(np.concatenate([np.zeros((1, m.nv)), qvel]), axis=0)
+
+    k = _central_jacobian(change_of_velocity, n, horizon, step)
+    weight = np.tile(arm.dof_inertia, horizon) ** 2
+    return k.T @ (weight[:, None] * k)
 
 
 def cheapest_gestures(
-    gain: np.ndarray, torque_noise_std: np.ndarray, energy_per_torque_sq: float, dprime: float
+    gain: np.ndarray, torque_noise_std: np.ndarray, energy: float | np.ndarray, dprime: float
 ) -> np.ndarray:
     """Phi_m of the cheapest gesture directions at separation ``dprime``, ascending.
 
     Args:
         gain: (D, M) G, the view in noise units per unit of u.
         torque_noise_std: (M,) std of the action noise on each component of u (same units).
-        energy_per_torque_sq: Phi / |u|^2 (k dt for ``torque_sq``).
+        energy: E, the energy's quadratic form: (M, M) positive definite, or a number c for
+            E = c I (k dt for ``torque_sq``).
         dprime: the separation from rest, in noise standard deviations.
 
     Returns:
-        (M,) ``dprime^2 * energy_per_torque_sq / mu_m`` for the eigenvalues mu_m of
-        G^T (I + G S G^T)^-1 G in descending order (inf where mu_m = 0).
+        (M,) ``dprime^2 / mu_m`` for the generalised eigenvalues mu_m of
+        (G^T (I + G S G^T)^-1 G, E) in descending order (inf where mu_m = 0).
     """
     g = np.asarray(gain, dtype=float)
     s2 = np.asarray(torque_noise_std, dtype=float) ** 2
     cov = np.eye(g.shape[0]) + (g * s2) @ g.T
     info = g.T @ np.linalg.solve(cov, g)
+    e = np.asarray(energy, dtype=float)
+    e = e * np.eye(g.shape[1]) if e.ndim == 0 else 0.5 * (e + e.T)
+    whiten = np.linalg.inv(np.linalg.cholesky(e))  # E = L L^T; mu: eigenvalues of L^-1 A L^-T
+    info = whiten @ info @ whiten.T
     mu = np.sort(np.linalg.eigvalsh(0.5 * (info + info.T)))[::-1]
     with np.errstate(divide="ignore"):
-        return np.where(mu > 0, dprime**2 * energy_per_torque_sq / np.maximum(mu, 1e-300), np.inf)
+        return np.where(mu > 0, dprime**2 / np.maximum(mu, 1e-300), np.inf)
 
 
 def torque_noise_std(arm: Arm, sigma_action: float, horizon: int) -> np.ndarray:
@@ -162,12 +223,13 @@ def _price(
     sigma_action: float,
     view: str,
     dprime: float,
+    energy_kind: str,
 ) -> Price:
     gain = view_gain(arm, horizon, substeps, sigma_pos, sigma_rot, view)
-    k_dt = substeps * arm.timestep
+    metric = energy_metric(arm, horizon, substeps, energy_kind)
     noise = torque_noise_std(arm, sigma_action, horizon)
-    directions = cheapest_gestures(gain, noise, k_dt, dprime)
-    observation_only = cheapest_gestures(gain, 0 * noise, k_dt, dprime)
+    directions = cheapest_gestures(gain, noise, metric, dprime)
+    observation_only = cheapest_gestures(gain, 0 * noise, metric, dprime)
     return Price(float(directions[0]), directions, observation_only)
 
 
@@ -180,6 +242,7 @@ def message_price(
     sigma_action: float,
     view: str = "positions_rotations",
     dprime: float = DPRIME,
+    energy_kind: str = "torque_sq",
 ) -> Price:
     """The price of a visible message on ``arm`` under these rules (cached per setting).
 
@@ -191,13 +254,22 @@ def message_price(
         sigma_action: the action noise's sigma_a (0: observation noise alone).
         view: one of `VIEWS`.
         dprime: the separation that counts as visible.
+        energy_kind: ``torque_sq`` or ``kinematic`` (`energy_metric`).
 
     Returns:
-        a `Price`; ``Price.energy`` in the units of ``torque_sq`` energy.
+        a `Price`; ``Price.energy`` in the units of the energy kind.
     """
     rot = sigma_rot if view == "positions_rotations" else 1.0
     return _price(
-        arm, horizon, substeps, float(sigma_pos), float(rot), float(sigma_action), view, dprime
+        arm,
+        horizon,
+        substeps,
+        float(sigma_pos),
+        float(rot),
+        float(sigma_action),
+        view,
+        dprime,
+        energy_kind,
     )
 
 

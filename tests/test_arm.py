@@ -97,6 +97,36 @@ def test_energy_from_simulator_forces(arm, torques, mjx_traj):
     assert float(A.energy_scale(arm, T, K)) >= torque_sq
 
 
+def test_kinematic_energy_against_c_mujoco_and_a_closed_form(arm, torques, mjx_traj, tmp_path):
+    """The paper's eq. 2, sum_t sum_i (I_i (omega_t,i - omega_t-1,i))^2 from rest: by hand on a
+    two-step trajectory; on the MJX rollout, equal to the sum over C MuJoCo's joint velocities
+    with C MuJoCo's dof_M0; I_i of a one-hinge pendulum equal to its closed form."""
+    hand = A.Trajectory(*[None] * 3, jnp.array([[1.0, 0.0], [1.0, 2.0]]), *[None] * 4)
+    # (2 * 1)^2 + 0 in step 1, then 0 + (3 * 2)^2 in step 2
+    assert_allclose(float(A.energy(hand, 0.01, "kinematic", np.array([2.0, 3.0]))), 40.0)
+    ref = c_reference(arm.mj_model, arm.joint_body_ids, torques, K)
+    change = np.diff(np.concatenate([np.zeros((1, arm.nv)), ref["qvel"]]), axis=0)
+    expected = float(np.sum((arm.mj_model.dof_M0 * change) ** 2))
+    got = float(A.energy(mjx_traj, arm.timestep, "kinematic", arm.dof_inertia))
+    assert_allclose(got, expected, rtol=2e-3)
+    assert expected > 1.0  # the arm moved: the test compares real motion
+    with pytest.raises(ValueError, match="dof_inertia"):
+        A.energy(mjx_traj, arm.timestep, "kinematic")
+    # a sphere (mass m, radius a) whose centre hangs L below an x hinge with armature r:
+    # I = r + 2/5 m a^2 + m L^2 about x; about a z hinge through its centre line, r + 2/5 m a^2
+    m, a, L, r = 1.5, 0.05, 0.4, 0.01
+    xml = f"""<mujoco><option gravity="0 0 0"/><worldbody><body>
+      <joint name="x" type="hinge" axis="1 0 0" armature="{r}"/>
+      <joint name="z" type="hinge" axis="0 0 1" armature="{r}"/>
+      <geom type="sphere" size="{a}" pos="0 0 -{L}" mass="{m}" contype="0" conaffinity="0"/>
+      </body></worldbody><actuator><motor joint="x" ctrlrange="-1 1"/>
+      <motor joint="z" ctrlrange="-1 1"/></actuator></mujoco>"""
+    (tmp_path / "pendulum.xml").write_text(xml)
+    pendulum = A.load_arm(tmp_path / "pendulum.xml")
+    sphere = 2 / 5 * m * a**2
+    assert_allclose(pendulum.dof_inertia, [r + sphere + m * L**2, r + sphere], rtol=1e-9)
+
+
 def test_stable_at_full_torque_bang_bang(arm):
     """Full-range torques switching sign for 300 physics steps stay finite and bounded (C MuJoCo
     with the same integrator, damping and armature that MJX uses)."""

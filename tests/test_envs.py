@@ -26,9 +26,13 @@ def _episodes(env, sender, intents, noise, receiver=None):
     return jax.jit(jax.vmap(one))(intents, noise.command, noise.disturbance)
 
 
-@pytest.mark.parametrize("action_noise", ["disturbance", "command"])
-def test_episode_equals_play_under_the_same_noise(action_noise):
-    env = envs.load("gesture-n5", {"action_noise": action_noise, "hidden_size": 32})
+@pytest.mark.parametrize(
+    "action_noise, energy_kind",
+    [("disturbance", "torque_sq"), ("command", "torque_sq"), ("disturbance", "kinematic")],
+)
+def test_episode_equals_play_under_the_same_noise(action_noise, energy_kind):
+    over = {"action_noise": action_noise, "energy_kind": energy_kind, "hidden_size": 32}
+    env = envs.load("gesture-n5", over)
     game = env.game
     sender = G.init_pair(game, jax.random.PRNGKey(0)).sender
     sender = jax.tree_util.tree_map(lambda x: 3 * x, sender)  # gestures well away from rest

@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from mjcomm import config as C
 from mjcomm import game as G
 from mjcomm import price as P
-from mjcomm.arm import energy_scale, load_arm
+from mjcomm.arm import energy, energy_scale, load_arm, rollout_torques
 from mjcomm.intents import intent_probs
 
 ARM1 = Path(__file__).resolve().parent / "assets" / "arm1.xml"
@@ -120,8 +120,16 @@ def test_the_visible_unit_prices_the_penalty_and_the_energy_view():
     a condition), pair_loss adds lambda * mean(Phi) / that unit, and energy receivers read Phi
     in it; 'full_torque' keeps full torque for the episode."""
     arm = load_arm(ARM1)
-    base = dict(horizon=2, substeps=2, hidden_size=8, batch_size=16, n_intents=2,
-                arm=str(ARM1), energy_weight=0.7, action_noise="disturbance")
+    base = dict(
+        horizon=2,
+        substeps=2,
+        hidden_size=8,
+        batch_size=16,
+        n_intents=2,
+        arm=str(ARM1),
+        energy_weight=0.7,
+        action_noise="disturbance",
+    )
     cfg = C.Config(**base, energy_unit="visible")
     game = G.make_game(arm, cfg)
     price = P.message_price(arm, 2, 2, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action)
@@ -146,8 +154,9 @@ def test_the_visible_unit_prices_the_penalty_and_the_energy_view():
 
 
 def test_bad_rules_are_refused_with_the_fix():
-    with pytest.raises(C.ConfigError, match="energy_kind='torque_sq'"):
+    with pytest.raises(C.ConfigError, match="energy_kind='work'.*'torque_sq' and 'kinematic'"):
         C.from_dict({"energy_unit": "visible", "energy_kind": "work"})
+    C.from_dict({"energy_unit": "visible", "energy_kind": "kinematic"})
     with pytest.raises(C.ConfigError, match="sigma_rot=0"):
         C.from_dict({"energy_unit": "visible", "sigma_rot": 0})
     C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "positions"})  # unused there
@@ -162,8 +171,9 @@ def test_a_half_turn_about_the_vertical_pairs_every_gesture_with_one_of_equal_pr
     distance from rest in the view (positions (x, y, z) -> (-x, -y, z)), and a different view,
     so an energy observer cannot tell the two apart while a receiver can."""
     T, k = 5, 6
-    names = [mujoco.mj_id2name(arm.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
-             for a in range(arm.nu)]
+    names = [
+        mujoco.mj_id2name(arm.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(arm.nu)
+    ]
     flip = np.array([-1.0 if n.endswith(("_x", "_y")) else 1.0 for n in names])
     u = np.random.default_rng(2).uniform(-1, 1, size=(T, arm.nu)) * arm.ctrl_high
     m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
@@ -201,8 +211,9 @@ def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
     arm = load_arm(ARM1)
     cfg = C.Config()
     rows = {row["view"]: row for row in result["variants"]}
-    price = P.message_price(arm, cfg.horizon, cfg.substeps, cfg.sigma_pos, cfg.sigma_rot,
-                            cfg.sigma_action)
+    price = P.message_price(
+        arm, cfg.horizon, cfg.substeps, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action
+    )
     row = rows["positions_rotations"]
     assert_allclose(row["price"], price.energy, rtol=1e-12)
     unit = energy_scale(arm, cfg.horizon, cfg.substeps)
@@ -216,3 +227,33 @@ def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
         game.condition(C.Config(arm=str(ARM1), view="positions", energy_unit="visible"))
     with pytest.raises(SystemExit, match="exists"):
         recipe.main(["--out", str(out), "--arms", str(ARM1)])
+
+
+def test_the_energy_metric_is_the_games_energy_of_a_small_gesture(arm):
+    """Phi(u) = u^T E u: E is k dt I for ``torque_sq`` (a closed form), and for ``kinematic``
+    E (C MuJoCo central differences) predicts the MJX game's kinematic energy of a small held
+    torque sequence from rest; a sixth of that sequence costs a 36th (the form is quadratic).
+    Under the kinematic energy the cheapest visible gesture is still an axial twist, far cheaper
+    against full torque than under ``torque_sq``."""
+    T, k = 2, 2
+    assert_allclose(P.energy_metric(arm, T, k), k * arm.timestep * np.eye(T * arm.nu))
+    e = P.energy_metric(arm, T, k, "kinematic")
+    assert e.shape == (T * arm.nu, T * arm.nu)
+    assert np.all(np.linalg.eigvalsh(e) > 0)
+    u = 0.05 * np.random.default_rng(4).normal(size=(T, arm.nu))
+
+    def phi(torques):
+        traj = rollout_torques(arm, torques, k)
+        return energy(traj, arm.timestep, "kinematic", arm.dof_inertia)
+
+    phi = jax.jit(phi)
+    predicted = u.ravel() @ e @ u.ravel()
+    assert_allclose(float(phi(jnp.asarray(u, jnp.float32))), predicted, rtol=2e-2)
+    assert_allclose(float(phi(jnp.asarray(u / 6, jnp.float32))), predicted / 36, rtol=2e-2)
+    with pytest.raises(ValueError, match="'work' is not a quadratic form"):
+        P.energy_metric(arm, T, k, "work")
+    sq = P.message_price(arm, T, k, 0.6096, 0.4, 0.3)
+    kin = P.message_price(arm, T, k, 0.6096, 0.4, 0.3, energy_kind="kinematic")
+    ratio_sq = sq.energy / energy_scale(arm, T, k)
+    ratio_kin = kin.energy / energy_scale(arm, T, k, "kinematic")
+    assert ratio_kin < ratio_sq
