@@ -1,8 +1,8 @@
 """The price of a visible message under each set of rules, against the energy penalty's scale.
 
-For each rules variant (arm x view) this recipe computes, with `mjcomm.price` (C MuJoCo,
-float64, linearised at rest), the energy of the cheapest gestures a receiver tells from rest at
-d' = 3, counting the observation noise alone and then the action noise's spread as well
+For each rules variant (arm x energy kind x view) this recipe computes, with `mjcomm.price` (C
+MuJoCo, float64, linearised at rest), the energy of the cheapest gestures a receiver tells from
+rest at d' = 3, counting the observation noise alone and then the action noise's spread as well
 (sigma_a of the shipped rules, as the motion it causes). It prints each price as the energy term
 lambda * Phi / Phi_unit in nats under the shipped unit (full torque for the episode, lambda =
 0.5), which is what the penalty makes a sender pay for the smallest visible message; with
@@ -27,10 +27,15 @@ Writes ``DIR/cheap_channels.json`` (the figures, settings, command, provenance) 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
 import numpy as np
+
+KINDS = ("torque_sq", "kinematic")
+"""The energy kinds that have a price (quadratic in the torques; `mjcomm.price.energy_metric`):
+sum tau^2 dt (N^2 m^2 s) and the paper's sum (I d omega)^2 ((N m s)^2)."""
 
 
 def _finite(x: float) -> float | None:
@@ -78,14 +83,15 @@ def main(argv: list[str] | None = None) -> None:
 
     variants, per_actuator, checks = [], {}, {}
     for name, arm in arms.items():
-        unit = A.energy_scale(arm, T, k)
-        for view in P.VIEWS:
+        for kind, view in itertools.product(KINDS, P.VIEWS):
+            unit = A.energy_scale(arm, T, k, kind)
             price = P.message_price(
-                arm, T, k, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action, view
+                arm, T, k, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action, view, energy_kind=kind
             )
             variants.append(
                 {
                     "arm": name,
+                    "energy_kind": kind,
                     "view": view,
                     "actuators": arm.nu,
                     "energy_unit_full_torque": unit,
@@ -199,20 +205,22 @@ def format_table(result: dict) -> str:
     """table.md of a cheap_channels.json."""
     s = result["settings"]
     lines = [
-        f"The price of a visible message: the energy (sum tau^2 dt, N^2 m^2 s) of the cheapest "
+        f"The price of a visible message: the energy (torque_sq: sum tau^2 dt, N^2 m^2 s; "
+        f"kinematic: the paper's sum (I d omega)^2, (N m s)^2) of the cheapest "
         f"gesture a receiver tells from rest at d' = {s['dprime']:g} (T = {s['horizon']}, "
         f"k = {s['substeps']}, sigma_p = {s['sigma_pos']}, sigma_r = {s['sigma_rot']}, "
         f"sigma_a = {s['sigma_action']}), and the energy term it costs under the shipped unit "
         f"(full torque for the episode) at lambda = {s['lambda']:g}.",
         "",
-        "| arm | view | Phi_unit (full torque) | price, observation noise | price, with the action "
-        "noise | nats at lambda = 0.5 | next cheapest directions |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| arm | energy | view | Phi_unit (full torque) | price, observation noise | price, with "
+        "the action noise | nats at lambda = 0.5 | next cheapest directions |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for v in result["variants"]:
         nxt = ", ".join(_fmt(x, ".3g") for x in v["cheapest_directions"][1:4])
         lines.append(
-            f"| {v['arm']} | {v['view']} | {v['energy_unit_full_torque']:.1f} | "
+            f"| {v['arm']} | {v['energy_kind']} | {v['view']} | "
+            f"{v['energy_unit_full_torque']:.3g} | "
             f"{_fmt(v['price_observation_noise'], '.3g')} | {_fmt(v['price'], '.3g')} | "
             f"{_fmt(v['nats_at_paper_lambda'], '.2g')} | {nxt} |"
         )

@@ -210,7 +210,9 @@ def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
     result = json.loads((out / "cheap_channels.json").read_text())
     arm = load_arm(ARM1)
     cfg = C.Config()
-    rows = {row["view"]: row for row in result["variants"]}
+    rows = {row["view"]: row for row in result["variants"] if row["energy_kind"] == "torque_sq"}
+    kinematic = [row for row in result["variants"] if row["energy_kind"] == "kinematic"]
+    assert [row["view"] for row in kinematic] == list(P.VIEWS)
     price = P.message_price(
         arm, cfg.horizon, cfg.substeps, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action
     )
@@ -220,6 +222,19 @@ def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
     assert_allclose(row["nats_at_paper_lambda"], 0.5 * price.energy / unit, rtol=1e-12)
     # the test arm's one joint sits on the mount: positions show nothing, no price (not inf)
     assert rows["positions"]["price"] is None
+    assert_allclose(
+        kinematic[0]["price"],
+        P.message_price(
+            arm,
+            cfg.horizon,
+            cfg.substeps,
+            cfg.sigma_pos,
+            cfg.sigma_rot,
+            cfg.sigma_action,
+            energy_kind="kinematic",
+        ).energy,
+        rtol=1e-12,
+    )
     table = (out / "table.md").read_text()
     assert table.startswith("The price of a visible message") and "none visible" in table
     game = G.make_game(arm, C.Config(arm=str(ARM1)))
