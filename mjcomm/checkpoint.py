@@ -12,8 +12,8 @@ import hashlib
 import json
 import os
 import platform
+import secrets
 import subprocess
-import tempfile
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -24,14 +24,18 @@ import numpy as np
 FORMAT = "mjcomm-pytree-v1"
 
 
-def file_mode() -> int:
-    """0o666 less the umask: the mode of a plainly created file (mkstemp makes 0600 ones)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-_MODE = file_mode()
+def temporary_beside(path: Path, suffix: str = ".tmp") -> Path:
+    """Creates an empty, new file in ``path``'s directory and returns its name: ``.NAME.RANDOM``
+    + ``suffix``, with the mode a plain ``open`` gives (0o666 less the umask, which the kernel
+    applies; the process umask is never changed, so other threads' files are unaffected)."""
+    path = Path(path)
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}{suffix}"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return tmp
+        except FileExistsError:  # pragma: no cover - 48 random bits
+            continue
 
 
 class CheckpointError(ValueError):
@@ -60,10 +64,9 @@ def flatten(tree: Any) -> dict[str, np.ndarray]:
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = temporary_beside(path)
     try:
-        os.fchmod(fd, _MODE)
-        with os.fdopen(fd, "wb") as fh:
+        with open(tmp, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
@@ -80,10 +83,9 @@ def atomic_write_json(path: Path, obj: Any) -> None:
 def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Writes an .npz atomically (temporary file in the same directory, fsync, rename)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    tmp = temporary_beside(path, ".npz")
     try:
-        os.fchmod(fd, _MODE)
-        with os.fdopen(fd, "wb") as fh:
+        with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
             fh.flush()
             os.fsync(fh.fileno())

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -151,12 +150,9 @@ def label(frame: np.ndarray, text: str) -> np.ndarray:
 
 
 def _tmp_like(path: Path) -> Path:
-    from mjcomm.checkpoint import file_mode
+    from mjcomm.checkpoint import temporary_beside
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.fchmod(fd, file_mode())
-    os.close(fd)
-    return Path(tmp)
+    return temporary_beside(path, path.suffix)
 
 
 VIDEO_CODECS = {

@@ -404,3 +404,23 @@ def test_checkpoint_survives_a_kill_between_its_two_files(tmp_path):
     assert loaded["b"].dtype == np.int32
     with pytest.raises(ckpt.CheckpointError, match="has shape"):
         ckpt.load_checkpoint(tmp_path, {"a": np.arange(4.0), "b": tree["b"]})
+
+
+
+def test_stored_files_get_the_umask_mode_and_the_umask_is_never_changed(tmp_path, monkeypatch):
+    """Atomic writes create their temporary file with mode 0o666 (the kernel applies the umask,
+    as for a plain open) and never call os.umask, which would change it for every thread."""
+    mask = 0o027
+    previous = os.umask(mask)
+    calls = []
+    try:
+        monkeypatch.setattr(os, "umask", lambda *a: calls.append(a) or mask)
+        ckpt.atomic_write_json(tmp_path / "a.json", {"x": 1})
+        ckpt.save_pytree(tmp_path, "p", {"w": np.ones(3)})
+    finally:
+        monkeypatch.undo()
+        os.umask(previous)
+    assert calls == []
+    for name in ("a.json", "p.npz", "p.json"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~mask, name
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "p.json", "p.npz"]
