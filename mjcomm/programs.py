@@ -93,7 +93,8 @@ class AheadOfTime:
     `start` traces and lowers it for example arguments here and compiles it on a thread, so it
     compiles beside whatever runs next (e.g. the first training chunk's compile). Calls with
     arguments of the same shapes, dtypes and placement run that compiled program; any other
-    call falls back to the plain `jax.jit` function. Values are the same either way.
+    call runs the plain `jax.jit` function (the compiled program stays for later calls).
+    Values are the same either way, and an error the work raises propagates, never retried.
 
     Args:
         fn: the function (jitted here unless it is a `jax.jit` function already).
@@ -109,11 +110,14 @@ class AheadOfTime:
         self._compiled: Future | None = None
         self._lock = threading.Lock()
         self._call_lock = threading.Lock()
+        self._signature: tuple | None = None
+        self.fallbacks = 0
+        """Calls that ran the plain jit function: their arguments differed from `start`'s."""
 
     @property
     def started(self) -> bool:
-        """Whether calls run the program compiled by `start` (False before it or after a
-        call with other arguments fell back to the plain jit function)."""
+        """Whether `start` compiled a program (calls with its arguments' shapes, dtypes and
+        placement run it; others run the plain jit function and count in `fallbacks`)."""
         return self._compiled is not None
 
     def lower(self, *args: Any):
@@ -129,6 +133,7 @@ class AheadOfTime:
         traced = self.jitted.trace(*args)
         with self._lock:
             if self._compiled is None:
+                self._signature = signature(args)
                 lowered = traced.lower()
                 if self.background:
                     self._compiled = background_compiles().submit(lowered.compile)
@@ -154,12 +159,35 @@ class AheadOfTime:
             if self._pool is not None:
                 self._pool.shutdown(wait=False)
                 self._pool = None
-            try:
+            if signature(args) == self._signature and _placed_as(args, compiled):
                 # one call at a time, to its end: a program is shared (e.g. the game's
                 # rollouts, `mjcomm.episodes`), and two threads running one XLA:CPU
-                # executable at once stalled for good (jaxlib 0.10, measured)
+                # executable at once stalled for good (jaxlib 0.10, measured). An error it
+                # raises is the work's own, and propagates.
                 with self._call_lock:
                     return jax.block_until_ready(compiled(*args))
-            except (TypeError, ValueError):  # other shapes, dtypes or shardings than at start
-                self._compiled = None
+            self.fallbacks += 1  # other shapes, dtypes or placement than at `start`
         return self.jitted(*args)
+
+
+def signature(args: Any) -> tuple:
+    """The tree structure of ``args`` and every leaf's shape and dtype (Python scalars: their
+    JAX dtype), which a compiled program must be called with."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    return tree, tuple(
+        (tuple(np.shape(x)), np.dtype(x.dtype) if hasattr(x, "dtype") else type(x)) for x in leaves
+    )
+
+
+def _placed_as(args: Any, compiled: Any) -> bool:
+    """Whether every `jax.Array` among ``args`` lies as ``compiled`` expects its input (other
+    leaves are placed by the call)."""
+    expected, _ = compiled.input_shardings
+    leaves = jax.tree_util.tree_leaves(args)
+    wanted = jax.tree_util.tree_leaves(expected)
+    if len(leaves) != len(wanted):
+        return False
+    return all(
+        not isinstance(x, jax.Array) or x.sharding.is_equivalent_to(w, x.ndim)
+        for x, w in zip(leaves, wanted, strict=True)
+    )

@@ -28,10 +28,48 @@ def test_ahead_of_time_matches_jit_and_gives_its_output_shapes():
     assert ahead.started  # no fall back to the plain jit function
     for key in ("dot", "max"):
         np.testing.assert_array_equal(np.asarray(got[key]), np.asarray(want[key]))
+    assert ahead.fallbacks == 0
     np.testing.assert_array_equal(
         np.asarray(ahead(x[:2], y)["dot"]), np.asarray(g(x[:2], y)["dot"])
     )
-    assert not ahead.started  # other shapes: the plain jit function
+    assert ahead.fallbacks == 1  # other shapes: the plain jit function
+    ahead(x, y)
+    assert ahead.started and ahead.fallbacks == 1  # the compiled program stays for its shapes
+
+
+def test_an_error_raised_while_the_program_runs_propagates_and_is_not_run_again():
+    """A TypeError or ValueError raised by the compiled program's call (arguments as at
+    `start`) is the work's: it propagates, the plain jit function does not run the work a
+    second time, and the compiled program is kept."""
+    from concurrent.futures import Future
+
+    runs = []
+
+    def host(x):
+        runs.append(1)
+        return x
+
+    def g(x):
+        return jax.pure_callback(host, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+
+    ahead = AheadOfTime(g)
+    x = jnp.ones(3)
+    ahead.start(x)
+    ahead.wait()
+    real = ahead._compiled.result()
+
+    class Broken:
+        input_shardings = real.input_shardings
+
+        def __call__(self, *args):
+            raise ValueError("the work's own error")
+
+    broken = Future()
+    broken.set_result(Broken())
+    ahead._compiled = broken
+    with pytest.raises(ValueError, match="the work's own error"):
+        ahead(x)
+    assert runs == [] and ahead.started and ahead.fallbacks == 0
 
 
 def test_compile_threads_from_the_environment(monkeypatch):

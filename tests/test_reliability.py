@@ -406,7 +406,6 @@ def test_checkpoint_survives_a_kill_between_its_two_files(tmp_path):
         ckpt.load_checkpoint(tmp_path, {"a": np.arange(4.0), "b": tree["b"]})
 
 
-
 def test_stored_files_get_the_umask_mode_and_the_umask_is_never_changed(tmp_path, monkeypatch):
     """Atomic writes create their temporary file with mode 0o666 (the kernel applies the umask,
     as for a plain open) and never call os.umask, which would change it for every thread."""
