@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import export
+from jax._src.config import traceback_in_locations_limit  # a thread-local State; no public form
 from jax.custom_batching import custom_vmap
 
 from mjcomm.config import as_recorded
@@ -82,16 +83,14 @@ def _export(fn, params_one: Any, size: int, platforms=PLATFORMS) -> bytes:
     (b,) = export.symbolic_shape("b")
     specs = [jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype) for x in leaves]
     # no Python source locations in the artifact: they would name this machine's paths and
-    # make the same function serialize differently from another checkout
-    limit = jax.config.jax_traceback_in_locations_limit
-    jax.config.update("jax_traceback_in_locations_limit", 0)
-    try:
+    # make the same function serialize differently from another checkout. The limit is set
+    # for this thread alone (JAX's thread-local config state), so compiles running on other
+    # threads meanwhile keep their locations and their cache keys.
+    with traceback_in_locations_limit(0):
         exp = export.export(jax.jit(batched), platforms=platforms)(
             specs, jax.ShapeDtypeStruct((b, size), jnp.float32)
         )
-        return bytes(exp.serialize())
-    finally:
-        jax.config.update("jax_traceback_in_locations_limit", limit)
+    return bytes(exp.serialize())
 
 
 def export_group(folder: Path, task: Task, name: str, agents: Agents) -> list[Path]:

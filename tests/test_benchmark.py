@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import jsonschema
 import numpy as np
 import pytest
@@ -214,3 +215,29 @@ def test_gradient_methods_spend_the_budget_the_papers_way(task):
         B.suite_tasks("zs-v1", 2)
     with pytest.raises(B.BenchmarkError, match="unknown suite"):
         B.suite_tasks("zs-v9")
+
+
+def test_exporting_drops_source_locations_for_its_own_thread_alone(monkeypatch):
+    """A pool artifact is exported with no Python source locations, and the setting that drops
+    them holds on the exporting thread only: a compile running meanwhile on another thread
+    sees JAX's own value (a global flip would change its locations and cache key)."""
+    import threading
+
+    seen = {}
+    real = PL.export.export
+
+    def watched(*args, **kwargs):
+        def probe():
+            seen["other"] = jax.config.jax_traceback_in_locations_limit
+
+        t = threading.Thread(target=probe)
+        t.start()
+        t.join()
+        seen["own"] = jax.config.jax_traceback_in_locations_limit
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(PL.export, "export", watched)
+    default = jax.config.jax_traceback_in_locations_limit
+    blob = PL._export(lambda p, x: jnp.tanh(x @ p["w"]), {"w": jnp.ones((3, 2))}, 3)
+    assert seen == {"own": 0, "other": default} and default != 0
+    assert b"test_benchmark" not in blob
