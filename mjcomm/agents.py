@@ -63,25 +63,6 @@ def squash(action: jax.Array, ctrl_low: jax.Array, ctrl_high: jax.Array) -> jax.
     return mid + half * jnp.tanh(action)
 
 
-def sender_torque(
-    params: Params,
-    qpos: jax.Array,
-    qvel: jax.Array,
-    progress: jax.Array,
-    intent_onehot: jax.Array,
-    noise: jax.Array,
-    ctrl_low: jax.Array,
-    ctrl_high: jax.Array,
-) -> jax.Array:
-    """Bounded torque command (nu,): ``mid + half * tanh(mlp(state, intent) + noise)``.
-
-    ``noise`` (nu,) is the Gaussian action noise (std sigma_a, in pre-squash units), for
-    exploration and imperfect actuation.
-    """
-    x = sender_observation(qpos, qvel, progress, intent_onehot)
-    return squash(mlp_sender(params, x) + noise, ctrl_low, ctrl_high)
-
-
 def receiver_init(key: jax.Array, input_size: int, n_intents: int, hidden: int) -> Params:
     """A receiver (or external observer): observation (input_size,) -> logits (N,)."""
     return mlp_init(key, [input_size, hidden, hidden, n_intents])

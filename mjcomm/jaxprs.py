@@ -6,16 +6,12 @@ from __future__ import annotations
 
 def bind_params(eqn) -> dict:
     """The parameters ``eqn``'s primitive is bound with."""
-    params = eqn.primitive.get_bind_params(eqn.params)
-    return params[1] if isinstance(params, tuple) else params  # older JAX: (subfuns, params)
+    return eqn.primitive.get_bind_params(eqn.params)
 
 
 def bind(eqn, invals: list) -> list:
     """The equation's primitive applied to ``invals``, as a list of outputs."""
     params = eqn.primitive.get_bind_params(eqn.params)
-    subfuns = ()
-    if isinstance(params, tuple):  # older JAX: (subfuns, params)
-        subfuns, params = params
     with eqn.ctx.manager:
-        outs = eqn.primitive.bind(*subfuns, *invals, **params)
+        outs = eqn.primitive.bind(*invals, **params)
     return outs if eqn.primitive.multiple_results else [outs]

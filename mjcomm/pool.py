@@ -67,12 +67,6 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def rules_hash(task: Task) -> str:
-    """A short hash of a task's rules (`mjcomm.methods.rules_of`)."""
-    text = json.dumps(rules_of(task.config), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 def _export(fn, params_one: Any, size: int, platforms=PLATFORMS) -> bytes:
     leaves, tree = jax.tree_util.tree_flatten(params_one)
 

@@ -25,8 +25,6 @@ from mjcomm import game as G
 from mjcomm import seeds
 from mjcomm.programs import AheadOfTime, abstract
 
-PHASES = ("curriculum", "protocol")
-
 
 class PopulationState(NamedTuple):
     """Training state; every leaf has a leading (P,) axis.
