@@ -25,6 +25,7 @@ population, horizon, noise and every other setting stay at the paper's values.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -907,6 +908,12 @@ def _reproduce(
             t0 = time.time()
             if path.is_file():
                 res = json.loads(path.read_text())
+                want = dataclasses.asdict(D.DiscreteConfig(task=task))
+                if res.get("config") != want:
+                    raise R.RunDirError(
+                        f"{str(path)!r} holds discrete task {task} of another config: use a "
+                        "new --out or --force"
+                    )
             else:
                 res = D.run_experiment(D.DiscreteConfig(task=task))
                 ckpt.atomic_write_json(path, res)

@@ -265,6 +265,13 @@ def test_resumed_reproduction_reports_every_invocation(tmp_path):
     assert "over 2 invocations" in text
     saved = json.loads((out / "reproduce.json").read_text())
     assert saved["invocations"] == second["invocations"]
+    # a stored discrete result of another config is refused on --resume, and kept
+    stored = json.loads((out / "discrete_task2.json").read_text())
+    stored["config"]["energy_weight"] = 123.0
+    (out / "discrete_task2.json").write_text(json.dumps(stored))
+    with pytest.raises(Rp.R.RunDirError, match="discrete task 2 of another config"):
+        Rp.reproduce(out, only=["discrete"], resume=True, command="c3", progress=False)
+    assert json.loads((out / "discrete_task2.json").read_text()) == stored
 
 
 def test_resume_evaluates_trained_runs_without_training_them(tmp_path, monkeypatch):
