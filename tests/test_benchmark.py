@@ -241,3 +241,26 @@ def test_exporting_drops_source_locations_for_its_own_thread_alone(monkeypatch):
     blob = PL._export(lambda p, x: jnp.tanh(x @ p["w"]), {"w": jnp.ones((3, 2))}, 3)
     assert seen == {"own": 0, "other": default} and default != 0
     assert b"test_benchmark" not in blob
+
+
+def test_the_bundled_zs_v2_pool_has_learnt_under_the_suites_rules():
+    """zs-v2's tasks price the energy in the unit of a visible message; its bundled pool loads
+    for them (rules checked member by member), and every learned member's recorded self-play
+    beats the majority by at least 0.2 at every N (a pool that has learnt), none of them a
+    built-in method as the benchmark runs it (each has its own settings)."""
+    tasks = B.suite_tasks("zs-v2", 0.001)
+    assert [t.name for t in tasks] == ["n2", "n5", "n10"]
+    for t in tasks:
+        assert t.config.energy_unit == "visible" and t.config.energy_weight == 0.1
+        assert t.config.receiver_input == "trajectory"
+    pool = PL.load_pool(B.DEFAULT_POOL / "zs-v2", tasks)
+    manifest = json.loads((B.DEFAULT_POOL / "zs-v2" / "manifest.json").read_text())
+    for t in tasks:
+        groups = {g["name"]: g for g in manifest["tasks"][t.name]["groups"]}
+        learned = groups["mlp"]["members"]
+        assert len(learned) == 7
+        for member in learned:
+            assert member["sp"] >= t.majority + 0.2, (t.name, member)
+            assert member["method_settings"] == {"hidden_size": 64, "learning_rate": 0.003}
+        assert sum(g.agents.size for g in pool.tasks[t.name]) == 8
+    assert B.suite_hash("zs-v2") != B.suite_hash("zs-v1")
