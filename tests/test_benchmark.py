@@ -151,6 +151,26 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
         assert "Traceback" not in proc.stderr
 
 
+def test_baseline_pairs_are_independent_and_each_comes_from_its_own_key(task):
+    """Pair i's parameters and training data derive from keys[i] alone: two keys give two
+    different pairs, and pair 1 trained beside pair 0 equals pair 1 trained alone."""
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    for method in (ScriptedSender(), RandomSender()):
+        both = method.train(task, keys)
+        alone = method.train(task, keys[1:])
+        r_both = jax.tree_util.tree_leaves(both.receiver_params)
+        r_alone = jax.tree_util.tree_leaves(alone.receiver_params)
+        for a, b in zip(r_both, r_alone, strict=True):
+            # equal up to float32 rounding, which the batch shape changes and Adam carries
+            # (~1e-5); other data or another init differ by ~0.1
+            np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b[0]), rtol=1e-3, atol=1e-4)
+        assert not np.allclose(np.asarray(r_both[0][0]), np.asarray(r_both[0][1]))
+        s_both = jax.tree_util.tree_leaves(both.sender_params)
+        s_alone = jax.tree_util.tree_leaves(alone.sender_params)
+        for a, b in zip(s_both, s_alone, strict=True):
+            np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b[0]), rtol=1e-6)
+
+
 def test_normalised_scores_leave_out_senders_without_headroom():
     best = np.array([0.9, 0.68, 0.5])  # majority 0.667: only the first sender has headroom
     score = B._normalised(np.array([0.8, 0.7, 0.6]), best, 0.667)

@@ -8,7 +8,6 @@ Pairs never coordinate, so their codebooks differ: high SP, CP near chance.
 """
 
 import jax
-import jax.numpy as jnp
 
 from mjcomm.agents import receiver_logits
 from mjcomm.methods import Agents, Task
@@ -33,6 +32,7 @@ class Codebook:
         fit = jax.jit(
             lambda s, r, k: fit_receivers(task, codebook_sender, s, r, k, iterations, batch)
         )
-        receivers, _ = fit(senders, receivers, jnp.asarray(keys[0]))
+        data_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2))(keys)  # pair i: keys[i] alone
+        receivers, _ = fit(senders, receivers, data_keys)
         assert n_pairs == jax.tree_util.tree_leaves(receivers)[0].shape[0]
         return Agents(senders, receivers, codebook_sender, receiver_logits)

@@ -25,7 +25,7 @@ def fit_receivers(
     sender: SenderFn,
     sender_params: Any,
     receiver_params: Any,
-    key: jax.Array,
+    keys: jax.Array,
     iterations: int,
     batch_size: int,
     learning_rate: float = 3e-3,
@@ -33,12 +33,18 @@ def fit_receivers(
     """Receivers (MLPs, leading (A,) axis) trained by cross-entropy on fresh episodes of their
     own sender (one per receiver), ``batch_size`` per iteration; the senders stay as they are.
 
+    Args:
+        keys: (A, 2) one key per pair: pair i's episodes at iteration t come from
+            ``fold_in(keys[i], t)`` alone, so a pair trains the same alone or in a population.
+
     Returns:
         (receiver params, (iterations,) mean training accuracy per iteration).
     """
     game = task.game
     optimizer = optax.adam(learning_rate)
     n_actors = jax.tree_util.tree_leaves(receiver_params)[0].shape[0]
+    if keys.ndim != 2 or keys.shape[0] != n_actors:
+        raise ValueError(f"fit_receivers: keys of shape {keys.shape}: give one per receiver")
 
     def episodes(s, k):
         ki, ka, ko = jax.random.split(k, 3)
@@ -52,16 +58,17 @@ def fit_receivers(
             jnp.argmax(logits, -1) == intents
         )
 
-    def step(carry, k):
+    def step(carry, t):
         r, s = carry
-        views, intents = jax.vmap(episodes)(sender_params, jax.random.split(k, n_actors))
+        step_keys = jax.vmap(lambda k: jax.random.fold_in(k, t))(keys)
+        views, intents = jax.vmap(episodes)(sender_params, step_keys)
         grads, acc = jax.vmap(jax.grad(loss, has_aux=True))(r, views, intents)
         updates, s = jax.vmap(optimizer.update)(grads, s, r)
         return (optax.apply_updates(r, updates), s), jnp.mean(acc)
 
     state = jax.vmap(optimizer.init)(receiver_params)
     (params, _), acc = jax.lax.scan(
-        step, (receiver_params, state), jax.random.split(key, iterations)
+        step, (receiver_params, state), jnp.arange(iterations, dtype=jnp.int32)
     )
     return params, acc
 
@@ -84,10 +91,10 @@ class SupervisedReceivers:
 
     def fit(self, task: Task, sender: SenderFn, sender_params: Any, keys: jax.Array) -> Any:
         batch, iterations = budget_shape(int(task.episodes * self.receiver_share))
-        kr, kf = jax.random.split(keys[0])
-        receivers = fresh_receivers(task, jax.random.split(kr, keys.shape[0]))
+        init_keys, data_keys = jax.vmap(lambda k: jax.random.split(k))(keys).swapaxes(0, 1)
+        receivers = fresh_receivers(task, init_keys)  # pair i: from keys[i] alone
         fit = jax.jit(lambda s, r, k: fit_receivers(task, sender, s, r, k, iterations, batch)[0])
-        return fit(sender_params, receivers, kf)
+        return fit(sender_params, receivers, data_keys)
 
 
 def intentless_sender(params: Any, observation: jax.Array) -> jax.Array:
