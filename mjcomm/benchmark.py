@@ -17,7 +17,8 @@ Each accuracy is also normalised, (acc - majority) / (best_response - majority),
 best response is a receiver trained on that one sender (0: the majority baseline; 1: as well
 as a dedicated receiver); senders whose best response beats the majority by less than
 `MIN_HEADROOM` are left out of it (null when none is left). Seeds are aggregated by the
-interquartile mean (IQM) with a percentile-bootstrap 95% interval.
+interquartile mean (IQM; it trims only from 4 seeds on) with a BCa-bootstrap 95% interval
+(`mjcomm.stats`).
 
 Sizes: at ``scale`` F the training budget is F x the paper's, P = max(3, round(10 F)) pairs, and
 the evaluation's receivers and observers train max(100, 1000 F) iterations of max(64, 512 F)
@@ -50,6 +51,7 @@ from mjcomm.intents import sample_intents
 from mjcomm.methods.baselines import fresh_receivers
 from mjcomm.methods.gradient import PAPER_EPISODES
 from mjcomm.metrics import cp_jackknife_sem, cp_mean, spearman
+from mjcomm.stats import INTERVAL, aggregate, bootstrap_ci, iqm  # noqa: F401  (B.iqm, ...)
 
 SCHEMA_VERSION = 1
 SUITES: dict[str, dict] = {
@@ -156,36 +158,6 @@ def suite_hash(suite: str) -> str:
         default=list,
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def iqm(x: np.ndarray) -> float:
-    """Interquartile mean: the mean of the values left after cutting floor(n/4) from each end."""
-    x = np.sort(np.asarray(x, dtype=np.float64))
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return float("nan")
-    cut = x.size // 4
-    return float(x[cut : x.size - cut].mean())
-
-
-def bootstrap_ci(x: np.ndarray, stat: Callable = iqm, n: int = 2000, seed: int = 0) -> list:
-    """Percentile-bootstrap 95% interval of ``stat`` over the values ``x`` (resampled)."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return [float("nan"), float("nan")]
-    rng = np.random.default_rng(seed)
-    stats = [stat(x[rng.integers(0, x.size, x.size)]) for _ in range(n)]
-    return [float(np.percentile(stats, 2.5)), float(np.percentile(stats, 97.5))]
-
-
-def aggregate(per_seed: list[float]) -> dict:
-    """{'per_seed', 'iqm', 'ci95'} of one figure over seeds."""
-    return {
-        "per_seed": list(map(float, per_seed)),
-        "iqm": iqm(per_seed),
-        "ci95": bootstrap_ci(per_seed),
-    }
 
 
 class _Groups:
@@ -482,7 +454,7 @@ def run_benchmark(
     method_spec: str,
     out: Path,
     suite: str = "zs-v1",
-    seeds: int = 3,
+    seeds: int = 5,
     scale: float = 1.0,
     pool_dir: Path | None = None,
     seed: int = 0,
@@ -587,8 +559,8 @@ def results_markdown(results: dict) -> str:
         f" (SHA-256 `{r['pool']['hash'][:16]}`); commit `{r['provenance']['commit']}`;"
         f" devices {', '.join(r['provenance']['devices'])}.",
         "",
-        "Figures: interquartile mean over seeds [percentile-bootstrap 95% interval]."
-        " Normalised: (acc - majority) / (best response - majority).",
+        f"Figures: interquartile mean over {r['seeds']} seeds (the mean below 4)"
+        f" [{INTERVAL}, 95%]. Normalised: (acc - majority) / (best response - majority).",
     ]
     for name, t in r["tasks"].items():
         m = t["metrics"]
@@ -648,6 +620,117 @@ def results_html(results: dict) -> str:
         "<!doctype html><html><head><meta charset='utf-8'><title>mjcomm benchmark</title>"
         f"<style>{style}</style></head><body>\n" + "\n".join(out) + "\n</body></html>\n"
     )
+
+
+def read_results(path: Path) -> dict:
+    """A results.json (or the folder holding one), checked against the schema.
+
+    Raises:
+        BenchmarkError: missing, not JSON, or not a results.json of this schema.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "results.json"
+    try:
+        results = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BenchmarkError(f"{str(path)!r} does not exist: give a results.json") from None
+    except (OSError, ValueError) as e:
+        raise BenchmarkError(f"{str(path)!r} is not a results.json ({type(e).__name__})") from None
+    if not isinstance(results, dict) or results.get("schema_version") != SCHEMA_VERSION:
+        raise BenchmarkError(
+            f"{str(path)!r}: not a results.json of schema version {SCHEMA_VERSION}"
+        )
+    for key in ("suite_hash", "pool", "tasks", "seed", "seeds", "method"):
+        if key not in results:
+            raise BenchmarkError(f"{str(path)!r}: results.json without {key!r}")
+    return results
+
+
+def compare_results(a: dict, b: dict) -> dict:
+    """Method B against method A, task by task and figure by figure (`mjcomm.stats.compare`):
+    the difference of the IQMs with a BCa 95% interval and the probability of improvement.
+    Paired by seed when both ran the same root seed, seeds and population sizes (population s
+    of each trained from the same keys and scored on the same draws).
+
+    Raises:
+        BenchmarkError: the two were run on other suites or against other pools.
+    """
+    from mjcomm import stats
+
+    if a["suite_hash"] != b["suite_hash"]:
+        raise BenchmarkError(
+            f"the results are of different suites ({a.get('suite')} {a['suite_hash']}, "
+            f"{b.get('suite')} {b['suite_hash']}): compare results of one suite"
+        )
+    if a["pool"]["hash"] != b["pool"]["hash"]:
+        raise BenchmarkError(
+            "the results were scored against different pools: compare results of one pool"
+        )
+    tasks = {}
+    for name in a["tasks"]:
+        if name not in b["tasks"]:
+            continue
+        ta, tb = a["tasks"][name], b["tasks"][name]
+        paired = (
+            a["seed"] == b["seed"]
+            and a["seeds"] == b["seeds"]
+            and ta["population_size"] == tb["population_size"]
+        )
+        figures = {}
+        for k in METRICS:
+            figures[k] = stats.compare(
+                ta["metrics"][k]["per_seed"], tb["metrics"][k]["per_seed"], paired
+            )
+            if k in NORMALISED:
+                figures[k + "_normalised"] = stats.compare(
+                    ta["metrics"][k]["normalised"]["per_seed"],
+                    tb["metrics"][k]["normalised"]["per_seed"],
+                    paired,
+                )
+        tasks[name] = {"paired": paired, "majority": ta["majority"], "figures": figures}
+    if not tasks:
+        raise BenchmarkError("the results share no task")
+    return {
+        "a": a["method"]["name"],
+        "b": b["method"]["name"],
+        "suite": a.get("suite"),
+        "interval": INTERVAL,
+        "tasks": tasks,
+    }
+
+
+def compare_markdown(comparison: dict) -> str:
+    """The comparison as Markdown: one table per task."""
+    c = comparison
+    lines = [
+        f"# {c['b']} (B) against {c['a']} (A) on {c['suite']}",
+        "",
+        f"B − A: difference of the interquartile means [{c['interval']}, 95%];"
+        " P(B > A): the chance that a seed of B beats a seed of A (ties count half).",
+    ]
+
+    def fmt(x):
+        return "nan" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+    for name, t in c["tasks"].items():
+        how = "paired by seed" if t["paired"] else "unpaired (other seeds)"
+        lines += [
+            "",
+            f"## {name} ({how}; majority {t['majority']:.3f})",
+            "",
+            "| figure | A | B | B − A [95%] | P(B > A) | seeds |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
+        for k, f in t["figures"].items():
+            base = k.removesuffix("_normalised")
+            label = LABELS[base] + (", normalised" if k != base else "")
+            lo, hi = f["ci95"]
+            lines.append(
+                f"| {label} | {fmt(f['a'])} | {fmt(f['b'])} | {fmt(f['difference'])}"
+                f" [{fmt(lo)}, {fmt(hi)}] | {fmt(f['probability_of_improvement'])} | {f['n']} |"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def schema() -> dict:

@@ -404,6 +404,28 @@ def cmd_benchmark(args) -> None:
     print(f"wrote {out / 'results.json'}, results.md, index.html")
 
 
+def cmd_benchmark_compare(argv: list[str]) -> None:
+    """``mjcomm benchmark compare A B [--out FILE]``: method B's results against method A's."""
+    from mjcomm import benchmark as B
+
+    p = argparse.ArgumentParser(
+        prog="mjcomm benchmark compare",
+        description="Compare two benchmark results of one suite and pool, task by task: the "
+        "difference of each figure's IQM with a BCa 95% interval (paired by seed when both ran "
+        "the same seeds) and the probability of improvement. See docs/benchmark.md.",
+    )
+    p.add_argument("a", help="results.json (or its folder) of method A, the reference")
+    p.add_argument("b", help="results.json (or its folder) of method B")
+    p.add_argument("--out", help="also write the comparison as JSON to this file")
+    args = p.parse_args(argv)
+    comparison = B.compare_results(B.read_results(args.a), B.read_results(args.b))
+    print(B.compare_markdown(comparison), end="")
+    if args.out:
+        from mjcomm.checkpoint import atomic_write_json
+
+        atomic_write_json(Path(args.out), B._clean(comparison))
+
+
 def _add_benchmark(sub) -> None:
     """The ``mjcomm benchmark`` subcommand."""
     p = sub.add_parser(
@@ -413,7 +435,7 @@ def _add_benchmark(sub) -> None:
         "scores SP, CP within the method, CP against the partner pool in both directions, the "
         "external observer both ways, the energy order and the causal check, each also "
         "normalised by best-response receivers; writes results.json, results.md, index.html. "
-        "See docs/benchmark.md.",
+        "`mjcomm benchmark compare A B` compares two results. See docs/benchmark.md.",
     )
     p.add_argument(
         "--method",
@@ -423,7 +445,7 @@ def _add_benchmark(sub) -> None:
     )
     p.add_argument("--out", required=True, help="folder for the results")
     p.add_argument("--suite", default="zs-v1", help="the suite (default: %(default)s)")
-    p.add_argument("--seeds", type=int, default=3, help="independent populations (default: 3)")
+    p.add_argument("--seeds", type=int, default=5, help="independent populations (default: 5)")
     p.add_argument(
         "--scale", type=float, default=1.0, help="share of the paper's budget, in (0, 1]"
     )
@@ -760,6 +782,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["benchmark", "compare"]:
+        from mjcomm.benchmark import BenchmarkError
+
+        try:
+            cmd_benchmark_compare(argv[2:])
+        except BenchmarkError as e:
+            _fail(str(e))
+        return
     args = parser.parse_args(argv)
     args.argv = argv
     from mjcomm.arm import ArmError

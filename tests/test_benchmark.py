@@ -284,3 +284,65 @@ def test_the_bundled_zs_v2_pool_has_learnt_under_the_suites_rules():
             assert member["method_settings"] == {"hidden_size": 64, "learning_rate": 0.003}
         assert sum(g.agents.size for g in pool.tasks[t.name]) == 8
     assert B.suite_hash("zs-v2") != B.suite_hash("zs-v1")
+
+
+def _fake_results(name: str, sp: list, seed: int = 0, suite_hash: str = "0" * 16) -> dict:
+    """A minimal results.json whose every figure is ``sp`` per seed."""
+    fig = {"per_seed": sp, "iqm": B.iqm(sp), "ci95": [0.0, 1.0]}
+    metrics = {k: dict(fig) for k in B.METRICS}
+    for k in B.NORMALISED:
+        metrics[k]["normalised"] = dict(fig)
+    task = {"population_size": 3, "majority": 0.667, "metrics": metrics}
+    return {
+        "schema_version": B.SCHEMA_VERSION,
+        "suite": "zs-v2",
+        "suite_hash": suite_hash,
+        "seed": seed,
+        "seeds": len(sp),
+        "method": {"name": name, "spec": name},
+        "pool": {"hash": "f" * 64},
+        "tasks": {"n2": task},
+    }
+
+
+def test_benchmark_compare_gives_paired_differences_and_refuses_other_suites(tmp_path):
+    """`mjcomm benchmark compare A B`: per task and figure the paired difference of the IQMs
+    with its interval and P(B > A), from hand-built per-seed figures; results of another
+    suite, or a missing file, are refused with one line."""
+    a = _fake_results("a", [0.0, 0.1, 0.2, 0.3, 0.4])
+    b = _fake_results("b", [0.05, 0.15, 0.25, 0.35, 0.45])
+    for name, r in (("a", a), ("b", b)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(r))
+    comparison = B.compare_results(a, b)
+    sp = comparison["tasks"]["n2"]["figures"]["sp"]
+    assert comparison["tasks"]["n2"]["paired"]
+    assert sp["difference"] == pytest.approx(0.05)
+    assert sp["ci95"] == pytest.approx([0.05, 0.05])
+    assert sp["probability_of_improvement"] == pytest.approx(15 / 25)  # B_i > A_j iff j <= i
+    assert not B.compare_results(
+        a, _fake_results("b", b["tasks"]["n2"]["metrics"]["sp"]["per_seed"], seed=1)
+    )["tasks"]["n2"]["paired"]
+    proc = mjcomm_cli(
+        "benchmark",
+        "compare",
+        tmp_path / "a",
+        tmp_path / "b" / "results.json",
+        "--out",
+        tmp_path / "cmp.json",
+    )
+    assert "b (B) against a (A) on zs-v2" in proc.stdout and "paired by seed" in proc.stdout
+    assert "| SP | 0.200 | 0.250 | 0.050 [0.050, 0.050] | 0.600 | 5 |" in proc.stdout
+    saved = json.loads((tmp_path / "cmp.json").read_text())
+    assert saved["tasks"]["n2"]["figures"]["cp"]["difference"] == pytest.approx(0.05)
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "results.json").write_text(
+        json.dumps(_fake_results("c", [0.1] * 5, suite_hash="1" * 16))
+    )
+    for args, needle in (
+        ((tmp_path / "a", tmp_path / "c"), "different suites"),
+        ((tmp_path / "a", tmp_path / "missing"), "does not exist"),
+    ):
+        bad = mjcomm_cli("benchmark", "compare", *args, check=False)
+        assert bad.returncode == 2 and needle in bad.stderr
+        assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
