@@ -460,9 +460,15 @@ def run_benchmark(
     seed: int = 0,
     progress: Callable[[str], Any] | None = None,
     sizes: Sizes | None = None,
+    resume: bool = False,
 ) -> dict:
     """Trains ``seeds`` populations of the method on every task of ``suite`` and scores them
-    (`score_task`); writes ``out``/results.json, results.md and index.html.
+    (`score_task`); writes ``out``/results.json, results.md and index.html after every task
+    (``complete`` is false until the last), so an interrupted run keeps its finished tasks.
+
+    Args:
+        resume: go on from ``out``/results.json, scoring only the tasks it lacks; it must be
+            of the same method, suite, seeds, scale, sizes and pool.
 
     Raises:
         BenchmarkError, mjcomm.methods.MethodError, mjcomm.pool.PoolError: bad input, before
@@ -490,13 +496,19 @@ def run_benchmark(
             "members": {t: sum(g.agents.size for g in groups) for t, groups in pool.tasks.items()},
         },
         "sizes": dataclasses.asdict(sizes),
+        "complete": False,
         "tasks": {},
         "seconds": {},
     }
     from mjcomm.checkpoint import provenance
 
     results["provenance"] = provenance()
+    if resume:
+        results = _resumed(Path(out), results)
     for i, task in enumerate(tasks):
+        if task.name in results["tasks"]:
+            say(f"{task.name}: scored already (--resume)")
+            continue
         n_pairs = seeds * task.population_size
         say(f"{task.name}: training {method.name}, {seeds} x {task.population_size} pairs")
         t0 = time.perf_counter()
@@ -525,8 +537,34 @@ def run_benchmark(
             f"{task.name}: SP {headline['sp']['iqm']:.3f}, CP {headline['cp']['iqm']:.3f},"
             f" CP to pool {headline['cp_to_pool']['iqm']:.3f}"
         )
-    write_results(Path(out), results)
+        results["complete"] = len(results["tasks"]) == len(tasks)
+        write_results(Path(out), results)
+    results["complete"] = True
+    write_results(Path(out), results)  # also when a resumed run found every task scored
     return results
+
+
+SAME_RUN = ("suite", "suite_hash", "scale", "seeds", "seed", "method", "sizes")
+"""The results.json keys a resumed benchmark must share with the run it continues."""
+
+
+def _resumed(out: Path, fresh: dict) -> dict:
+    """The results of ``out`` that a resumed run goes on from (``fresh``'s record otherwise)."""
+    if not (out / "results.json").is_file():
+        raise BenchmarkError(f"--resume: {str(out)!r} holds no results.json to go on from")
+    earlier = read_results(out)
+    for key in SAME_RUN:
+        if _clean(earlier.get(key)) != _clean(fresh[key]):
+            raise BenchmarkError(
+                f"--resume: {str(out)!r} holds results with another {key} "
+                f"({earlier.get(key)!r}, this run {fresh[key]!r}): use a new --out"
+            )
+    if earlier["pool"]["hash"] != fresh["pool"]["hash"]:
+        raise BenchmarkError(f"--resume: {str(out)!r} was scored against another pool")
+    resumed = dict(fresh, tasks=earlier["tasks"], seconds=earlier.get("seconds", {}))
+    resumed["provenance"] = earlier["provenance"]
+    resumed["resumed"] = earlier.get("resumed", []) + [fresh["provenance"]]
+    return resumed
 
 
 LABELS = {
@@ -552,7 +590,8 @@ def results_markdown(results: dict) -> str:
     """results.md: one table per task (IQM over seeds [bootstrap 95% CI]), raw and normalised."""
     r = results
     lines = [
-        f"# {r['method']['name']} on {r['suite']} (scale {r['scale']}, {r['seeds']} seeds)",
+        f"# {r['method']['name']} on {r['suite']} (scale {r['scale']}, {r['seeds']} seeds)"
+        + ("" if r.get("complete", True) else " — incomplete: `--resume` goes on"),
         "",
         f"Method `{r['method']['spec']}`; suite hash `{r['suite_hash']}`;"
         f" pool `{r['pool']['path']}`"
@@ -750,7 +789,10 @@ def _clean(x: Any) -> Any:
 
 def write_results(out: Path, results: dict) -> None:
     """Writes results.json (NaN as null), results.md and index.html into ``out``."""
+    from mjcomm.checkpoint import atomic_write_bytes
+
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(_clean(results), indent=1) + "\n")
-    (out / "results.md").write_text(results_markdown(results))
-    (out / "index.html").write_text(results_html(results))
+    text = json.dumps(_clean(results), indent=1) + "\n"
+    atomic_write_bytes(out / "results.json", text.encode())
+    atomic_write_bytes(out / "results.md", results_markdown(results).encode())
+    atomic_write_bytes(out / "index.html", results_html(results).encode())

@@ -377,8 +377,13 @@ def cmd_benchmark(args) -> None:
     from mjcomm import benchmark as B
 
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.force:
-        _fail(f"--out {out} is not empty: give a new folder, or --force to overwrite its results")
+    if args.resume and args.force:
+        _fail("--resume and --force: give one (--resume goes on, --force starts over)")
+    if out.exists() and any(out.iterdir()) and not (args.force or args.resume):
+        _fail(
+            f"--out {out} is not empty: give a new folder, --resume to go on from its "
+            "results, or --force to overwrite them"
+        )
     started = time.perf_counter()
     results = B.run_benchmark(
         args.method,
@@ -389,6 +394,7 @@ def cmd_benchmark(args) -> None:
         pool_dir=args.pool,
         seed=args.seed,
         progress=None if args.quiet else _announce,
+        resume=args.resume,
     )
     print(
         f"benchmark: {results['method']['name']} on {results['suite']}, pool"
@@ -452,6 +458,12 @@ def _add_benchmark(sub) -> None:
     p.add_argument("--pool", default=None, help="a partner pool folder (default: the bundled one)")
     p.add_argument("--seed", type=int, default=0, help="root seed (default: 0)")
     p.add_argument("--force", action="store_true", help="overwrite results in --out")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on from --out's results.json: score only the tasks it lacks (same method, "
+        "suite, seeds, scale and pool)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_benchmark)
 

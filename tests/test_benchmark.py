@@ -215,7 +215,20 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(dict(results, schema_version=2), B.schema())
     again = mjcomm_cli("benchmark", "--method", "random", "--out", out, check=False)
-    assert again.returncode == 2 and "not empty" in again.stderr
+    assert again.returncode == 2 and "not empty" in again.stderr and "--resume" in again.stderr
+    assert results["complete"] and results["tasks"]["n2"]["metrics"]["sp"]["n"] == 2
+    # --resume goes on from the results: every task is scored already, nothing is retrained
+    method = REPO / "docs/examples/my_method.py:Codebook"
+    common = ("benchmark", "--method", method, "--suite", "zs-smoke", "--scale", "0.001",
+              "--pool", pool_dir, "--out", out)  # fmt: skip
+    resumed = mjcomm_cli(*common, "--seeds", "2", "--resume")
+    assert "n2: scored already (--resume)" in resumed.stderr + resumed.stdout
+    after = json.loads((out / "results.json").read_text())
+    assert after["tasks"] == results["tasks"] and len(after["resumed"]) == 1
+    other = mjcomm_cli(*common, "--seeds", "3", "--resume", check=False)
+    assert other.returncode == 2 and "another seeds" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1
+    assert json.loads((out / "results.json").read_text()) == after  # nothing lost
 
 
 def test_gradient_methods_spend_the_budget_the_papers_way(task):
