@@ -128,6 +128,8 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
     assert M.load("paper").name == "paper"
     assert isinstance(M.load("mjcomm.methods.baselines:ScriptedSender"), ScriptedSender)
     assert M.load(f"{REPO}/docs/examples/my_method.py:Codebook").name == "codebook"
+    builtin = {"paper", "paper_nocurr", "frequency", "reinforce", "random", "scripted"}
+    assert builtin <= set(M.registered())  # without a load first
     with pytest.raises(M.MethodError, match="unknown method 'nope'"):
         M.load("nope")
     with pytest.raises(M.MethodError, match="has no attribute 'Missing'"):

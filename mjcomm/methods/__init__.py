@@ -7,7 +7,7 @@ the action into the actuator range, step the physics, compute the energy from th
 forces and build the receiver's noisy view, so no method can bend them and evaluation sees every
 method alike. See ``docs/benchmark.md``.
 
-Methods are found by registered name (`METHODS`) or by ``package.module:attr`` or
+Methods are found by registered name (`registered`) or by ``package.module:attr`` or
 ``path/to/file.py:attr`` (`load`), so external code plugs in without editing mjcomm.
 """
 
@@ -172,7 +172,16 @@ class Method(Protocol):
 
 
 METHODS: dict[str, Callable[[], Method]] = {}
-"""Registered methods: name -> a factory taking no arguments."""
+"""Registered methods: name -> a factory taking no arguments (read it through `registered`,
+which makes sure the built-in ones are in)."""
+
+
+def registered() -> dict[str, Callable[[], Method]]:
+    """Every registered method, the built-in ones (`mjcomm.methods.baselines`, ``gradient``,
+    ``reinforce``, which register themselves when imported) included, by name."""
+    from mjcomm.methods import baselines, gradient, reinforce  # noqa: F401  (they register)
+
+    return dict(METHODS)
 
 
 def register(name: str) -> Callable:
@@ -218,14 +227,13 @@ def load(spec: str) -> Method:
     Raises:
         MethodError: unknown name, missing file or attribute, or no ``train``.
     """
-    from mjcomm.methods import baselines, gradient, reinforce  # noqa: F401  (they register)
-
+    methods = registered()
     if ":" in spec:
         obj = _from_spec(spec)
-    elif spec in METHODS:
-        obj = METHODS[spec]
+    elif spec in methods:
+        obj = methods[spec]
     else:
-        known = ", ".join(sorted(METHODS))
+        known = ", ".join(sorted(methods))
         raise MethodError(f"unknown method {spec!r}: use one of {known}, or file.py:Attr")
     method = obj() if isinstance(obj, type) or not hasattr(obj, "train") else obj
     if not callable(getattr(method, "train", None)):
