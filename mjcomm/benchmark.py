@@ -14,9 +14,10 @@ Per task and seed (one population of P pairs), on fresh episodes of every sender
 - ``causal_shuffled_sp``: self-play with messages shuffled across episodes (must fall to the
   majority baseline: the receivers read the message, not a side channel).
 Each accuracy is also normalised, (acc - majority) / (best_response - majority), where the
-best response is a receiver trained on that one sender (0: the majority baseline; 1: as well
-as a dedicated receiver); senders whose best response beats the majority by less than
-`MIN_HEADROOM` are left out of it (null when none is left). Seeds are aggregated by the
+best response is a receiver trained on that one sender, reading what the figure's receiver
+reads (the trajectory, or for the energy observers the energy alone): 0 is the majority
+baseline, 1 as well as a dedicated receiver; senders whose best response beats the majority
+by less than `MIN_HEADROOM` are left out of it (null when none is left). Seeds are aggregated by the
 interquartile mean (IQM; it trims only from 4 seeds on) with a BCa-bootstrap 95% interval
 (`mjcomm.stats`).
 
@@ -235,8 +236,10 @@ def self_play(task: M.Task, agents: M.Agents, key: jax.Array, episodes: int = 20
 
 def _fit(task: M.Task, groups: _Groups, n_seeds: int, sizes: Sizes, key: jax.Array) -> dict:
     """Trains the evaluation's own receivers on fresh episodes, all in one scan:
-    'best_response' (A,) one trajectory receiver per sender; 'pool_observer' {kind: (1,)}
-    trained on the pool's senders; 'method_observer' {kind: (S,)} one per population."""
+    'best_response' (A,) one trajectory receiver per sender and 'best_response_energy' (A,)
+    one reading Phi / Phi_unit alone (the ceilings of the trajectory and the energy figures);
+    'trajectory' and 'energy' (1 + S,) observers: one trained on the pool's senders, then one
+    per population."""
     sample = _sampler(task, groups, sizes.batch)
     n_method = groups.sizes[0]
     p_pop = n_method // n_seeds
@@ -251,6 +254,9 @@ def _fit(task: M.Task, groups: _Groups, n_seeds: int, sizes: Sizes, key: jax.Arr
         "trajectory": fresh_receivers(task, jax.random.split(k_obs, len(masks)), h),
         "energy": jax.vmap(lambda k: A.receiver_init(k, 1, n, h))(
             jax.random.split(jax.random.fold_in(k_obs, 1), len(masks))
+        ),
+        "best_response_energy": jax.vmap(lambda k: A.receiver_init(k, 1, n, h))(
+            jax.random.split(jax.random.fold_in(k_br, 1), groups.total)
         ),
     }
     optimizer = optax.adam(3e-3)
@@ -268,6 +274,9 @@ def _fit(task: M.Task, groups: _Groups, n_seeds: int, sizes: Sizes, key: jax.Arr
         views, energy_views, intents, _ = sample(k)
         grads = {
             "best_response": jax.vmap(jax.grad(ce))(p["best_response"], views, intents),
+            "best_response_energy": jax.vmap(jax.grad(ce))(
+                p["best_response_energy"], energy_views, intents
+            ),
             "trajectory": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
                 p["trajectory"], masks, views, intents
             ),
@@ -313,6 +322,7 @@ def _measure(task: M.Task, groups: _Groups, fitted: dict, sizes: Sizes, key: jax
         }
         br = jax.vmap(lambda p, v, i: jnp.mean(jnp.argmax(A.receiver_logits(p, v), -1) == i))
         out["best_response"] = br(fitted["best_response"], views, intents)
+        out["best_response_energy"] = br(fitted["best_response_energy"], energy_views, intents)
         perm = jax.random.permutation(jax.random.fold_in(k, 7), views.shape[1])
         method = groups.agents[0]
         own = jax.vmap(
@@ -370,6 +380,7 @@ def score_task(
     n_method = groups.sizes[0]
     p_pop = n_method // n_seeds
     best = m["best_response"]  # (A,)
+    best_energy = m["best_response_energy"]  # (A,): the ceiling of what Phi alone tells
     within = m["receivers"]["method"]  # (R = method receivers, A senders)
     pool_r = np.concatenate([m["receivers"][g.name] for g in pool], axis=0)  # (M, A)
     pool_idx = np.arange(n_method, groups.total)
@@ -392,16 +403,16 @@ def score_task(
                 _nanmean(_normalised(from_pool, best[pool_idx][:, None], maj)),
             ),
         }
-        for kind in ("trajectory", "energy"):
+        for kind, ceiling in (("trajectory", best), ("energy", best_energy)):
             on_method = m["observer"][kind][0, idx]
             on_pool = m["observer"][kind][1 + s, pool_idx]
             figures[f"observer_{kind}_on_method"] = (
                 on_method.mean(),
-                _nanmean(_normalised(on_method, best[idx], maj)),
+                _nanmean(_normalised(on_method, ceiling[idx], maj)),
             )
             figures[f"observer_{kind}_on_pool"] = (
                 on_pool.mean(),
-                _nanmean(_normalised(on_pool, best[pool_idx], maj)),
+                _nanmean(_normalised(on_pool, ceiling[pool_idx], maj)),
             )
         for k, (r, q) in figures.items():
             raw[k].append(float(r))
@@ -432,6 +443,8 @@ def score_task(
         "metrics": metrics,
         "best_response_method": float(best[:n_method].mean()),
         "best_response_pool": float(best[n_method:].mean()),
+        "best_response_energy_method": float(best_energy[:n_method].mean()),
+        "best_response_energy_pool": float(best_energy[n_method:].mean()),
         "pool_sp": dict(zip([g.name for g in pool], pool_sp, strict=True)),
         "energy_per_intent_method": np.nanmean(m["energy"][:n_method], axis=0).tolist(),
     }
@@ -618,7 +631,10 @@ def results_markdown(results: dict) -> str:
         lines += [
             "",
             f"CP s.e.m. per seed (jackknife over pairs): {sem}. Best response: method senders"
-            f" {t['best_response_method']:.3f}, pool senders {t['best_response_pool']:.3f}."
+            f" {t['best_response_method']:.3f}, pool senders {t['best_response_pool']:.3f}"
+            f" (reading the trajectory); {t.get('best_response_energy_method', float('nan')):.3f}"
+            f" and {t.get('best_response_energy_pool', float('nan')):.3f} (reading the energy:"
+            " the energy observers' ceiling)."
             f" Seconds: train {r['seconds'][name]['train']}, score {r['seconds'][name]['score']}.",
         ]
     return "\n".join(lines) + "\n"
