@@ -1,6 +1,6 @@
 """The baselines table: every built-in method through `mjcomm benchmark`, one after the other.
 
-    python eval/benchmark_baselines.py --out eval/results/benchmark/cpu --scale 0.002 --seeds 3
+    python eval/benchmark_baselines.py --out eval/results/benchmark/cpu --scale 0.002 [--seeds 5]
         [--methods random scripted paper paper_nocurr frequency reinforce] [--suite zs-v1]
         [--pool DIR] [--resume]
 
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--methods", nargs="+", default=list(METHODS))
     p.add_argument("--suite", default="zs-v1")
     p.add_argument("--scale", type=float, default=0.002)
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--pool", type=Path, default=None)
     p.add_argument("--resume", action="store_true")
     args = p.parse_args(argv)
@@ -91,13 +91,14 @@ def main(argv: list[str] | None = None) -> None:
     results = []
     for method in args.methods:
         out = args.out / method
-        if args.resume and (out / "results.json").exists():
+        found = args.resume and (out / "results.json").exists()
+        if found and json.loads((out / "results.json").read_text()).get("complete", True):
             results.append(json.loads((out / "results.json").read_text()))
             continue
         t0 = time.perf_counter()
         r = B.run_benchmark(
             method, out, suite=args.suite, seeds=args.seeds, scale=args.scale,
-            pool_dir=args.pool, progress=lambda line: print(line, flush=True),
+            pool_dir=args.pool, progress=lambda line: print(line, flush=True), resume=found,
         )  # fmt: skip
         print(f"{method}: {time.perf_counter() - t0:.0f} s", flush=True)
         results.append(r)

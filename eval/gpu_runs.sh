@@ -6,12 +6,15 @@
 #   bash eval/gpu_runs.sh bench       # stage 2: `mjcomm bench` at the paper's shape
 #   bash eval/gpu_runs.sh rules       # the energy issue's GPU confirmation: the rules study at
 #                                     # --scale gpu, N = 2, 5, 10 (ARM=arm4_notwist, VIEW=positions)
+#   bash eval/gpu_runs.sh pool        # stages 3-4: the zs-v2 pool at SCALE (default 0.05; not
+#                                     # resumable: one call must fit it), then
+#   bash eval/gpu_runs.sh baselines   # every built-in method on zs-v2 against it (resumes)
 #
 # Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md). What a stage
 # made is packed into $OUT (when set) so that it comes back: small files in one tarball, the
 # populations in tarballs of at most 15 MiB.
 set -uo pipefail
-stage=${1:?usage: bash eval/gpu_runs.sh reproduce|bench|rules}
+stage=${1:?usage: bash eval/gpu_runs.sh reproduce|bench|rules|pool|baselines}
 limit=${LIMIT_S:-510}
 root=runs/gpu
 mkdir -p "$root"
@@ -41,13 +44,29 @@ case "$stage" in
     timeout -s TERM -k 30 "$limit" python eval/grounding.py "${args[@]}" 2>&1 | tee -a "$root/rules_console.txt"
     rc=${PIPESTATUS[0]}
     ;;
-  *) echo "unknown stage '$stage': use reproduce, bench or rules" >&2; exit 2 ;;
+  pool)
+    scale=${SCALE:-0.05}
+    out="$root/pool-zs-v2"
+    [ -f "$out/manifest.json" ] || rm -rf "$out"
+    timeout -s TERM -k 30 "$limit" python train/build_pool.py --suite zs-v2 --scale "$scale" --out "$out" 2>&1 | tee -a "$root/pool_console.txt"
+    rc=${PIPESTATUS[0]}
+    ;;
+  baselines)
+    scale=${SCALE:-0.05}
+    out="$root/baselines-zs-v2"
+    timeout -s TERM -k 30 "$limit" python eval/benchmark_baselines.py --suite zs-v2 --scale "$scale" --pool "$root/pool-zs-v2" --out "$out" --resume 2>&1 | tee -a "$root/baselines_console.txt"
+    rc=${PIPESTATUS[0]}
+    ;;
+  *) echo "unknown stage '$stage': use reproduce, bench, rules, pool or baselines" >&2; exit 2 ;;
 esac
 t1=$(date +%s)
 printf '{"stage": "%s", "rc": %d, "wall_s": %d, "gpu": "%s", "commit": "%s", "ended": "%s"}\n' \
   "$stage" "$rc" "$((t1 - t0))" "$gpu" "$commit" "$(date -u +%FT%TZ)" >> "$log"
 if [ -n "${OUT:-}" ]; then
   tar czf "$OUT/small.tar.gz" --exclude='population*' --exclude='grids' --exclude='*.npz' "$root" 2>/dev/null
+  if [ -f "$root/pool-zs-v2/manifest.json" ]; then
+    tar czf "$OUT/pool-zs-v2.tar.gz" -C "$root" pool-zs-v2  # its .npz files too (about 2-5 MB)
+  fi
   if ls "$root"/reproduce/runs/*/population* >/dev/null 2>&1; then
     tar cf - "$root"/reproduce/runs/*/population* | split -b 15M - "$OUT/populations.tar.part-"
   fi
