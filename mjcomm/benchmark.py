@@ -176,8 +176,7 @@ class _Groups:
 
 
 def _sampler(task: M.Task, groups: _Groups, batch: int) -> Callable:
-    """sample(key) -> (views (A, B, D), energy views log(1 + Phi / Phi_unit) (A, B, 1), intents
-    (A, B), energy (A, B))
+    """sample(key) -> (views (A, B, D), energy views (A, B, 1), intents (A, B), energy (A, B))
     of every sender of every group, all in one rollout: each actor's controller evaluates every
     group's sender function on its state and keeps its own group's action (the MLPs cost
     little beside the physics, and one rollout in a program compiles once, not once a group)."""
@@ -203,12 +202,7 @@ def _sampler(task: M.Task, groups: _Groups, batch: int) -> Callable:
             intents = sample_intents(ki, probs, batch)
             ep = G.generate(game, (g, i), intents, ka, policy=policy)
             view = G.observe(game, ep, ko, "trajectory")
-            # the observers and ceilings that read the energy read log(1 + Phi / Phi_unit): the
-            # same order of episodes, on a scale their networks learn from in any unit (Phi /
-            # Phi_unit runs to 1e2 and beyond in the visible unit, where raw inputs left even a
-            # sender's own best response below the majority)
-            energy_view = jnp.log1p(G.observe(game, ep, ko, "energy"))
-            return view, energy_view, intents, ep.energy
+            return view, G.observe(game, ep, ko, "energy"), intents, ep.energy
 
         return jax.vmap(one)(group_of, index_in, jax.random.split(key, groups.total))
 
