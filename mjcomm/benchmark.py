@@ -285,12 +285,83 @@ def _fit(task: M.Task, groups: _Groups, n_seeds: int, sizes: Sizes, key: jax.Arr
             ),
         }
         updates, s = _update(optimizer, grads, s, p)
-        return (optax.apply_updates(p, updates), s), None
+        return (optax.apply_updates(p, updates), s), (energy_views, intents)
+
+    energy_kinds = ("best_response_energy", "energy")
+
+    def replay(carry, batch):
+        """One more step of the receivers that read the energy alone, on a stored batch."""
+        p, s = carry
+        energy_views, intents = batch
+        grads = {
+            "best_response_energy": jax.vmap(jax.grad(ce))(
+                p["best_response_energy"], energy_views, intents
+            ),
+            "energy": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
+                p["energy"], masks, energy_views, intents
+            ),
+        }
+        sub = {k: p[k] for k in energy_kinds}
+        updates, new = _update(optimizer, grads, {k: s[k] for k in energy_kinds}, sub)
+        return (dict(p, **optax.apply_updates(sub, updates)), dict(s, **new)), None
+
+    def held_out(p, energy_views, intents):
+        """Accuracy on the held-out episodes: (A,) ceilings (own sender), (1 + S,) observers
+        (their senders)."""
+        acc = _accuracy(A.receiver_logits, p["energy"], energy_views, intents)  # (1 + S, A)
+        own = jax.vmap(lambda r, v, i: jnp.mean(jnp.argmax(A.receiver_logits(r, v), -1) == i))
+        return {
+            "best_response_energy": own(p["best_response_energy"], energy_views, intents),
+            "energy": jnp.sum(acc * masks, -1) / jnp.sum(masks, -1),
+        }
+
+    def keep_better(best, score, p, acc):
+        better = {k: acc[k] > score[k] for k in energy_kinds}
+        best = {
+            k: jax.tree_util.tree_map(
+                lambda b, x, w=better[k]: jnp.where(w.reshape((-1,) + (1,) * (x.ndim - 1)), x, b),
+                best[k],
+                p[k],
+            )
+            for k in energy_kinds
+        }
+        return best, {k: jnp.maximum(score[k], acc[k]) for k in energy_kinds}
+
+    def fit(carry):
+        carry, stored = jax.lax.scan(step, carry, keys)
+        val_views, val_energy, val_intents, _ = sample(k_val)
+        del val_views
+        best = {k: carry[0][k] for k in energy_kinds}
+        score = held_out(carry[0], val_energy, val_intents)
+
+        def epoch(state, k):
+            carry, best, score = state
+            order = jax.random.permutation(k, sizes.iterations)
+            carry, _ = jax.lax.scan(
+                replay, carry, jax.tree_util.tree_map(lambda x: x[order], stored)
+            )
+            best, score = keep_better(
+                best, score, carry[0], held_out(carry[0], val_energy, val_intents)
+            )
+            return (carry, best, score), None
+
+        (carry, best, _), _ = jax.lax.scan(
+            epoch, (carry, best, score), jax.random.split(k_replay, REPLAY_EPOCHS)
+        )
+        return dict(carry[0], **best)
 
     state = {k: jax.vmap(optimizer.init)(v) for k, v in params.items()}
     keys = jax.random.split(k_data, sizes.iterations)
-    (params, _), _ = jax.jit(lambda c: jax.lax.scan(step, c, keys))((params, state))
-    return params
+    k_replay, k_val = jax.random.split(jax.random.fold_in(k_data, 1))
+    return jax.jit(fit)((params, state))
+
+
+REPLAY_EPOCHS = 20
+"""Extra epochs of the receivers that read the energy alone (ceilings and observers) over the
+episodes the evaluation drew for them, each receiver kept at its best epoch on fresh held-out
+episodes (early stopping): the rollouts' `Sizes.iterations` steps left even an intent-blind
+sender's own energy ceiling below the majority, and more epochs without the held-out check
+overfit where the energy tells nothing."""
 
 
 def _update(optimizer, grads: dict, state: dict, params: dict):
