@@ -49,37 +49,27 @@ def iqm(x, axis: int = -1) -> np.ndarray | float:
 
 
 def _interval(samples: tuple, statistic: Callable, paired: bool, seed: int) -> list:
-    """BCa interval of ``statistic`` over ``samples``; [v, v] when every resample gives v."""
+    """BCa interval of ``statistic`` over ``samples`` (the percentile interval where BCa is
+    undefined, e.g. two distinct values); [v, v] when every resample gives v."""
     value = statistic(*samples, axis=-1)
     if all(np.ptp(s) == 0 for s in samples):
         return [float(value), float(value)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # degenerate jackknife: handled below
-        res = _scipy.bootstrap(
-            samples,
-            statistic,
-            n_resamples=RESAMPLES,
-            confidence_level=CONFIDENCE,
-            method="BCa",
-            paired=paired,
-            vectorized=True,
-            rng=np.random.default_rng(seed),
-        )
-    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    if not (np.isfinite(lo) and np.isfinite(hi)):  # BCa undefined (e.g. two distinct values)
+    for method in ("BCa", "percentile"):
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore")  # a degenerate jackknife: BCa gives NaN, handled
             res = _scipy.bootstrap(
                 samples,
                 statistic,
                 n_resamples=RESAMPLES,
                 confidence_level=CONFIDENCE,
-                method="percentile",
+                method=method,
                 paired=paired,
                 vectorized=True,
                 rng=np.random.default_rng(seed),
             )
         lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+        if np.isfinite(lo) and np.isfinite(hi):
+            break
     return [lo, hi]
 
 
