@@ -412,7 +412,7 @@ def cmd_benchmark(args) -> None:
 
 def cmd_benchmark_compare(argv: list[str]) -> None:
     """``mjcomm benchmark compare A B [--out FILE]``: method B's results against method A's."""
-    from mjcomm import benchmark as B
+    from mjcomm import results as R
 
     p = argparse.ArgumentParser(
         prog="mjcomm benchmark compare",
@@ -424,12 +424,12 @@ def cmd_benchmark_compare(argv: list[str]) -> None:
     p.add_argument("b", help="results.json (or its folder) of method B")
     p.add_argument("--out", help="also write the comparison as JSON to this file")
     args = p.parse_args(argv)
-    comparison = B.compare_results(B.read_results(args.a), B.read_results(args.b))
-    print(B.compare_markdown(comparison), end="")
+    comparison = R.compare_results(R.read_results(args.a), R.read_results(args.b))
+    print(R.compare_markdown(comparison), end="")
     if args.out:
         from mjcomm.checkpoint import atomic_write_json
 
-        atomic_write_json(Path(args.out), B._clean(comparison))
+        atomic_write_json(Path(args.out), R.json_ready(comparison))
 
 
 def _add_benchmark(sub) -> None:

@@ -15,6 +15,8 @@ import pytest
 from mjcomm import benchmark as B
 from mjcomm import methods as M
 from mjcomm import pool as PL
+from mjcomm import results as R
+from mjcomm import stats as S
 from mjcomm.methods.baselines import RandomSender, ScriptedSender
 
 from .conftest import REPO, mjcomm_cli
@@ -183,11 +185,11 @@ def test_normalised_scores_leave_out_senders_without_headroom():
 
 
 def test_iqm_and_bootstrap_closed_forms():
-    assert B.iqm([1, 2, 3, 4, 100, -50, 5, 6]) == pytest.approx(3.5)  # middle four of eight
-    assert B.iqm([2.0, 4.0, 9.0]) == pytest.approx(5.0)  # n < 4: nothing cut
-    lo, hi = B.bootstrap_ci([0.5] * 5)
+    assert S.iqm([1, 2, 3, 4, 100, -50, 5, 6]) == pytest.approx(3.5)  # middle four of eight
+    assert S.iqm([2.0, 4.0, 9.0]) == pytest.approx(5.0)  # n < 4: nothing cut
+    lo, hi = S.bootstrap_ci([0.5] * 5)
     assert lo == hi == 0.5
-    lo, hi = B.bootstrap_ci(np.arange(20.0))
+    lo, hi = S.bootstrap_ci(np.arange(20.0))
     assert lo < 9.5 < hi
 
 
@@ -203,7 +205,7 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     )  # fmt: skip
     assert "n2: SP" in proc.stdout
     results = json.loads((out / "results.json").read_text())
-    jsonschema.validate(results, B.schema())
+    jsonschema.validate(results, R.schema())
     assert results["pool"]["hash"] == PL.load_pool(pool_dir).hash
     t = results["tasks"]["n2"]
     m, maj = t["metrics"], t["majority"]
@@ -215,7 +217,7 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     assert "| SP |" in (out / "results.md").read_text()
     assert "<table>" in (out / "index.html").read_text()
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate(dict(results, schema_version=2), B.schema())
+        jsonschema.validate(dict(results, schema_version=2), R.schema())
     again = mjcomm_cli("benchmark", "--method", "random", "--out", out, check=False)
     assert again.returncode == 2 and "not empty" in again.stderr and "--resume" in again.stderr
     assert results["complete"] and results["tasks"]["n2"]["metrics"]["sp"]["n"] == 2
@@ -303,13 +305,13 @@ def test_the_bundled_zs_v2_pool_has_learnt_under_the_suites_rules():
 
 def _fake_results(name: str, sp: list, seed: int = 0, suite_hash: str = "0" * 16) -> dict:
     """A minimal results.json whose every figure is ``sp`` per seed."""
-    fig = {"per_seed": sp, "iqm": B.iqm(sp), "ci95": [0.0, 1.0]}
-    metrics = {k: dict(fig) for k in B.METRICS}
-    for k in B.NORMALISED:
+    fig = {"per_seed": sp, "iqm": S.iqm(sp), "ci95": [0.0, 1.0]}
+    metrics = {k: dict(fig) for k in R.METRICS}
+    for k in R.NORMALISED:
         metrics[k]["normalised"] = dict(fig)
     task = {"population_size": 3, "majority": 0.667, "metrics": metrics}
     return {
-        "schema_version": B.SCHEMA_VERSION,
+        "schema_version": R.SCHEMA_VERSION,
         "suite": "zs-v2",
         "suite_hash": suite_hash,
         "seed": seed,
@@ -329,13 +331,13 @@ def test_benchmark_compare_gives_paired_differences_and_refuses_other_suites(tmp
     for name, r in (("a", a), ("b", b)):
         (tmp_path / name).mkdir()
         (tmp_path / name / "results.json").write_text(json.dumps(r))
-    comparison = B.compare_results(a, b)
+    comparison = R.compare_results(a, b)
     sp = comparison["tasks"]["n2"]["figures"]["sp"]
     assert comparison["tasks"]["n2"]["paired"]
     assert sp["difference"] == pytest.approx(0.05)
     assert sp["ci95"] == pytest.approx([0.05, 0.05])
     assert sp["probability_of_improvement"] == pytest.approx(15 / 25)  # B_i > A_j iff j <= i
-    assert not B.compare_results(
+    assert not R.compare_results(
         a, _fake_results("b", b["tasks"]["n2"]["metrics"]["sp"]["per_seed"], seed=1)
     )["tasks"]["n2"]["paired"]
     proc = mjcomm_cli(
