@@ -102,13 +102,24 @@ MAP_LAMBDAS = (0.02, 0.1, 0.5, 2.0)
 RULES_LAMBDAS = (0.01, 0.1, 1.0, 10.0)
 """lambda of the rules study, in the unit of the price of a visible message."""
 MAP_SIGMAS = (0.1, 0.3, 1.0)
+
+
+def _method(noise: str, curriculum: str, weighting: str = "prior") -> dict:
+    return dict(action_noise=noise, intent_curriculum=curriculum, intent_weighting=weighting)
+
+
 METHODS = {
-    "paper": dict(action_noise="command", intent_curriculum="none"),
-    "disturbance": dict(action_noise="disturbance", intent_curriculum="none"),
-    "frequency": dict(action_noise="command", intent_curriculum="frequency"),
-    "frequency_disturbance": dict(action_noise="disturbance", intent_curriculum="frequency"),
+    "paper": _method("command", "none"),
+    "disturbance": _method("disturbance", "none"),
+    "frequency": _method("command", "frequency"),
+    "frequency_disturbance": _method("disturbance", "frequency"),
+    "balanced_disturbance": _method("disturbance", "none", "balanced"),
+    "balanced_frequency_disturbance": _method("disturbance", "frequency", "balanced"),
 }
-"""The training methods compared: the paper's, each of the two changes alone, and both."""
+"""The training methods compared: the paper's, each of the two changes alone, both, and each
+with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``). The noise
+and method studies default to the first four."""
+FIRST_METHODS = tuple(METHODS)[:4]
 
 
 DEFAULT_N = {"noise": (5,), "map": (2, 5), "method": (2, 5, 10), "rules": (2, 5)}
@@ -116,7 +127,7 @@ DEFAULT_N = {"noise": (5,), "map": (2, 5), "method": (2, 5, 10), "rules": (2, 5)
 
 
 def variants(
-    study: str, methods: tuple[str, ...] = tuple(METHODS), n_values: tuple[int, ...] | None = None
+    study: str, methods: tuple[str, ...] = FIRST_METHODS, n_values: tuple[int, ...] | None = None
 ) -> dict[str, dict]:
     """{variant name: config overrides} of a study (before the scale and ``--set``); the
     ``noise`` and ``method`` studies train ``methods`` at each N of ``n_values`` (default
@@ -167,6 +178,7 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "receiver_input": cfg.receiver_input,
         "action_noise": cfg.action_noise,
         "intent_curriculum": cfg.intent_curriculum,
+        "intent_weighting": cfg.intent_weighting,
         "energy_weight": cfg.energy_weight,
         "energy_unit": cfg.energy_unit,
         "penalty_unit": summary.get("energy_unit"),
@@ -263,8 +275,13 @@ def rules_table(rows: list[dict]) -> str:
 
 
 def method_of(row: dict) -> str:
-    """The `METHODS` name of a row's training (action noise and intent curriculum)."""
-    settings = {"action_noise": row["action_noise"], "intent_curriculum": row["intent_curriculum"]}
+    """The `METHODS` name of a row's training (action noise, intent curriculum and weighting; a
+    row written before the weighting existed trained with 'prior')."""
+    settings = {
+        "action_noise": row["action_noise"],
+        "intent_curriculum": row["intent_curriculum"],
+        "intent_weighting": row.get("intent_weighting", "prior"),
+    }
     return next(m for m, over in METHODS.items() if over == settings)
 
 
@@ -385,7 +402,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         overrides = C.parse_overrides(args.set)
         configs, variant_of = {}, {}
-        methods = args.methods or (RULES_METHODS if args.study == "rules" else METHODS)
+        methods = args.methods or (RULES_METHODS if args.study == "rules" else FIRST_METHODS)
         studied = variants(args.study, tuple(methods), tuple(args.n_intents or ()))
         for variant, over in studied.items():
             for seed in range(args.seeds):

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mjcomm.arm import ENERGY_KINDS, bundled_file
-from mjcomm.intents import DISTRIBUTIONS, INTENT_CURRICULA
+from mjcomm.intents import DISTRIBUTIONS, INTENT_CURRICULA, INTENT_WEIGHTINGS
 from mjcomm.linalg import LINALG_KINDS
 from mjcomm.price import VIEWS
 
@@ -144,6 +144,14 @@ class Config:
         "Intent curriculum of protocol training: 'none', or 'frequency' (N stages of equal "
         "length; stage k draws only the k most frequent intents, Zipf renormalised over "
         "them, and receivers' logits are masked to them; mjcomm.intents.curriculum_stage).",
+        role="condition",
+    )
+    intent_weighting: str = _f(
+        "prior",
+        "How protocol training weighs the intents: 'prior' (intents drawn from their "
+        "distribution: loss E_p[CE] + lambda E_p[Phi]/Phi_unit, the paper's) or 'balanced' "
+        "(drawn uniformly, each episode's energy weighted by p_i/u_i: loss mean_i CE_i + "
+        "lambda E_p[Phi]/Phi_unit; mjcomm.intents.training_draw).",
         role="condition",
     )
     curriculum_iterations: int = _f(
@@ -385,6 +393,10 @@ def validate(cfg: Config) -> None:
     need(
         cfg.intent_curriculum in INTENT_CURRICULA,
         f"intent_curriculum={cfg.intent_curriculum!r}: use one of {INTENT_CURRICULA}",
+    )
+    need(
+        cfg.intent_weighting in INTENT_WEIGHTINGS,
+        f"intent_weighting={cfg.intent_weighting!r}: use one of {INTENT_WEIGHTINGS}",
     )
     need(
         cfg.receiver_input in RECEIVER_INPUTS,

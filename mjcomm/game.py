@@ -21,7 +21,7 @@ import numpy as np
 from mjcomm import agents
 from mjcomm.arm import Arm, Trajectory, energy, energy_scale, rollout
 from mjcomm.config import Config, ConfigError
-from mjcomm.intents import curriculum_stage, intent_probs, sample_intents, staged_probs
+from mjcomm.intents import curriculum_stage, intent_probs, sample_intents, training_draw
 from mjcomm.price import message_price
 
 
@@ -45,6 +45,8 @@ class Condition(NamedTuple):
             charge (``action_noise='disturbance'``) instead of part of the command.
         intent_curriculum: () bool, protocol training follows the frequency curriculum
             (`mjcomm.intents.curriculum_stage`).
+        balanced_intents: () bool, ``intent_weighting = 'balanced'``: protocol training draws
+            intents uniformly and weights the energy by p_i / u_i (`mjcomm.intents.training_draw`).
     """
 
     probs: jax.Array
@@ -57,6 +59,7 @@ class Condition(NamedTuple):
     sigma_action: jax.Array
     noise_disturbance: jax.Array
     intent_curriculum: jax.Array
+    balanced_intents: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -161,6 +164,7 @@ def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
         sigma_action=jnp.asarray(config.sigma_action, jnp.float32),
         noise_disturbance=jnp.asarray(config.action_noise == "disturbance"),
         intent_curriculum=jnp.asarray(config.intent_curriculum == "frequency"),
+        balanced_intents=jnp.asarray(config.intent_weighting == "balanced"),
     )
 
 
@@ -469,9 +473,11 @@ def pair_loss(
     Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
     mean(Phi) / condition.energy_unit; with the frequency curriculum, protocol step ``step``
     (0-based) draws only the k most frequent intents (`active_intents`), Zipf renormalised over
-    them, and the receiver's logits are masked to them. Torque curriculum (``curriculum``
-    true): intents uniform over the pair's N, loss = mean(Phi) / game.energy_unit (the receiver
-    gets no gradient).
+    them, and the receiver's logits are masked to them. With ``balanced_intents`` the intents
+    are drawn uniformly over those k and each episode's Phi is weighted by p_i / u_i, so the
+    penalty is still lambda E_p[Phi] / Phi_unit (`mjcomm.intents.training_draw`). Torque
+    curriculum (``curriculum`` true): intents uniform over the pair's N, loss = mean(Phi) /
+    game.energy_unit (the receiver gets no gradient).
 
     Returns:
         loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
@@ -481,7 +487,8 @@ def pair_loss(
     ki, ka, ko = jax.random.split(key, 3)
     k = active_intents(condition, step)
     uniform = (jnp.arange(game.n_intents) < condition.n_intents) / condition.n_intents
-    probs = jnp.where(curriculum, uniform, staged_probs(condition.probs, k))
+    draw, weight = training_draw(condition.probs, k, condition.balanced_intents)
+    probs = jnp.where(curriculum, uniform, draw)
     k = jnp.where(curriculum, condition.n_intents, k)
     intents = sample_intents(ki, probs, c.batch_size)
     episodes = generate(game, params.sender, intents, ka, condition)
@@ -489,7 +496,8 @@ def pair_loss(
     logits = mask_logits(agents.receiver_logits(params.receiver, obs), k)
     ce = jnp.mean(cross_entropy(logits, intents))
     mean_phi = jnp.mean(episodes.energy)
-    penalty = condition.energy_weight * (mean_phi / condition.energy_unit)
+    expected_phi = jnp.mean(weight[intents] * episodes.energy)
+    penalty = condition.energy_weight * (expected_phi / condition.energy_unit)
     loss = jnp.where(curriculum, mean_phi / game.energy_unit, ce + penalty)
     metrics = {
         "accuracy": jnp.where(

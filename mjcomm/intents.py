@@ -13,6 +13,13 @@ INTENT_CURRICULA = ("none", "frequency")
 N stages of equal length, stage k (1-based) on the k most frequent intents only (see
 `curriculum_stage`)."""
 
+INTENT_WEIGHTINGS = ("prior", "balanced")
+"""``intent_weighting`` of protocol training: ``prior`` draws the training intents from their
+distribution, so the loss is E_p[CE] + lambda E_p[Phi] / Phi_unit; ``balanced`` draws them
+uniformly (over the intents in training) and weights each episode's energy by p_i / u_i, so the
+loss is mean_i CE_i + lambda E_p[Phi] / Phi_unit: every intent must be told apart equally, and
+the energy is still the expected energy under p (see `training_draw`)."""
+
 
 def intent_probs(n_intents: int, distribution: str = "zipf", exponent: float = 1.0) -> np.ndarray:
     """Probabilities (N,) of intents 0..N-1.
@@ -57,3 +64,26 @@ def staged_probs(probs: jax.Array, k: jax.Array) -> jax.Array:
     """(N,) ``probs`` restricted to the first ``k`` intents and renormalised over them."""
     kept = jnp.where(jnp.arange(probs.shape[-1]) < k, probs, 0.0)
     return kept / kept.sum(-1, keepdims=True)
+
+
+def training_draw(
+    probs: jax.Array, k: jax.Array, balanced: jax.Array | bool
+) -> tuple[jax.Array, jax.Array]:
+    """The distribution protocol training draws intents from, and each intent's energy weight.
+
+    Args:
+        probs: (N,) the intents' distribution p.
+        k: () how many of the most frequent intents are in training (`curriculum_stage`, or N).
+        balanced: () bool, ``intent_weighting = 'balanced'`` (see `INTENT_WEIGHTINGS`).
+
+    Returns:
+        draw (N,): p restricted to the first k intents and renormalised (``prior``), or uniform
+        over them (``balanced``); energy_weight (N,): p_i / draw_i over them (1 for ``prior``;
+        0 beyond k), so mean(energy_weight[i] * Phi) over draws i ~ draw is E_p[Phi].
+    """
+    target = staged_probs(probs, k)
+    active = jnp.arange(probs.shape[-1]) < k
+    uniform = active / jnp.maximum(jnp.sum(active), 1)
+    draw = jnp.where(balanced, uniform, target)
+    weight = jnp.where(active & (draw > 0), target / jnp.where(draw > 0, draw, 1.0), 0.0)
+    return draw, weight

@@ -79,11 +79,53 @@ def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm)
     assert_allclose(intent_probs(5)[:2] / intent_probs(5)[:2].sum(), [2 / 3, 1 / 3])
 
 
+def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_under_zipf(arm):
+    """intent_weighting='balanced' at curriculum stage 2 of N = 5: intents 0 and 1 are drawn
+    1 : 1 (not 2 : 1), and the penalty is lambda * (n0 * 4/3 * Phi0 + n1 * 2/3 * Phi1) / (B *
+    Phi_unit), the batch's estimate of E_p[Phi] with p = (2/3, 1/3); 'prior' is unchanged."""
+    from mjcomm.intents import training_draw
+
+    draw, weight = training_draw(jnp.asarray(intent_probs(5)), 2, True)
+    assert_allclose(np.asarray(draw), [0.5, 0.5, 0, 0, 0], atol=1e-7)
+    assert_allclose(np.asarray(weight), [4 / 3, 2 / 3, 0, 0, 0], rtol=1e-6)
+    draw, weight = training_draw(jnp.asarray(intent_probs(5)), 5, False)
+    assert_allclose(np.asarray(draw), intent_probs(5), rtol=1e-6)
+    assert_allclose(np.asarray(weight), 1.0, rtol=1e-6)
+
+    cfg = C.Config(**SMALL, intent_curriculum="frequency", energy_weight=2.0, sigma_action=0.3)
+    game = G.make_game(arm, cfg.replace(intent_weighting="balanced"))
+    params = G.init_pair(game, jax.random.PRNGKey(1))
+    last = params.receiver["layers"][-1]
+    last["w"] = jnp.zeros_like(last["w"])
+    last["b"] = jnp.zeros_like(last["b"])  # a tie: argmax is intent 0, accuracy = its share
+    loss = jax.jit(lambda p, c, k: G.pair_loss(game, p, c, k, False, 25))
+    key = jax.random.PRNGKey(3)
+    total, m = loss(params, game.condition(), key)
+    share0 = float(m["accuracy"])
+    assert abs(share0 - 0.5) < 0.07  # 512 draws, 1 : 1
+    phi = np.asarray(m["energy_per_intent"], np.float64)[:2]
+    assert np.all(phi > 0)
+    expected = share0 * 4 / 3 * phi[0] + (1 - share0) * 2 / 3 * phi[1]
+    penalty = float(total) - float(m["cross_entropy"])
+    assert_allclose(penalty, 2.0 * expected / float(game.condition().energy_unit), rtol=1e-4)
+    # the same draws under 'prior' come 2 : 1, and the penalty is lambda * mean(Phi) / Phi_unit
+    prior = G.make_game(arm, cfg)
+    total, m = jax.jit(lambda p, c, k: G.pair_loss(prior, p, c, k, False, 25))(
+        params, prior.condition(), key
+    )
+    assert abs(float(m["accuracy"]) - 2 / 3) < 0.07
+    unit = float(prior.condition().energy_unit)
+    assert_allclose(
+        float(total) - float(m["cross_entropy"]), 2.0 * float(m["energy"]) / unit, rtol=1e-5
+    )
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
         ({"action_noise": "motor"}, "action_noise='motor': use one of"),
         ({"intent_curriculum": "alphabetical"}, "intent_curriculum='alphabetical': use one of"),
+        ({"intent_weighting": "inverse"}, "intent_weighting='inverse': use one of"),
     ],
 )
 def test_bad_noise_or_curriculum_names_the_value(change, message):
