@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 import mjcomm  # noqa: F401  (XLA flags)
-from mjcomm import benchmark as B
-from mjcomm.checkpoint import provenance
+from mjcomm.core.checkpoint import provenance
+from mjcomm.zs import benchmark as B
 
 METHODS = ("random", "scripted", "paper", "paper_nocurr", "frequency", "reinforce")
 COLUMNS = (

@@ -1,7 +1,7 @@
 """The price of a visible message under each set of rules, against the energy penalty's scale.
 
-For each rules variant (arm x energy kind x view) this recipe computes, with `mjcomm.price` (C
-MuJoCo, float64, linearised at rest), the energy of the cheapest gestures a receiver tells from
+For each rules variant (arm x energy kind x view) this recipe computes, with `mjcomm.physics.price`
+(C MuJoCo, float64, linearised at rest), the energy of the cheapest gestures a receiver tells from
 rest at d' = 3, counting the observation noise alone and then the action noise's spread as well
 (sigma_a of the shipped rules, as the motion it causes). It prints each price as the energy term
 lambda * Phi / Phi_unit in nats under the shipped unit (full torque for the episode, lambda =
@@ -11,7 +11,7 @@ lambda * Phi / Phi_unit in nats under the shipped unit (full torque for the epis
 - which single actuator, held for the whole episode, is cheapest to see (the twist hinges on
   arm4), and a check of the linearisation in the full nonlinear model: the cheapest direction
   at its price reaches d' = 3 from rest, and so does its negative, at the same energy;
-- the pairing bound (`mjcomm.price.pairing_bound`): +u and -u cost the same energy, so an
+- the pairing bound (`mjcomm.physics.price.pairing_bound`): +u and -u cost the same energy, so an
   energy-minimising sender can put two intents on each energy level, and an observer of the
   energy alone then does no better than this, for Zipf intents at N = 2, 5, 10;
 - the energy floor of the paper's command noise (zero command, sigma_a in the command): the
@@ -34,8 +34,9 @@ from pathlib import Path
 import numpy as np
 
 KINDS = ("torque_sq", "kinematic")
-"""The energy kinds that have a price (quadratic in the torques; `mjcomm.price.energy_metric`):
-sum tau^2 dt (N^2 m^2 s) and the paper's sum (I d omega)^2 ((N m s)^2)."""
+"""The energy kinds that have a price (quadratic in the torques;
+`mjcomm.physics.price.energy_metric`): sum tau^2 dt (N^2 m^2 s) and the paper's sum (I d omega)^2
+((N m s)^2)."""
 
 
 def _finite(x: float) -> float | None:
@@ -65,11 +66,11 @@ def main(argv: list[str] | None = None) -> None:
 
     import mujoco
 
-    from mjcomm import arm as A
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import config as C
-    from mjcomm import price as P
-    from mjcomm.intents import intent_probs
+    from mjcomm.core import checkpoint as ckpt
+    from mjcomm.core import config as C
+    from mjcomm.core.intents import intent_probs
+    from mjcomm.physics import arm as A
+    from mjcomm.physics import price as P
 
     cfg = C.Config()
     T, k = cfg.horizon, cfg.substeps

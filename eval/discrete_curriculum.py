@@ -5,7 +5,7 @@ k most frequent intents (Zipf renormalised over them, receivers' logits masked t
 new intent must find an action the earlier ones left free, and the energy cost makes that the
 cheapest one. This recipe trains both tasks with and without the curriculum, at three initial
 logit scales (std 0.01, the default; 0.3; 1.0), with every other setting at
-`mjcomm.discrete.DiscreteConfig`'s defaults (10 seeds x 5 pairs, 5000 Adam steps, lambda 0.1 on
+`mjcomm.game.discrete.DiscreteConfig`'s defaults (10 seeds x 5 pairs, 5000 Adam steps, lambda 0.1 on
 Phi(a) = a + 1), nothing tuned per cell. It prints, per cell and condition (Zipf only; Zipf +
 energy), SP and CP (mean +- std over seeds), how many senders found the energy-optimal protocol,
 and how many seeds' senders all share one protocol (argmax per intent).
@@ -29,7 +29,7 @@ INIT_SCALES = (0.01, 0.3, 1.0)
 
 def cell(task: int, curriculum: str, init_scale: float) -> list[dict]:
     """Both conditions of one (task, curriculum, init scale) cell, one row each."""
-    from mjcomm import discrete as D
+    from mjcomm.game import discrete as D
 
     cfg = D.DiscreteConfig(task=task, intent_curriculum=curriculum, init_scale=init_scale)
     D.validate(cfg)
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"discrete_curriculum: --out {str(args.out)!r} exists: choose a new directory")
 
     import mjcomm  # noqa: F401  (XLA flags before JAX starts)
-    from mjcomm import checkpoint as ckpt
+    from mjcomm.core import checkpoint as ckpt
 
     rows = [
         row

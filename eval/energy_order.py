@@ -3,7 +3,7 @@
 In the paper-scale runs whose receivers read the energy, every sender gives the most frequent
 intent the high energy and the rare one the floor: the reverse of the cheap-for-frequent code
 the energy cost asks for. This recipe asks where that order comes from. It trains four
-variants of ``paper_n2_energy_nocurr`` as one grid (`mjcomm.grid`), small enough for a CPU:
+variants of ``paper_n2_energy_nocurr`` as one grid (`mjcomm.training.grid`), small enough for a CPU:
 
 - ``zipf_cost``: the paper's (Zipf intents, lambda = 0.5);
 - ``zipf_free``: Zipf intents, no energy cost (lambda = 0);
@@ -53,7 +53,7 @@ def _row(iteration: int, energy: np.ndarray, sp: float | None) -> dict:
 
 def rows(run_dir: Path) -> list[dict]:
     """One row per logged iteration of a run: energy per intent, pairs with intent 0 dearer, SP."""
-    from mjcomm import run as R
+    from mjcomm.training import run as R
 
     return [
         _row(
@@ -66,12 +66,12 @@ def rows(run_dir: Path) -> list[dict]:
 
 
 def initial_rows(grid, batch: int) -> list[dict]:
-    """Iteration-0 rows of every run of ``grid``: its senders as `mjcomm.grid` draws them,
+    """Iteration-0 rows of every run of ``grid``: its senders as `mjcomm.training.grid` draws them,
     ``batch`` episodes per intent each (SP: None, the receivers are untrained)."""
     import jax
 
-    from mjcomm import metrics as M
-    from mjcomm import population as Pop
+    from mjcomm.evaluation import metrics as M
+    from mjcomm.training import population as Pop
 
     senders = Pop.init_state(grid.trainer, grid.keys, grid.conditions).params.sender
     energies = jax.jit(lambda s, k: M.intent_energies(grid.game, s, k, 2, batch))
@@ -113,9 +113,9 @@ def main(argv: list[str] | None = None) -> None:
             "multiple of 10"
         )
 
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import config as C
-    from mjcomm import grid as Gr
+    from mjcomm.core import checkpoint as ckpt
+    from mjcomm.core import config as C
+    from mjcomm.training import grid as Gr
 
     base = C.load_config(C.bundled_config_path(BASE))
     common = dict(

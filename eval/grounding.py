@@ -1,6 +1,6 @@
 """Where the physics grounds the protocol: controlled studies of the embodied game, each one grid.
 
-Every study trains its variants as one grid (`mjcomm.grid`: one compiled program, the runs
+Every study trains its variants as one grid (`mjcomm.training.grid`: one compiled program, the runs
 differing only in condition keys), evaluates them as `mjcomm eval` does and writes one table.
 Everything not named by a study or a scale is the paper's setting (Zipf intents, lambda = 0.5,
 T = 5, k = 6, sigma_a = 0.3, sigma_p = 2 ft, sigma_r = 0.4, 3-layer MLPs of 128).
@@ -18,9 +18,9 @@ Studies:
   reading the trajectory or the energy; each variant with ``--seeds`` independent populations
   (mean and std over them).
 - ``rules``: energy that matters when receivers watch. The energy in the unit of the price of a
-  visible message (``energy_unit = "visible"``, `mjcomm.price`: lambda = 1 makes the cheapest
-  gesture a receiver tells from rest cost one nat), lambda in {0.01, 0.1, 1, 10}, at N = 2 and
-  5, trajectory receivers, trained with the project's method (frequency curriculum +
+  visible message (``energy_unit = "visible"``, `mjcomm.physics.price`: lambda = 1 makes the
+  cheapest gesture a receiver tells from rest cost one nat), lambda in {0.01, 0.1, 1, 10}, at N = 2
+  and 5, trajectory receivers, trained with the project's method (frequency curriculum +
   disturbance noise) and the paper's. The arm and the view are experiment keys (one grid
   each): pick them with ``--set arm=arm4_notwist`` and ``--set view=positions``.
 
@@ -96,7 +96,7 @@ SCALES = {
         linalg="fused_batch_last",
     ),
 }
-"""Settings of each scale; everything else is the paper's (`mjcomm.config.Config` defaults)."""
+"""Settings of each scale; everything else is the paper's (`mjcomm.core.config.Config` defaults)."""
 
 MAP_LAMBDAS = (0.02, 0.1, 0.5, 2.0)
 RULES_LAMBDAS = (0.01, 0.1, 1.0, 10.0)
@@ -248,9 +248,9 @@ def table(rows: list[dict], seeds: int) -> str:
 def rules_table(rows: list[dict]) -> str:
     """Markdown of the rules study: per method, N and lambda (in the price unit), the figures and
     the energy per intent in units of the price of a visible message, with the pairing bound
-    (`mjcomm.price.pairing_bound`) beside the energy observer."""
-    from mjcomm.intents import intent_probs
-    from mjcomm.price import pairing_bound
+    (`mjcomm.physics.price.pairing_bound`) beside the energy observer."""
+    from mjcomm.core.intents import intent_probs
+    from mjcomm.physics.price import pairing_bound
 
     arm, view = rows[0]["arm"], rows[0]["view"]
     lines = [
@@ -288,7 +288,7 @@ def method_of(row: dict) -> str:
 def beside_paper(rows: list[dict]) -> str:
     """Markdown: the external observer on held-out senders, per N and training input, beside
     the paper's figure (no torque curriculum) and per method (mean ± std over populations)."""
-    from mjcomm.paper import PAPER as FIGURES
+    from mjcomm.evaluation.paper import PAPER as FIGURES
 
     cells: dict = {}
     for r in rows:
@@ -324,7 +324,7 @@ def beside_paper(rows: list[dict]) -> str:
 
 def map_figure(rows: list[dict], path: Path) -> None:
     """Heatmaps over (sigma_a, lambda) of each column, one row of panels per N."""
-    from mjcomm.plots import _pyplot, _save
+    from mjcomm.viz.plots import _pyplot, _save
 
     plt = _pyplot()
     ns = sorted({r["n_intents"] for r in rows})
@@ -395,9 +395,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.runs_per_grid < 0:
         sys.exit(f"grounding: --runs-per-grid {args.runs_per_grid}: use 0 (one grid) or more")
 
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import config as C
-    from mjcomm import grid as Gr
+    from mjcomm.core import checkpoint as ckpt
+    from mjcomm.core import config as C
+    from mjcomm.training import grid as Gr
 
     try:
         overrides = C.parse_overrides(args.set)

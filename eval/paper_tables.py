@@ -5,7 +5,7 @@ columns: the input the external observer gets. One table per (N, curriculum) fou
 runs; each cell is the observer's final test accuracy, mean over folds (``eval.json``
 ``observer.<input>.final_mean``), printed beside the paper's figure (Bullard et al., tables
 tab:zs_coord_2 and tab:zs_coord_5_10), labelled as the paper's. The tables live in
-`mjcomm.paper`; ``mjcomm reproduce`` builds them too.
+`mjcomm.evaluation.paper`; ``mjcomm reproduce`` builds them too.
 
 Usage:
     python eval/paper_tables.py RUN_DIR [RUN_DIR ...] [--json OUT.json]
@@ -20,7 +20,7 @@ import json
 import sys
 from pathlib import Path
 
-from mjcomm.paper import PaperTableError, collect, format_tables, tables_json
+from mjcomm.evaluation.paper import PaperTableError, collect, format_tables, tables_json
 
 
 def main(argv: list[str] | None = None) -> None:

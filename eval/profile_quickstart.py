@@ -81,7 +81,7 @@ def main() -> None:
     total = _now()
     import platform
 
-    from mjcomm import checkpoint as ckpt
+    from mjcomm.core import checkpoint as ckpt
 
     prov = ckpt.provenance()
     cache = "empty at start" if args.cold else "as found"

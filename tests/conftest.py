@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def arm():
-    from mjcomm.arm import load_arm
+    from mjcomm.physics.arm import load_arm
 
     return load_arm("arm4")
 
@@ -71,10 +71,10 @@ def tiny_evaluated(tiny_run):
 @pytest.fixture(scope="session")
 def tiny_setup():
     """(config, game, trainer) of tests/tiny.toml (on its test arm), compiled once per session."""
-    from mjcomm import config as C
-    from mjcomm import game as G
-    from mjcomm import population as Pop
-    from mjcomm.arm import load_arm
+    from mjcomm.core import config as C
+    from mjcomm.game import rules as G
+    from mjcomm.physics.arm import load_arm
+    from mjcomm.training import population as Pop
 
     cfg = C.load_config(TINY)
     game = G.make_game(load_arm(cfg.arm), cfg)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm import arm as A
+from mjcomm.physics import arm as A
 
 T, K = 4, 6
 

@@ -1,4 +1,4 @@
-"""`mjcomm.batchlast`: a function evaluated with the batch as every intermediate's last axis
+"""`mjcomm.physics.batchlast`: a function evaluated with the batch as every intermediate's last axis
 gives the values and gradients of plain `jax.vmap`."""
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm import batchlast as BL
+from mjcomm.physics import batchlast as BL
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import re
 
 import pytest
 
-from mjcomm import bench
+from mjcomm.cli import perf as bench
 
 from .conftest import TINY, mjcomm_cli
 
@@ -56,7 +56,7 @@ def test_program_bytes_counts_arguments_and_outputs():
     import jax
     import jax.numpy as jnp
 
-    from mjcomm.bench import _bytes_text, program_bytes
+    from mjcomm.cli.perf import _bytes_text, program_bytes
 
     compiled = jax.jit(lambda x: (x * 2.0).sum(0)).lower(jnp.ones((1000, 3))).compile()
     b = program_bytes(compiled)
@@ -78,7 +78,7 @@ def test_out_file_that_exists_is_refused(tmp_path):
 def test_training_is_timed_against_both_references():
     """One bench measurement end to end (on the test arm): mjcomm's training step, the forward
     rollouts, stock mjx.step's and the plain reference training step, and their ratios."""
-    from mjcomm import config as C
+    from mjcomm.core import config as C
 
     arm = C.load_config(TINY).arm
     r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, arm_name=arm)
@@ -109,9 +109,9 @@ def test_plain_reference_loss_is_mjcomms_loss():
     import jax
     import numpy as np
 
-    from mjcomm import config as C
-    from mjcomm import game as G
-    from mjcomm.arm import load_arm
+    from mjcomm.core import config as C
+    from mjcomm.game import rules as G
+    from mjcomm.physics.arm import load_arm
 
     arm = load_arm(C.load_config(TINY).arm)
     cfg = C.from_dict(dict(n_intents=3, batch_size=4, horizon=2, substeps=2, hidden_size=8))

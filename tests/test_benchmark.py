@@ -12,12 +12,12 @@ import jsonschema
 import numpy as np
 import pytest
 
-from mjcomm import benchmark as B
 from mjcomm import methods as M
-from mjcomm import pool as PL
-from mjcomm import results as R
-from mjcomm import stats as S
+from mjcomm.evaluation import stats as S
 from mjcomm.methods.baselines import RandomSender, ScriptedSender
+from mjcomm.zs import benchmark as B
+from mjcomm.zs import pool as PL
+from mjcomm.zs import results as R
 
 from .conftest import REPO, mjcomm_cli
 
@@ -45,7 +45,8 @@ def pool_dir(tmp_path_factory, task):
 PROBE = """
 import sys, numpy as np, jax, jax.numpy as jnp
 import mjcomm
-from mjcomm import benchmark as B, pool as PL
+from mjcomm.zs import benchmark as B
+from mjcomm.zs import pool as PL
 task = B.suite_tasks("zs-smoke", 0.001, population_size=3)[0]
 pool = PL.load_pool(sys.argv[1], [task])
 obs = jax.random.normal(jax.random.PRNGKey(1), (7, task.sender_observation_size))

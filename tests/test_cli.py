@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from mjcomm import config as C
-from mjcomm.run import load_population
+from mjcomm.core import config as C
+from mjcomm.training.run import load_population
 
 from .conftest import REPO, TINY
 from .conftest import mjcomm_cli as mjcomm
@@ -104,8 +104,8 @@ def test_eval_on_a_directory_that_is_not_a_run(tmp_path):
 def test_evaluation_built_ahead_on_a_thread_equals_mjcomm_eval(tiny_evaluated):
     """`start_evaluation` traces its programs for placeholders on a thread of its own; run on
     the trained parameters afterwards, it gives what ``mjcomm eval`` wrote (another process)."""
-    from mjcomm import grid as Gr
-    from mjcomm import run as R
+    from mjcomm.training import grid as Gr
+    from mjcomm.training import run as R
 
     run_dir, _ = tiny_evaluated
     written = json.loads((run_dir / "eval.json").read_text())
@@ -128,8 +128,8 @@ def test_flags_of_discrete_and_bench_come_from_their_dataclasses():
     import dataclasses
 
     from mjcomm import cli
-    from mjcomm import config as C
-    from mjcomm.discrete import DiscreteConfig
+    from mjcomm.core import config as C
+    from mjcomm.game.discrete import DiscreteConfig
 
     parser = cli.build_parser()
     args = parser.parse_args(["discrete", "--out", "x", "--anneal-fraction", "0.25"])

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm import discrete as D
-from mjcomm.intents import intent_probs
+from mjcomm.core.intents import intent_probs
+from mjcomm.game import discrete as D
 
 BIG = 30.0  # logits this far apart make a policy deterministic to ~1e-13
 

@@ -2,14 +2,14 @@
 
 import re
 
-from mjcomm import config as C
+from mjcomm.core import config as C
 
 from .conftest import REPO
 
 
 def test_config_page_is_generated_from_the_dataclass():
     page = (REPO / "docs" / "config.md").read_text()
-    assert page == C.config_markdown(), "regenerate: python -m mjcomm.config > docs/config.md"
+    assert page == C.config_markdown(), "regenerate: python -m mjcomm.core.config > docs/config.md"
     for name in C.FIELDS:
         assert f"| `{name}` |" in page
 

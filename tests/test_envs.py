@@ -1,5 +1,5 @@
-"""The functional environment against the rules: an episode through `mjcomm.envs` is the
-rollout `mjcomm.game.play` makes under the same noise, and its rewards add up to the loss's
+"""The functional environment against the rules: an episode through `mjcomm.game.envs` is the
+rollout `mjcomm.game.rules.play` makes under the same noise, and its rewards add up to the loss's
 terms."""
 
 import jax
@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjcomm import agents, envs
-from mjcomm import game as G
-from mjcomm.config import ConfigError
+from mjcomm.core.config import ConfigError
+from mjcomm.game import agents, envs
+from mjcomm.game import rules as G
 
 
 def _episodes(env, sender, intents, noise, receiver=None):

@@ -1,20 +1,20 @@
 """The evaluation's staged programs (draws -> one rollout program -> reads) against the fused
-functions they replace, from the same keys: `mjcomm.game.run_accuracy_matrices`,
-`mjcomm.metrics.intent_energies`, `mjcomm.metrics.train_observers` with `episode_sampler`,
-and the causal check written out here as one program."""
+functions they replace, from the same keys: `mjcomm.game.rules.run_accuracy_matrices`,
+`mjcomm.evaluation.metrics.intent_energies`, `mjcomm.evaluation.metrics.train_observers` with
+`episode_sampler`, and the causal check written out here as one program."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjcomm import agents
-from mjcomm import config as C
-from mjcomm import episodes as E
-from mjcomm import game as G
-from mjcomm import metrics as M
-from mjcomm.arm import load_arm
-from mjcomm.intents import sample_intents
+from mjcomm.core import config as C
+from mjcomm.core.intents import sample_intents
+from mjcomm.evaluation import metrics as M
+from mjcomm.game import agents
+from mjcomm.game import episodes as E
+from mjcomm.game import rules as G
+from mjcomm.physics.arm import load_arm
 
 from .conftest import TINY
 
@@ -40,7 +40,7 @@ def setup():
 
 def test_record_cuts_and_pads_to_the_program_batch(setup):
     """M episodes in calls of B (two full calls and a padded one) are the episodes of one
-    `mjcomm.game.play` of all M."""
+    `mjcomm.game.rules.play` of all M."""
     cfg, _, game, params, conditions, _ = setup
     s, m = N_RUNS * cfg.population_size, 2 * cfg.eval_batch_size + 5
     intents = jax.random.randint(jax.random.PRNGKey(1), (s, m), 0, cfg.n_intents)
@@ -79,7 +79,8 @@ def fused_causal(game, params, conditions, keys, batch):
 
 
 def test_evaluation_gives_the_fused_functions_numbers(setup):
-    """Every figure of `mjcomm.metrics.Evaluation` against the fused functions from the same
+    """Every figure of `mjcomm.evaluation.metrics.Evaluation` against the fused functions from the
+    same
     keys: runs of 5 and 9 observer iterations, 4 iterations a rollout call."""
     cfg, configs, game, params, conditions, keys = setup
     got = M.Evaluation(game, params, conditions, configs, keys).run(params)

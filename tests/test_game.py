@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm import config as C
-from mjcomm import game as G
-from mjcomm.intents import intent_probs
+from mjcomm.core import config as C
+from mjcomm.core.intents import intent_probs
+from mjcomm.game import rules as G
 
 SMALL = dict(horizon=2, substeps=2, hidden_size=16, batch_size=512, n_intents=5, iterations=100)
 
@@ -80,10 +80,12 @@ def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm)
 
 
 def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_under_zipf(arm):
-    """intent_weighting='balanced' at curriculum stage 2 of N = 5: intents 0 and 1 are drawn
-    1 : 1 (not 2 : 1), and the penalty is lambda * (n0 * 4/3 * Phi0 + n1 * 2/3 * Phi1) / (B *
-    Phi_unit), the batch's estimate of E_p[Phi] with p = (2/3, 1/3); 'prior' is unchanged."""
-    from mjcomm.intents import training_draw
+    """intent_weighting='balanced' at curriculum stage 2 of N = 5, p = (2/3, 1/3) there:
+    intents 0 and 1 are drawn 1 : 1 (not 2 : 1); the penalty is lambda * (n0 * 4/3 * Phi0 +
+    n1 * 2/3 * Phi1) / (B * Phi_unit), the batch's estimate of E_p[Phi]; and the cross-entropy
+    reads the logits shifted by log(u_i / p_i), so a receiver whose logits tie (its posterior
+    under p is 1/2, 1/2) is read as (1/3, 2/3). 'prior' is unchanged."""
+    from mjcomm.core.intents import training_draw
 
     draw, weight = training_draw(jnp.asarray(intent_probs(5)), 2, True)
     assert_allclose(np.asarray(draw), [0.5, 0.5, 0, 0, 0], atol=1e-7)
@@ -97,27 +99,30 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     params = G.init_pair(game, jax.random.PRNGKey(1))
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
-    last["b"] = jnp.zeros_like(last["b"])  # a tie: argmax is intent 0, accuracy = its share
+    last["b"] = jnp.zeros_like(last["b"])  # logits tie
     loss = jax.jit(lambda p, c, k: G.pair_loss(game, p, c, k, False, 25))
     key = jax.random.PRNGKey(3)
     total, m = loss(params, game.condition(), key)
-    share0 = float(m["accuracy"])
-    assert abs(share0 - 0.5) < 0.07  # 512 draws, 1 : 1
+    share1 = float(m["accuracy"])  # the shifted logits favour intent 1: accuracy = its share
+    assert abs(share1 - 0.5) < 0.07  # 512 draws, 1 : 1
+    ce = (1 - share1) * np.log(3) + share1 * np.log(3 / 2)
+    assert_allclose(float(m["cross_entropy"]), ce, rtol=1e-5)
     phi = np.asarray(m["energy_per_intent"], np.float64)[:2]
     assert np.all(phi > 0)
-    expected = share0 * 4 / 3 * phi[0] + (1 - share0) * 2 / 3 * phi[1]
+    expected = (1 - share1) * 4 / 3 * phi[0] + share1 * 2 / 3 * phi[1]
     penalty = float(total) - float(m["cross_entropy"])
     assert_allclose(penalty, 2.0 * expected / float(game.condition().energy_unit), rtol=1e-4)
-    # the same draws under 'prior' come 2 : 1, and the penalty is lambda * mean(Phi) / Phi_unit
+    # the same draws under 'prior' come 2 : 1, the tie reads 1/2, 1/2 and the penalty is
+    # lambda * mean(Phi) / Phi_unit
     prior = G.make_game(arm, cfg)
     total, m = jax.jit(lambda p, c, k: G.pair_loss(prior, p, c, k, False, 25))(
         params, prior.condition(), key
     )
-    assert abs(float(m["accuracy"]) - 2 / 3) < 0.07
+    assert abs(float(m["accuracy"]) - 2 / 3) < 0.07  # argmax of the tie is intent 0
+    assert_allclose(float(m["cross_entropy"]), np.log(2), rtol=1e-5)
     unit = float(prior.condition().energy_unit)
-    assert_allclose(
-        float(total) - float(m["cross_entropy"]), 2.0 * float(m["energy"]) / unit, rtol=1e-5
-    )
+    penalty = float(total) - float(m["cross_entropy"])
+    assert_allclose(penalty, 2.0 * float(m["energy"]) / unit, rtol=1e-5)
 
 
 @pytest.mark.parametrize(

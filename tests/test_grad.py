@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjcomm import arm as A
-from mjcomm import config as C
-from mjcomm import game as G
+from mjcomm.core import config as C
+from mjcomm.game import rules as G
+from mjcomm.physics import arm as A
 
 from .conftest import REPO
 

@@ -6,10 +6,10 @@ import jax
 import numpy as np
 import pytest
 
-from mjcomm import config as C
-from mjcomm import game as G
-from mjcomm import grid as Gr
-from mjcomm import population as Pop
+from mjcomm.core import config as C
+from mjcomm.game import rules as G
+from mjcomm.training import grid as Gr
+from mjcomm.training import population as Pop
 
 from .conftest import TINY
 
@@ -77,7 +77,7 @@ def test_padded_weights_stay_zero(grid_run):
 def test_a_grid_in_a_process_other_than_the_primary_writes_nothing(grid_run, tmp_path, monkeypatch):
     """Every process of a multi-process grid trains; only process 0 writes (here this process
     is told it is not): no grid.json, checkpoint, run directory or summary."""
-    from mjcomm import sharding as S
+    from mjcomm.core import sharding as S
 
     trained, _ = grid_run
     names, cfgs = trained.names, trained.configs

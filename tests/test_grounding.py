@@ -4,8 +4,8 @@ import importlib.util
 
 import pytest
 
-from mjcomm import config as C
-from mjcomm import grid as Gr
+from mjcomm.core import config as C
+from mjcomm.training import grid as Gr
 
 from .conftest import REPO
 

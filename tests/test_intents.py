@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm.intents import intent_probs, majority_baseline, sample_intents
+from mjcomm.core.intents import intent_probs, majority_baseline, sample_intents
 
 
 def test_zipf_closed_form():

@@ -1,32 +1,84 @@
-"""The library's layout: its modules import one another without a cycle, and nothing under
-mjcomm/ imports the recipes of train/ or eval/."""
+"""The library's layout: subpackages in layers whose imports run one way, no import cycle between
+modules (inside a subpackage too), and nothing under mjcomm/ imports the recipes of train/ or
+eval/."""
 
 import ast
 
+import pytest
+
 from .conftest import REPO
+
+LAYERS = ("physics", "core", "game", "evaluation", "training", "methods", "zs", "viz", "cli")
+"""mjcomm's subpackages, lowest first: a module may import its own subpackage and the ones below
+it, never one above (README.md, "Layout")."""
+
+
+def _modules() -> dict[str, object]:
+    """{dotted name below mjcomm (``game.rules``; a package's __init__ is ``game``): its path}."""
+    root = REPO / "mjcomm"
+    out = {}
+    for path in root.rglob("*.py"):
+        parts = list(path.relative_to(root).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts) or "__init__"] = path
+    return out
 
 
 def _imports() -> dict[str, set[str]]:
-    """{module: the mjcomm modules it imports}, at module level and inside functions alike; a
-    subpackage (mjcomm/methods/) is one module made of its files."""
-    root = REPO / "mjcomm"
-    files: dict[str, list] = {}
-    for p in root.rglob("*.py"):
-        files.setdefault(p.stem if p.parent == root else p.parent.name, []).append(p)
-    modules = set(files)
+    """{module: the mjcomm modules it imports}, at module level and inside functions alike. An
+    import of ``mjcomm.pkg.mod`` (or ``from mjcomm.pkg import mod``) is an edge to that module,
+    one of ``mjcomm.pkg`` to the package's __init__."""
+    modules = _modules()
+
+    def resolve(dotted: str) -> str | None:
+        while dotted and dotted not in modules:
+            dotted = dotted.rpartition(".")[0]
+        return dotted or None
+
     graph = {}
-    for name, paths in files.items():
+    for name, path in modules.items():
         deps = set()
-        nodes = [n for path in paths for n in ast.walk(ast.parse(path.read_text()))]
-        for node in nodes:
-            if isinstance(node, ast.ImportFrom) and node.module == "mjcomm":
-                deps |= {a.name for a in node.names if a.name in modules}
-            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("mjcomm."):
-                deps.add(node.module.split(".")[1])
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "mjcomm":
+                base = node.module.partition(".")[2]
+                for alias in node.names:
+                    full = f"{base}.{alias.name}" if base else alias.name
+                    target = full if full in modules else resolve(base)
+                    if target:
+                        deps.add(target)
             elif isinstance(node, ast.Import):
-                deps |= {a.name.split(".")[1] for a in node.names if a.name.startswith("mjcomm.")}
-        graph[name] = deps - {name, "__init__", "__main__"}
+                for alias in node.names:
+                    if alias.name.startswith("mjcomm."):
+                        target = resolve(alias.name.partition(".")[2])
+                        if target:
+                            deps.add(target)
+        graph[name] = deps - {name}
     return graph
+
+
+def _layer(module: str) -> str:
+    return module.split(".")[0]
+
+
+def test_every_module_sits_in_a_layer():
+    stray = [m for m in _modules() if _layer(m) not in (*LAYERS, "__init__", "__main__")]
+    assert not stray, f"modules outside the layers {LAYERS}: {stray}"
+
+
+def test_imports_run_down_the_layers():
+    graph = _imports()
+    rank = {layer: i for i, layer in enumerate(LAYERS)}
+    upward = [
+        f"{m} -> {d}"
+        for m, deps in graph.items()
+        if _layer(m) in rank
+        for d in deps
+        if _layer(d) in rank and rank[_layer(d)] > rank[_layer(m)]
+    ]
+    assert not upward, "imports against the layer order: " + ", ".join(sorted(upward))
+    # the physics imports nothing else of mjcomm
+    assert all(_layer(d) == "physics" for m in graph if _layer(m) == "physics" for d in graph[m])
 
 
 def test_the_library_imports_without_a_cycle():
@@ -42,10 +94,20 @@ def test_the_library_imports_without_a_cycle():
 
     for module in sorted(graph):
         visit(module, [module])
-    assert "jaxprs" in graph["linalg"] and "linalg" not in graph["batchlast"]
-    # the rules and the physics know nothing of methods, pools or the benchmark
-    for low in ("arm", "game", "envs", "agents", "population"):
-        assert not graph[low] & {"methods", "pool", "benchmark", "cli"}, low
+    assert "physics.jaxprs" in graph["physics.linalg"]
+    assert "physics.linalg" not in graph["physics.batchlast"]
+
+
+def test_the_checks_see_a_cycle_inside_a_subpackage_and_an_upward_import(monkeypatch):
+    """The checks above fail on a hand-built graph with a cycle inside `methods` and an import
+    of the benchmark from the rules."""
+    fake = {"methods": {"methods.gradient"}, "methods.gradient": {"methods"}, "game.rules": set()}
+    monkeypatch.setattr(__import__(__name__, fromlist=["_imports"]), "_imports", lambda: fake)
+    with pytest.raises(AssertionError, match="import cycle: methods -> methods.gradient"):
+        test_the_library_imports_without_a_cycle()
+    fake = {"game.rules": {"zs.benchmark"}, "zs.benchmark": set(), "physics.linalg": set()}
+    with pytest.raises(AssertionError, match="game.rules -> zs.benchmark"):
+        test_imports_run_down_the_layers()
 
 
 def test_the_library_does_not_import_its_recipes():

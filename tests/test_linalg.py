@@ -1,4 +1,4 @@
-"""The written-out Cholesky and triangular solves (`mjcomm.linalg`) against LAPACK through
+"""The written-out Cholesky and triangular solves (`mjcomm.physics.linalg`) against LAPACK through
 `jax.lax.linalg`, and the physics step that uses them against C MuJoCo and `mjx.step`."""
 
 import jax
@@ -9,9 +9,9 @@ from jax.extend import core
 from mujoco import mjx
 from numpy.testing import assert_allclose
 
-from mjcomm import arm as A
-from mjcomm import config as C
-from mjcomm import linalg as L
+from mjcomm.core import config as C
+from mjcomm.physics import arm as A
+from mjcomm.physics import linalg as L
 from tests.test_arm import K, c_reference
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm import metrics as M
+from mjcomm.evaluation import metrics as M
 
 
 def test_cp_stats_known_matrix():

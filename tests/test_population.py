@@ -4,8 +4,8 @@ import jax
 import numpy as np
 import pytest
 
-from mjcomm import population as Pop
-from mjcomm.intents import majority_baseline
+from mjcomm.core.intents import majority_baseline
+from mjcomm.training import population as Pop
 
 
 @pytest.fixture(scope="module")

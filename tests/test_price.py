@@ -1,4 +1,5 @@
-"""The price of a visible message (mjcomm.price) against closed forms and the game's rollouts."""
+"""The price of a visible message (mjcomm.physics.price) against closed forms and the game's
+rollouts."""
 
 from pathlib import Path
 
@@ -9,11 +10,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mjcomm import config as C
-from mjcomm import game as G
-from mjcomm import price as P
-from mjcomm.arm import energy, energy_scale, load_arm, rollout_torques
-from mjcomm.intents import intent_probs
+from mjcomm.core import config as C
+from mjcomm.core.intents import intent_probs
+from mjcomm.game import rules as G
+from mjcomm.physics import price as P
+from mjcomm.physics.arm import energy, energy_scale, load_arm, rollout_torques
 
 ARM1 = Path(__file__).resolve().parent / "assets" / "arm1.xml"
 
@@ -193,7 +194,7 @@ def test_a_half_turn_about_the_vertical_pairs_every_gesture_with_one_of_equal_pr
 
 
 def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
-    """eval/cheap_channels.py on the test arm: its table's price is mjcomm.price's for each
+    """eval/cheap_channels.py on the test arm: its table's price is mjcomm.physics.price's for each
     view, its energy term is lambda * price / full torque, and an existing --out is refused."""
     import importlib.util
     import json

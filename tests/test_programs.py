@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjcomm.programs import AheadOfTime
+from mjcomm.core.programs import AheadOfTime
 
 
 def test_ahead_of_time_matches_jit_and_gives_its_output_shapes():
@@ -73,8 +73,8 @@ def test_an_error_raised_while_the_program_runs_propagates_and_is_not_run_again(
 
 
 def test_compile_threads_from_the_environment(monkeypatch):
-    from mjcomm.config import ConfigError
-    from mjcomm.programs import compile_threads
+    from mjcomm.core.config import ConfigError
+    from mjcomm.core.programs import compile_threads
 
     monkeypatch.delenv("MJCOMM_COMPILE_THREADS", raising=False)
     assert compile_threads() is None
@@ -90,7 +90,7 @@ def test_compile_threads_from_the_environment(monkeypatch):
 def test_background_compiles_run_at_a_lower_priority_than_the_caller():
     """`background_pool` threads take the nice value `BACKGROUND_NICENESS`; the calling thread
     keeps its own (Linux gives each thread its own nice value)."""
-    from mjcomm import programs as P
+    from mjcomm.core import programs as P
 
     def own_niceness():
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())

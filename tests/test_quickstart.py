@@ -3,7 +3,7 @@ line exactly as bundled, lifts every pair's self-play well above the majority ba
 
 import json
 
-from mjcomm import config as C
+from mjcomm.core import config as C
 
 from .conftest import mjcomm_cli
 

@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjcomm import checkpoint as ckpt
 from mjcomm import cli
-from mjcomm import population as Pop
-from mjcomm import run as R
+from mjcomm.core import checkpoint as ckpt
+from mjcomm.training import population as Pop
+from mjcomm.training import run as R
 
 from .conftest import TINY, mjcomm_cli
 
@@ -161,7 +161,7 @@ def test_a_stop_asked_by_another_process_stops_this_one(tiny_setup, monkeypatch)
     gathered = []
 
     def allgather(x, tiled=False):
-        if tiled:  # `mjcomm.sharding.to_host`: this process holds every shard here
+        if tiled:  # `mjcomm.core.sharding.to_host`: this process holds every shard here
             return np.asarray(x)
         gathered.append(bool(x))
         return np.array([bool(x), True])  # the stop flags: this process, then the other one
@@ -189,7 +189,7 @@ def test_same_seed_gives_identical_runs(tiny_setup, tiny_run, tmp_path):
 def test_a_process_other_than_the_primary_writes_nothing(tiny_setup, tmp_path, monkeypatch):
     """In a multi-process run every process trains, and only process 0 writes (here this
     process is told it is not process 0): no file, no directory, the same summary."""
-    from mjcomm import sharding as S
+    from mjcomm.core import sharding as S
 
     cfg, _, trainer = tiny_setup
     monkeypatch.setattr(S, "is_primary", lambda: False)

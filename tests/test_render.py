@@ -15,8 +15,9 @@ import jax
 import numpy as np
 import pytest
 
-from mjcomm import cli, render
-from mjcomm import run as R
+from mjcomm import cli
+from mjcomm.training import run as R
+from mjcomm.viz import render
 
 
 def test_frames_are_not_blank_and_follow_the_state(arm):
@@ -238,7 +239,7 @@ def test_report_needs_a_finished_run(tmp_path, tiny_run, capsys):
 def test_quickstart_ends_with_the_report(tmp_path, monkeypatch, capsys):
     """quickstart trains, evaluates, then writes the report and prints its path (the three
     steps replaced by recorders: each is tested on its own above and in test_cli)."""
-    from mjcomm import report
+    from mjcomm.viz import report
 
     calls = []
     summary = {"majority_baseline": 0.4, "sp_accuracy": [0.9], "energy_per_intent": None}

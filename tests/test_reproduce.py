@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from mjcomm import config as C
-from mjcomm import reproduce as Rp
+from mjcomm.cli import reproduce as Rp
+from mjcomm.core import config as C
 
 
 def test_select_groups_and_names():
@@ -116,7 +116,7 @@ def test_markdown_puts_every_cell_beside_the_paper():
 
 
 def test_paper_figures_only_for_paper_experiments():
-    from mjcomm import paper
+    from mjcomm.evaluation import paper
 
     cfg = C.load_config(C.bundled_config_path("paper_n5_energy_curr")).to_dict()
     assert paper.paper_experiment(cfg) == "paper_n5_energy_curr"
@@ -130,8 +130,8 @@ def test_paper_figures_only_for_paper_experiments():
 def test_the_keys_that_do_not_change_an_experiment_are_one_list():
     """A paper run computed another way (linalg, remat, devices) or recorded before those keys
     existed is still that paper experiment, in the report as in reproduce's run matching."""
-    from mjcomm import grid as Gr
-    from mjcomm import paper
+    from mjcomm.evaluation import paper
+    from mjcomm.training import grid as Gr
 
     cfg = C.load_config(C.bundled_config_path("paper_n2_traj_nocurr"))
     other_way = cfg.replace(linalg="xla", remat=False, devices=2, checkpoint_every=100)
@@ -151,7 +151,7 @@ def test_a_reproduction_in_a_process_other_than_the_primary_writes_nothing(tmp_p
     """Every process of a multi-process reproduction trains and evaluates the grids; only
     process 0 writes (here this process is told it is not): no log, table or discrete result,
     and a --force start over leaves what is there alone."""
-    from mjcomm import sharding as S
+    from mjcomm.core import sharding as S
 
     monkeypatch.setattr(S, "is_primary", lambda: False)
     Rp.reproduce(tmp_path / "new", only=["discrete"], command="c", progress=False, log=print)
@@ -165,7 +165,7 @@ def test_a_reproduction_in_a_process_other_than_the_primary_writes_nothing(tmp_p
 def test_force_deletes_only_a_reproductions_folder(tmp_path):
     """--force starts a reproduction over, deleting its folder; a folder that holds no
     reproduction (a mistyped --out .) is refused with the fix, and nothing in it is touched."""
-    from mjcomm.run import RunDirError
+    from mjcomm.training.run import RunDirError
 
     (tmp_path / "work").mkdir()
     (tmp_path / "work" / "thesis.tex").write_text("x")
@@ -277,7 +277,7 @@ def test_resumed_reproduction_reports_every_invocation(tmp_path):
 def test_resume_evaluates_trained_runs_without_training_them(tmp_path, monkeypatch):
     """A part whose training finished but whose evaluation was cut off (summary.json, no
     eval.json) is only evaluated on --resume; a run without summary.json is trained."""
-    from mjcomm import grid as Gr
+    from mjcomm.training import grid as Gr
 
     base = C.load_config(Path(__file__).parent / "tiny.toml")
     configs = {
@@ -380,8 +380,8 @@ def test_runs_from_links_the_figure_of_the_same_runs_instead_of_drawing_it_again
 
 
 def _fake_source(root: Path, name: str, **overrides) -> Path:
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import run as R
+    from mjcomm.core import checkpoint as ckpt
+    from mjcomm.training import run as R
 
     cfg = C.load_config(C.bundled_config_path(name)).replace(**overrides)
     run = root / "runs" / name
@@ -424,7 +424,7 @@ def test_runs_from_refuses_other_experiments_and_unfinished_targets(tmp_path):
 def test_a_record_of_an_earlier_version_still_matches_its_hash():
     """The committed N = 2 runs were recorded before `linalg` existed: hashed as recorded, the
     config still matches, and only a changed value of the new field would not."""
-    from mjcomm import checkpoint as ckpt
+    from mjcomm.core import checkpoint as ckpt
 
     run = COMMITTED_N10.parent / "reproduce_h200_n2n5" / "runs" / "paper_n2_traj_curr"
     stored = json.loads((run / "config.json").read_text())
@@ -441,8 +441,8 @@ def test_a_record_of_an_earlier_version_still_matches_its_hash():
 def test_a_record_without_action_noise_ran_the_command_noise_whatever_the_default():
     """`action_noise` was added with 'command' and its default became 'disturbance': a record
     that lacks the key reads as 'command', hashes as recorded, and is still the paper's run."""
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import paper
+    from mjcomm.core import checkpoint as ckpt
+    from mjcomm.evaluation import paper
 
     assert C.Config().action_noise == "disturbance"
     run = COMMITTED_N10.parent / "reproduce_h200_n2n5" / "runs" / "paper_n2_traj_curr"
@@ -474,7 +474,7 @@ def checkpoint_lookup(monkeypatch):
 def test_resume_takes_a_record_without_the_fields_added_since(tmp_path, checkpoint_lookup):
     """`mjcomm train --resume` of a run recorded before a field existed gets past the record's
     hash check and looks for its checkpoint under that hash (stopped there: no training)."""
-    from mjcomm import checkpoint as ckpt
+    from mjcomm.core import checkpoint as ckpt
 
     out = tmp_path / "run"
     out.mkdir()
@@ -490,8 +490,8 @@ def test_resume_takes_a_record_without_the_fields_added_since(tmp_path, checkpoi
 
 def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, checkpoint_lookup):
     """The same for a grid checkpoint: an earlier grid.json's configs lack the new field."""
-    from mjcomm import checkpoint as ckpt
-    from mjcomm import grid as Gr
+    from mjcomm.core import checkpoint as ckpt
+    from mjcomm.training import grid as Gr
 
     cfg = C.load_config(Path(__file__).parent / "tiny.toml")
     configs = {"a": cfg, "b": cfg.replace(seed=1)}
@@ -508,7 +508,7 @@ def test_grid_resume_takes_a_grid_json_without_the_fields_added_since(tmp_path, 
 
 def test_grid_checkpoint_of_another_grid_names_what_differs(tmp_path, checkpoint_lookup):
     """The error for a grid.json of other configs names the runs and fields that differ."""
-    from mjcomm import grid as Gr
+    from mjcomm.training import grid as Gr
 
     cfg = C.load_config(Path(__file__).parent / "tiny.toml")
     configs = {"a": cfg, "b": cfg.replace(seed=1)}
@@ -529,7 +529,7 @@ def test_grid_checkpoint_of_another_grid_names_what_differs(tmp_path, checkpoint
 def test_the_beyond_table_sets_each_frequency_run_beside_its_paper_method_run(tmp_path):
     """Hand-built eval.json files: the table carries each run's figures, those of the
     paper-method run it is compared with, and the paper's observer figures for that cell."""
-    from mjcomm import checkpoint as ckpt
+    from mjcomm.core import checkpoint as ckpt
 
     def ev(sp, cp, energy_obs):
         return {

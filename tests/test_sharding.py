@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from mjcomm import sharding as S
+from mjcomm.core import sharding as S
 
 from .conftest import TINY
 
@@ -20,8 +20,11 @@ from pathlib import Path
 import mjcomm, jax
 from mjcomm import cli
 cli._enable_compilation_cache()
-from mjcomm import config as C, game as G, population as Pop, run as R
-from mjcomm.arm import load_arm
+from mjcomm.core import config as C
+from mjcomm.game import rules as G
+from mjcomm.training import population as Pop
+from mjcomm.training import run as R
+from mjcomm.physics.arm import load_arm
 assert jax.device_count() == 4, jax.devices()
 tiny, out = sys.argv[1], Path(sys.argv[2])
 cfg = C.load_config(tiny)  # devices = 0: all devices whose count divides P = 3, i.e. 3

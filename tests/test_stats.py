@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mjcomm import stats as S
+from mjcomm.evaluation import stats as S
 
 
 def test_iqm_trims_only_from_four_seeds():

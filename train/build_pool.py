@@ -1,9 +1,9 @@
 """Builds the partner pool of a suite: diverse agents frozen as code-free artifacts.
 
-    python train/build_pool.py --out mjcomm/pools/zs-v1 [--suite zs-v1] [--scale 0.25] [--seed 7]
+    python train/build_pool.py --out mjcomm/zs/pools/zs-v1 [--suite zs-v1] [--scale 0.25] [--seed 7]
 
-Per task, one population trained at once (`mjcomm.population.train`, each pair under its own
-condition), its pairs differing in how they were trained (the suite's recipe in `RECIPES`), all
+Per task, one population trained at once (`mjcomm.training.population.train`, each pair under its
+own condition), its pairs differing in how they were trained (the suite's recipe in `RECIPES`), all
 evaluated under the task's rules, plus one scripted, non-learned sender
 (`mjcomm.methods.baselines.scripted_table`) with a receiver fitted to it.
 - zs-v1: paper (torque curriculum) x 2 seeds, paper without it, the frequency-ordered method,
@@ -28,15 +28,15 @@ from pathlib import Path
 import jax
 
 import mjcomm  # noqa: F401  (XLA flags)
-from mjcomm import game as G
 from mjcomm import methods as M
-from mjcomm import pool as PL
-from mjcomm import population
-from mjcomm.agents import mlp_sender, receiver_logits
-from mjcomm.benchmark import self_play, suite_tasks
-from mjcomm.checkpoint import provenance
+from mjcomm.core.checkpoint import provenance
+from mjcomm.game import rules as G
+from mjcomm.game.agents import mlp_sender, receiver_logits
 from mjcomm.methods.baselines import ScriptedSender
 from mjcomm.methods.gradient import GradientMethod
+from mjcomm.training import population
+from mjcomm.zs import pool as PL
+from mjcomm.zs.benchmark import self_play, suite_tasks
 
 FAST = {"learning_rate": 3e-3, "hidden_size": 64}
 """zs-v2's members' own method settings."""

@@ -26,7 +26,7 @@ COMMON = dict(
     iterations=2000,
     log_every=50,
     eval_batch_size=4096,
-    # the physics step run batch-last (mjcomm.batchlast): on one H100 it trains the whole
+    # the physics step run batch-last (mjcomm.physics.batchlast): on one H100 it trains the whole
     # reproduction grid 2.4x faster than linalg = "xla" and changes float rounding only
     linalg="fused_batch_last",
 )

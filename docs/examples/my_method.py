@@ -9,7 +9,7 @@ Pairs never coordinate, so their codebooks differ: high SP, CP near chance.
 
 import jax
 
-from mjcomm.agents import receiver_logits
+from mjcomm.game.agents import receiver_logits
 from mjcomm.methods import Agents, Task
 from mjcomm.methods.baselines import fit_receivers, fresh_receivers
 

@@ -1,6 +1,6 @@
 """Baseline methods: a sender that ignores its intent (the floor), a scripted sender (no
 learning: one fixed gesture per intent, cheaper for more frequent intents), and REINFORCE, a
-model-free sender trained through `mjcomm.envs`. Each one's receivers learn by supervised
+model-free sender trained through `mjcomm.game.envs`. Each one's receivers learn by supervised
 learning on their sender's episodes (`fit_receivers`)."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjcomm import agents
-from mjcomm import game as G
-from mjcomm.intents import sample_intents
-from mjcomm.methods import Agents, SenderFn, Task, register
+from mjcomm.core.intents import sample_intents
+from mjcomm.game import agents
+from mjcomm.game import rules as G
+from mjcomm.methods.api import Agents, SenderFn, Task, register
 from mjcomm.methods.gradient import budget_shape
 
 

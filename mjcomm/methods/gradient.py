@@ -9,11 +9,11 @@ import math
 
 import jax
 
-from mjcomm import game as G
-from mjcomm import population
-from mjcomm.agents import mlp_sender, receiver_logits
-from mjcomm.config import from_dict
-from mjcomm.methods import Agents, Task, register
+from mjcomm.core.config import from_dict
+from mjcomm.game import rules as G
+from mjcomm.game.agents import mlp_sender, receiver_logits
+from mjcomm.methods.api import Agents, Task, register
+from mjcomm.training import population
 
 PAPER_EPISODES = 2500 * 1024
 """The paper's budget per pair: 2500 iterations (500 of them torque curriculum) of 1024 episodes."""
@@ -30,14 +30,14 @@ def budget_shape(episodes: int) -> tuple[int, int]:
 
 @dataclasses.dataclass
 class GradientMethod:
-    """Pairs trained by gradients through the physics (`mjcomm.population.train`).
+    """Pairs trained by gradients through the physics (`mjcomm.training.population.train`).
 
     Attributes:
         name: the method's name in tables.
         torque_curriculum: spend the first fifth of the iterations on the paper's torque
             curriculum (uniform intents, loss = Phi / Phi_unit, sender only).
         intent_curriculum: 'none' or 'frequency' (intents enter training in order of
-            frequency; `mjcomm.intents.curriculum_stage`).
+            frequency; `mjcomm.core.intents.curriculum_stage`).
         overrides: further `Config` keys of the method's own (learning_rate, hidden_size, ...);
             a task's rule keys cannot be overridden.
     """
@@ -49,7 +49,7 @@ class GradientMethod:
 
     def config(self, task: Task, n_pairs: int):
         """The training `Config` this method runs for ``task`` with ``n_pairs`` pairs."""
-        from mjcomm.methods import RULE_KEYS, MethodError
+        from mjcomm.methods.api import RULE_KEYS, MethodError
 
         ruled = sorted(set(self.overrides) & set(RULE_KEYS))
         if ruled:

@@ -1,4 +1,4 @@
-"""REINFORCE: a model-free sender trained through `mjcomm.envs`, its receiver by supervised
+"""REINFORCE: a model-free sender trained through `mjcomm.game.envs`, its receiver by supervised
 learning on the sender's episodes.
 
 A compact JAX implementation rather than a library's (Brax's PPO wants its own environment
@@ -18,10 +18,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjcomm import agents
-from mjcomm import game as G
-from mjcomm.envs import GestureEnv
-from mjcomm.methods import Agents, Task, register
+from mjcomm.game import agents
+from mjcomm.game import rules as G
+from mjcomm.game.envs import GestureEnv
+from mjcomm.methods.api import Agents, Task, register
 from mjcomm.methods.gradient import budget_shape
 
 

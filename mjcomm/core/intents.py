@@ -1,0 +1,91 @@
+"""Intent distributions: uniform and Zipf over N intents, and the majority baseline."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+DISTRIBUTIONS = ("uniform", "zipf")
+
+INTENT_CURRICULA = ("none", "frequency")
+"""``intent_curriculum``: ``none`` trains on every intent throughout; ``frequency`` trains in
+N stages of equal length, stage k (1-based) on the k most frequent intents only (see
+`curriculum_stage`)."""
+
+INTENT_WEIGHTINGS = ("prior", "balanced")
+"""``intent_weighting`` of protocol training: ``prior`` draws the training intents from their
+distribution, so the loss is E_p[CE] + lambda E_p[Phi] / Phi_unit; ``balanced`` draws them
+uniformly (over the intents in training), weights each episode's energy by p_i / u_i, and
+shifts the receiver's logits by log(u_i / p_i) in the cross-entropy (logit adjustment), so the
+loss is mean_i CE_i + lambda E_p[Phi] / Phi_unit: the sender must tell every intent apart
+equally, the energy is still the expected energy under p, and the receiver's own logits are
+still the posterior under p (see `training_draw`)."""
+
+
+def intent_probs(n_intents: int, distribution: str = "zipf", exponent: float = 1.0) -> np.ndarray:
+    """Probabilities (N,) of intents 0..N-1.
+
+    Zipf: p_i proportional to 1 / (i + 1)^exponent, so intent 0 is the most frequent
+    (N=2, exponent 1: [2/3, 1/3]; N=5 starts 0.438, 0.219; N=10 starts 0.341).
+    """
+    if n_intents < 2:
+        raise ValueError(f"n_intents={n_intents}: need at least 2 intents")
+    if distribution == "uniform":
+        return np.full(n_intents, 1.0 / n_intents)
+    if distribution == "zipf":
+        w = 1.0 / np.arange(1, n_intents + 1, dtype=np.float64) ** exponent
+        return w / w.sum()
+    raise ValueError(f"distribution={distribution!r}: use one of {DISTRIBUTIONS}")
+
+
+def majority_baseline(probs: np.ndarray) -> float:
+    """Accuracy of always guessing the most frequent intent."""
+    return float(np.max(probs))
+
+
+def sample_intents(key: jax.Array, probs: jax.Array, batch_size: int) -> jax.Array:
+    """Samples (batch_size,) int32 intents from ``probs`` by inverting the CDF of one uniform
+    draw per intent, so trailing zero-probability intents (padding) leave the draws unchanged."""
+    probs = jnp.asarray(probs)
+    cdf = jnp.cumsum(probs)
+    u = jax.random.uniform(key, (batch_size,), dtype=cdf.dtype) * cdf[-1]
+    last = jnp.max(jnp.nonzero(probs > 0, size=probs.shape[0], fill_value=0)[0])
+    return jnp.minimum(jnp.searchsorted(cdf, u, side="right"), last).astype(jnp.int32)
+
+
+def curriculum_stage(step: jax.Array, iterations: jax.Array, n_intents: jax.Array) -> jax.Array:
+    """How many of the most frequent intents training step ``step`` (0-based) of the frequency
+    curriculum draws: k = min(1 + step // ceil(iterations / N), N), N stages of equal length,
+    the last one with every intent. Works on Python ints and traced int arrays alike."""
+    stage = (iterations + n_intents - 1) // n_intents
+    return jnp.minimum(1 + step // stage, n_intents)
+
+
+def staged_probs(probs: jax.Array, k: jax.Array) -> jax.Array:
+    """(N,) ``probs`` restricted to the first ``k`` intents and renormalised over them."""
+    kept = jnp.where(jnp.arange(probs.shape[-1]) < k, probs, 0.0)
+    return kept / kept.sum(-1, keepdims=True)
+
+
+def training_draw(
+    probs: jax.Array, k: jax.Array, balanced: jax.Array | bool
+) -> tuple[jax.Array, jax.Array]:
+    """The distribution protocol training draws intents from, and each intent's energy weight.
+
+    Args:
+        probs: (N,) the intents' distribution p.
+        k: () how many of the most frequent intents are in training (`curriculum_stage`, or N).
+        balanced: () bool, ``intent_weighting = 'balanced'`` (see `INTENT_WEIGHTINGS`).
+
+    Returns:
+        draw (N,): p restricted to the first k intents and renormalised (``prior``), or uniform
+        over them (``balanced``); energy_weight (N,): p_i / draw_i over them (1 for ``prior``;
+        0 beyond k), so mean(energy_weight[i] * Phi) over draws i ~ draw is E_p[Phi].
+    """
+    target = staged_probs(probs, k)
+    active = jnp.arange(probs.shape[-1]) < k
+    uniform = active / jnp.maximum(jnp.sum(active), 1)
+    draw = jnp.where(balanced, uniform, target)
+    weight = jnp.where(active & (draw > 0), target / jnp.where(draw > 0, draw, 1.0), 0.0)
+    return draw, weight

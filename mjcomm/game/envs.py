@@ -1,0 +1,226 @@
+"""A functional environment of the sender's gesture episode, MuJoCo Playground style.
+
+``env = mjcomm.game.envs.load("gesture", config_overrides={"n_intents": 5})``; then pure, jit- and
+vmap-able ``state = env.reset(rng)`` and ``state = env.step(state, action)``. An episode is T
+policy steps; each holds ``squash(action + noise)`` on the motors for k physics steps of
+`mjx.step` (the noise as the rules place it, `mjcomm.game.rules.action_noise`). The environment runs
+the same policy step as `mjcomm.game.rules.play` (`mjcomm.physics.arm.policy_step_fn`), so an
+episode through it is the rollout the rules make.
+
+Reward: ``-lambda * dPhi / Phi_unit`` at every step (dPhi: the step's energy from the actuator
+forces), plus, at the last step, the receiver's log-probability of the true intent given the
+noisy view, when ``reset`` was given a receiver's parameters (`GestureEnv.receiver`); without
+one the communication term is zero and ``info['view']`` carries the view for a learner to use.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mjcomm.core import config as C
+from mjcomm.core.intents import sample_intents
+from mjcomm.game import agents
+from mjcomm.game import rules as G
+from mjcomm.physics.arm import (
+    Trajectory,
+    kinematic_step_energy,
+    load_arm,
+    policy_step_fn,
+    rollout_physics,
+    step_energy,
+)
+
+
+class EnvData(NamedTuple):
+    """The physical state: qpos (nq,), qvel (nv,), t () int32 policy steps done."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    t: jax.Array
+
+
+class State(NamedTuple):
+    """The environment's state (Playground's fields; no batch axis, vmap for a batch).
+
+    Attributes:
+        data: `EnvData`.
+        obs: (nq + nv + 1 + N,) the sender's observation (`mjcomm.game.agents.sender_observation`).
+        reward: () the last step's reward.
+        done: () 1.0 after the last policy step, else 0.0.
+        metrics: {'energy': () Phi so far, 'log_prob': () the receiver's log-probability of the
+            true intent (0 before the end or without a receiver)}.
+        info: {'intent': () int32; 'noise_command': (T, nu); 'noise_disturbance': (T, nv);
+            'joint_pos', 'joint_rot': (T, J, 3) poses so far; 'view': (T*J*6,) the receiver's
+            noisy trajectory view (zeros before the end); 'view_key'; 'receiver_params'}.
+    """
+
+    data: EnvData
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict
+    info: dict
+
+
+def default_config() -> C.Config:
+    """The rules' defaults (`mjcomm.core.config.Config`); only its rule keys matter here."""
+    return C.Config()
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GestureEnv:
+    """The sender's episode of the embodied referential game.
+
+    Attributes:
+        config: the rules (see `mjcomm.methods.RULE_KEYS`).
+        receiver: ``receiver(params, view) -> logits (N,)`` for the terminal reward (default:
+            mjcomm's MLP receiver).
+    """
+
+    config: C.Config
+    receiver: Callable[[Any, jax.Array], jax.Array] = agents.receiver_logits
+
+    def __post_init__(self):
+        game = G.make_game(load_arm(self.config.arm), self.config)
+        object.__setattr__(self, "game", game)
+        d0, physics = rollout_physics(game.arm, None, remat=False, linalg=self.config.linalg)
+        object.__setattr__(self, "_d0", d0)
+        object.__setattr__(
+            self, "_step", policy_step_fn(game.arm, physics, d0, self.config.substeps)
+        )
+
+    @property
+    def observation_size(self) -> int:
+        """nq + nv + 1 + N."""
+        arm = self.game.arm
+        return arm.nq + arm.nv + 1 + self.config.n_intents
+
+    @property
+    def action_size(self) -> int:
+        """nu: the pre-squash torque command."""
+        return self.game.arm.nu
+
+    def reset(
+        self, rng: jax.Array, receiver_params: Any = None, intent: jax.Array | None = None
+    ) -> State:
+        """A fresh episode: an intent from the task's distribution (or ``intent``), the
+        episode's action noise and view noise drawn from ``rng``."""
+        game, c, arm = self.game, self.config, self.game.arm
+        ki, ka, ko = jax.random.split(rng, 3)
+        if intent is None:
+            intent = sample_intents(ki, jnp.asarray(game.probs, jnp.float32), 1)[0]
+        noise = G.action_noise(game, ka, 1)
+        disturbance = (
+            noise.disturbance[0]
+            if noise.disturbance is not None
+            else jnp.zeros((c.horizon, arm.nv))
+        )
+        return self.reset_with_noise(intent, noise.command[0], disturbance, ko, receiver_params)
+
+    def reset_with_noise(
+        self,
+        intent: jax.Array,
+        noise_command: jax.Array,
+        noise_disturbance: jax.Array,
+        view_key: jax.Array,
+        receiver_params: Any = None,
+    ) -> State:
+        """An episode of ``intent`` under the given action noise (T, nu) and disturbance (T, nv)
+        (see `mjcomm.game.rules.ActionNoise`), the view's noise from ``view_key``."""
+        c, arm = self.config, self.game.arm
+        d0 = self._d0
+        intent = jnp.asarray(intent, jnp.int32)
+        data = EnvData(d0.qpos, d0.qvel, jnp.zeros((), jnp.int32))
+        n_joints = arm.n_joints
+        info = {
+            "intent": intent,
+            "noise_command": noise_command,
+            "noise_disturbance": noise_disturbance,
+            "joint_pos": jnp.zeros((c.horizon, n_joints, 3)),
+            "joint_rot": jnp.zeros((c.horizon, n_joints, 3)),
+            "view": jnp.zeros((c.horizon * n_joints * 6,)),
+            "view_key": view_key,
+            "receiver_params": receiver_params,
+        }
+        zero = jnp.zeros(())
+        return State(
+            data, self._obs(data, intent), zero, zero, {"energy": zero, "log_prob": zero}, info
+        )
+
+    def _obs(self, data: EnvData, intent: jax.Array) -> jax.Array:
+        progress = data.t.astype(data.qpos.dtype) / self.config.horizon
+        onehot = jax.nn.one_hot(intent, self.config.n_intents)
+        return agents.sender_observation(data.qpos, data.qvel, progress, onehot)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One policy step: ``squash(action + noise_command[t])`` on the motors for k physics
+        steps, with ``noise_disturbance[t]`` on the joints."""
+        game, c, arm = self.game, self.config, self.game.arm
+        info, t = state.info, state.data.t
+        low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+        ctrl = agents.squash(action + info["noise_command"][t], low, high)
+        out = self._step(state.data.qpos, state.data.qvel, ctrl, info["noise_disturbance"][t])
+        if c.energy_kind == "kinematic":
+            d_phi = kinematic_step_energy(state.data.qvel, out.qvel, arm.dof_inertia)
+        else:
+            d_phi = step_energy(
+                out.actuator_force[None], out.actuator_velocity[None], arm.timestep, c.energy_kind
+            )
+        data = EnvData(out.qpos, out.qvel, t + 1)
+        done = data.t >= c.horizon
+        info = dict(
+            info,
+            joint_pos=info["joint_pos"].at[t].set(out.joint_pos),
+            joint_rot=info["joint_rot"].at[t].set(out.joint_rot),
+        )
+        view = self.view(info["joint_pos"], info["joint_rot"], info["view_key"])
+        info["view"] = jnp.where(done, view, info["view"])
+        log_prob = jnp.zeros(())
+        if info["receiver_params"] is not None:
+            logits = self.receiver(info["receiver_params"], view)
+            log_prob = jnp.where(done, jax.nn.log_softmax(logits)[info["intent"]], 0.0)
+        reward = log_prob - c.energy_weight * d_phi / game.energy_unit
+        metrics = {"energy": state.metrics["energy"] + d_phi, "log_prob": log_prob}
+        return State(
+            data, self._obs(data, info["intent"]), reward, done.astype(jnp.float32), metrics, info
+        )
+
+    def view(self, joint_pos: jax.Array, joint_rot: jax.Array, key: jax.Array) -> jax.Array:
+        """The receiver's noisy trajectory view (T*J*6,) of poses (T, J, 3), as
+        `mjcomm.game.rules.observe` makes it for a batch of one."""
+        traj = Trajectory(joint_pos[None], joint_rot[None], *([None] * 6))
+        episodes = G.Episodes(None, traj, jnp.zeros((1,)))
+        return G.observe(self.game, episodes, key, "trajectory")[0]
+
+
+ENVS: dict[str, Callable[..., GestureEnv]] = {}
+"""Registered environments: name -> factory(config) -> env."""
+
+
+def register(name: str, overrides: dict | None = None) -> None:
+    """Registers the gesture environment under ``name`` with rule ``overrides``."""
+    ENVS[name] = lambda config: GestureEnv(config)
+    ENVS[name].overrides = dict(overrides or {})
+
+
+register("gesture")
+for _n in (2, 5, 10):
+    register(f"gesture-n{_n}", {"n_intents": _n})
+
+
+def load(name: str, config_overrides: dict | None = None) -> GestureEnv:
+    """The registered environment ``name`` with its config laid over `default_config`.
+
+    Raises:
+        mjcomm.core.config.ConfigError: an unknown name or a bad override.
+    """
+    if name not in ENVS:
+        raise C.ConfigError(f"unknown environment {name!r}: use one of {sorted(ENVS)}")
+    factory = ENVS[name]
+    config = C.from_dict({**factory.overrides, **(config_overrides or {})}, base=default_config())
+    return factory(config)

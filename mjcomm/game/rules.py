@@ -1,0 +1,570 @@
+"""The embodied referential game for one sender-receiver pair.
+
+intents -> sender rollouts on the arm (torques, through MJX) -> trajectory and energy ->
+noisy view (or energy alone) -> receiver -> loss = cross-entropy + lambda * Phi / Phi_unit.
+
+Senders learn by backpropagating the loss through the receiver and through the physics
+(SVG(inf)). Nothing here knows about populations, files or the CLI; a population vmaps these
+functions over its leading pair axis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjcomm.core.config import Config, ConfigError
+from mjcomm.core.intents import curriculum_stage, intent_probs, sample_intents, training_draw
+from mjcomm.game import agents
+from mjcomm.physics.arm import Arm, Trajectory, energy, energy_scale, rollout
+from mjcomm.physics.price import message_price
+
+
+class Condition(NamedTuple):
+    """One pair's experimental condition as traced data (a population stacks a (P,) axis).
+
+    Runs that differ only in these values share one compiled program and can train as one
+    population (see `mjcomm.training.grid`).
+
+    Attributes:
+        probs: (N_max,) intent probabilities; zero beyond the pair's own ``n_intents``.
+        n_intents: () int32, the pair's N (intents >= N do not exist for it).
+        energy_weight: () lambda of the energy penalty.
+        energy_unit: () Phi_unit (`penalty_unit`), in the units of Phi: the penalty divides Phi
+            by it, and energy receivers and observers read Phi in it.
+        energy_input: () bool, the receiver reads Phi / Phi_unit instead of the trajectory.
+        curriculum_iterations: () int32 torque-curriculum iterations before protocol training.
+        iterations: () int32 protocol-training iterations.
+        sigma_action: () sigma_a, the action noise's std (see `generate`).
+        noise_disturbance: () bool, the action noise is a joint disturbance the energy does not
+            charge (``action_noise='disturbance'``) instead of part of the command.
+        intent_curriculum: () bool, protocol training follows the frequency curriculum
+            (`mjcomm.core.intents.curriculum_stage`).
+        balanced_intents: () bool, ``intent_weighting = 'balanced'``: protocol training draws
+            intents uniformly and weights the energy by p_i / u_i
+            (`mjcomm.core.intents.training_draw`).
+    """
+
+    probs: jax.Array
+    n_intents: jax.Array
+    energy_weight: jax.Array
+    energy_unit: jax.Array
+    energy_input: jax.Array
+    curriculum_iterations: jax.Array
+    iterations: jax.Array
+    sigma_action: jax.Array
+    noise_disturbance: jax.Array
+    intent_curriculum: jax.Array
+    balanced_intents: jax.Array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Game:
+    """Static description of a game: the arm and the shapes every pair shares.
+
+    Attributes:
+        arm: the arm.
+        config: the run configuration (for a grid of runs: the first run's; only the fields
+            the runs share are read from it).
+        n_intents: N_max, the intent axis of every per-intent array (the run's N for one run).
+        receiver_size: D, a receiver's input size: the trajectory view's size if any receiver
+            reads the trajectory (`observation_size`), else 1. Energy receivers of a mixed grid
+            read Phi / Phi_unit padded with zeros.
+        energy_unit: Phi_unit of ``config`` (`penalty_unit`), in the units of Phi. Each pair
+            carries its own (`Condition.energy_unit`): the penalty divides by it and energy
+            receivers and observers read Phi in it; this one serves the torque curriculum and
+            callers that pass no condition.
+        probs: (N,) intent probabilities of ``config`` (its own N).
+        disturbs: whether any run applies its action noise as a joint disturbance (only then
+            do rollouts carry one).
+    """
+
+    arm: Arm
+    config: Config
+    n_intents: int
+    receiver_size: int
+    energy_unit: float
+    probs: np.ndarray
+    disturbs: bool = False
+
+    def observation_size(self, kind: str) -> int:
+        """Size of an observation of one kind: T*J*C for 'trajectory' (C = 6 channels per body
+        for ``view = "positions_rotations"``, 3 for ``"positions"``), 1 for 'energy'."""
+        if kind == "trajectory":
+            return self.config.horizon * self.arm.n_joints * view_channels(self.config.view)
+        return 1
+
+    def condition(self, config: Config | None = None) -> Condition:
+        """The `Condition` of ``config`` (default: the game's own), padded to N_max."""
+        c = config or self.config
+        return make_condition(c, self.n_intents, penalty_unit(self.arm, c))
+
+    def conditions(self, n_pairs: int | None = None) -> Condition:
+        """The game's own condition broadcast to (P,) (P = population_size when None)."""
+        n = n_pairs or self.config.population_size
+        return stack_conditions([self.condition()] * n)
+
+
+def view_channels(view: str) -> int:
+    """Channels a trajectory view shows of each body per policy step (see `observe`)."""
+    return 6 if view == "positions_rotations" else 3
+
+
+def penalty_unit(arm: Arm, config: Config) -> float:
+    """Phi_unit under ``config``'s rules: the energy penalty is lambda * Phi / Phi_unit, and
+    energy receivers and observers read Phi / Phi_unit.
+
+    ``energy_unit = "full_torque"``: full torque on every actuator for the whole episode
+    (`mjcomm.physics.arm.energy_scale`). ``"visible"``: the price of the smallest visible message,
+    the energy of the cheapest gesture a receiver tells from rest at d' = 3 under the run's view,
+    observation noise and action noise (`mjcomm.physics.price.message_price`), so lambda = 1 makes
+    that gesture cost one nat.
+    """
+    c = config
+    if c.energy_unit == "visible":
+        price = message_price(
+            arm,
+            c.horizon,
+            c.substeps,
+            c.sigma_pos,
+            c.sigma_rot,
+            c.sigma_action,
+            c.view,
+            energy_kind=c.energy_kind,
+        ).energy
+        if not np.isfinite(price):
+            raise ConfigError(
+                f"energy_unit='visible' with view={c.view!r}: no gesture of this arm moves what "
+                "that view shows, so a visible message has no price; use another view or "
+                "energy_unit='full_torque'"
+            )
+        return price
+    return energy_scale(arm, c.horizon, c.substeps, c.energy_kind)
+
+
+def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
+    """The `Condition` of ``config`` padded to ``n_max`` intents, with the penalty's unit
+    ``energy_unit`` (`penalty_unit`)."""
+    probs = np.zeros(n_max)
+    probs[: config.n_intents] = intent_probs(
+        config.n_intents, config.distribution, config.zipf_exponent
+    )
+    return Condition(
+        probs=jnp.asarray(probs, dtype=jnp.float32),
+        n_intents=jnp.asarray(config.n_intents, jnp.int32),
+        energy_weight=jnp.asarray(config.energy_weight, jnp.float32),
+        energy_unit=jnp.asarray(energy_unit, jnp.float32),
+        energy_input=jnp.asarray(config.receiver_input == "energy"),
+        curriculum_iterations=jnp.asarray(config.curriculum_iterations, jnp.int32),
+        iterations=jnp.asarray(config.iterations, jnp.int32),
+        sigma_action=jnp.asarray(config.sigma_action, jnp.float32),
+        noise_disturbance=jnp.asarray(config.action_noise == "disturbance"),
+        intent_curriculum=jnp.asarray(config.intent_curriculum == "frequency"),
+        balanced_intents=jnp.asarray(config.intent_weighting == "balanced"),
+    )
+
+
+def stack_trees(trees: list):
+    """Pytrees of one structure stacked along a new leading axis."""
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+def stack_conditions(conditions: list[Condition]) -> Condition:
+    """Stacks conditions along a new leading (P,) axis."""
+    return stack_trees(conditions)
+
+
+def tree_where(flag: jax.Array, new, old):
+    """``new`` where ``flag`` (a scalar) holds, else ``old``, leaf by leaf."""
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(flag, a, b), new, old)
+
+
+def split_runs(tree, p_run: int):
+    """Leading (R * P_run,) axis of every leaf cut into (R, P_run): consecutive pairs form a run."""
+    return jax.tree_util.tree_map(lambda x: x.reshape((-1, p_run) + x.shape[1:]), tree)
+
+
+def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> Game:
+    """The game of ``config``; with ``configs`` (a grid of runs), shapes fit all of them."""
+    configs = configs or [config]
+    n_max = max(c.n_intents for c in configs)
+    kinds = {c.receiver_input for c in configs}
+    view_size = config.horizon * arm.n_joints * view_channels(config.view)
+    size = view_size if "trajectory" in kinds else 1
+    probs = intent_probs(config.n_intents, config.distribution, config.zipf_exponent)
+    unit = penalty_unit(arm, config)
+    disturbs = any(c.action_noise == "disturbance" for c in configs)
+    if disturbs:
+        arm.actuator_moment()  # raises ArmError for an arm whose actuators cannot be disturbed
+    return Game(
+        arm=arm,
+        config=config,
+        n_intents=n_max,
+        receiver_size=size,
+        energy_unit=unit,
+        probs=probs,
+        disturbs=disturbs,
+    )
+
+
+class PairParams(NamedTuple):
+    """Parameters of one pair (a population stacks these with a leading (P,) axis)."""
+
+    sender: agents.Params
+    receiver: agents.Params
+
+
+class Episodes(NamedTuple):
+    """A batch of B episodes of one sender.
+
+    Attributes:
+        intents: (B,) int32 intents communicated.
+        trajectory: a Trajectory with leading (B,) axis.
+        energy: (B,) Phi(tau) of each episode, in the units of the energy kind.
+    """
+
+    intents: jax.Array
+    trajectory: Trajectory
+    energy: jax.Array
+
+
+def init_pair(game: Game, key: jax.Array, config: Config | None = None) -> PairParams:
+    """A fresh pair for ``config`` (default: the game's), padded to the game's shapes.
+
+    The weights are drawn at the config's own shapes (N, its receiver input) and padded with
+    zeros (`pad_pair`), so a pair starts the same whether it trains alone or in a grid.
+    """
+    c = config or game.config
+    ks, kr = jax.random.split(key)
+    arm = game.arm
+    sender = agents.sender_init(ks, arm.nq, arm.nv, arm.nu, c.n_intents, c.hidden_size)
+    receiver = agents.receiver_init(
+        kr, game.observation_size(c.receiver_input), c.n_intents, c.hidden_size
+    )
+    return pad_pair(game, PairParams(sender, receiver), c)
+
+
+def _resize(x: jax.Array, axis: int, size: int) -> jax.Array:
+    """``x`` cut or zero-padded at the end of ``axis`` (negative) to ``size``."""
+    n = x.shape[axis]
+    if size <= n:
+        return jax.lax.slice_in_dim(x, 0, size, axis=x.ndim + axis)
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (0, size - n)
+    return jnp.pad(x, pad)
+
+
+def _reshape_pair(params: PairParams, n_sender_in: int, n_receiver_in: int, n_out: int):
+    params = jax.tree_util.tree_map(lambda x: x, params)  # a copy to edit
+    first = params.sender["layers"][0]
+    first["w"] = _resize(first["w"], -2, n_sender_in)
+    rfirst, rlast = params.receiver["layers"][0], params.receiver["layers"][-1]
+    rfirst["w"] = _resize(rfirst["w"], -2, n_receiver_in)
+    rlast["w"] = _resize(rlast["w"], -1, n_out)
+    rlast["b"] = _resize(rlast["b"], -1, n_out)
+    return params
+
+
+def pad_pair(game: Game, params: PairParams, config: Config) -> PairParams:
+    """``params`` (any leading axes) of ``config``'s own shapes zero-padded to the game's.
+
+    The sender's one-hot input and the receiver's logits grow to N_max, an energy receiver's
+    input to D. Padded weights meet only zero inputs or masked logits, so their gradients are
+    zero and Adam leaves them at zero.
+    """
+    arm = game.arm
+    n_in = agents.sender_input_size(arm.nq, arm.nv, game.n_intents)
+    return _reshape_pair(params, n_in, game.receiver_size, game.n_intents)
+
+
+def unpad_pair(game: Game, params: PairParams, config: Config) -> PairParams:
+    """Inverse of `pad_pair`: ``params`` (any leading axes) at ``config``'s own shapes."""
+    arm = game.arm
+    n_in = agents.sender_input_size(arm.nq, arm.nv, config.n_intents)
+    size = game.observation_size(config.receiver_input)
+    return _reshape_pair(params, n_in, size, config.n_intents)
+
+
+SenderFn = Callable[[Any, jax.Array], jax.Array]
+"""sender(params, observation (nq + nv + 1 + N,)) -> action (nu,), the pre-squash command (see
+`mjcomm.game.agents.sender_observation`); the rules add the action noise and squash it."""
+
+
+class ActionNoise(NamedTuple):
+    """The action noise of B episodes as the rules apply it (see `action_noise`).
+
+    Attributes:
+        command: (B, T, nu) added to the sender's action before the squash (zero where the run
+            applies its noise as a disturbance).
+        disturbance: (B, T, nv) generalized force on the joints, N m, or None when no run of
+            the game disturbs.
+    """
+
+    command: jax.Array
+    disturbance: jax.Array | None
+
+
+def action_noise(
+    game: Game, key: jax.Array, n_episodes: int, condition: Condition | None = None
+) -> ActionNoise:
+    """Draws the action noise eps ~ N(0, sigma_a^2) per actuator and policy step of
+    ``n_episodes`` episodes and places it as ``condition`` (default: the game's own) says: in
+    the command before the squash, or as the joint disturbance half * eps beside the motors,
+    which the energy (from the actuator forces) does not include."""
+    c, arm = game.config, game.arm
+    cond = game.condition() if condition is None else condition
+    eps = cond.sigma_action * jax.random.normal(key, (n_episodes, c.horizon, arm.nu))
+    in_command = jnp.where(cond.noise_disturbance, 0.0, eps)
+    if not game.disturbs:
+        return ActionNoise(in_command, None)
+    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+    moment = jnp.asarray(arm.actuator_moment(), eps.dtype)  # (nu, nv)
+    scale = jnp.where(cond.noise_disturbance, 0.5 * (high - low), 0.0).astype(eps.dtype)
+    return ActionNoise(in_command, (eps * scale) @ moment)
+
+
+def sender_controller(
+    game: Game,
+    sender: Any,
+    intent: jax.Array,
+    command_noise: jax.Array,
+    policy: SenderFn = agents.mlp_sender,
+) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
+    """The `mjcomm.physics.arm.Controller` of one episode: ``policy`` with parameters ``sender``
+    reads (qpos, qvel, progress t / T, one-hot ``intent``) and its action plus ``command_noise[t]``
+    ((T, nu), before the bound) is squashed into the actuators' ctrlrange (N m)."""
+    c, arm = game.config, game.arm
+    low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
+    onehot = jax.nn.one_hot(intent, game.n_intents)
+
+    def controller(t, qpos, qvel):
+        progress = t.astype(qpos.dtype) / c.horizon
+        obs = agents.sender_observation(qpos, qvel, progress, onehot)
+        return agents.squash(policy(sender, obs) + command_noise[t], low, high)
+
+    return controller
+
+
+def play(
+    game: Game,
+    sender: Any,
+    intents: jax.Array,
+    noise: ActionNoise,
+    policy: SenderFn = agents.mlp_sender,
+) -> Episodes:
+    """Rolls out ``policy`` with parameters ``sender`` once per intent of ``intents`` (B,) under
+    the given ``noise``: torque = squash(action + noise.command), with noise.disturbance on the
+    joints; Phi from the simulator's actuator forces."""
+    c, arm = game.config, game.arm
+
+    def one(intent, command_noise, push, start):
+        traj = rollout(
+            arm,
+            sender_controller(game, sender, intent, command_noise, policy),
+            c.horizon,
+            c.substeps,
+            remat=c.remat,
+            linalg=c.linalg,
+            disturbance=push,
+            start=start,
+        )
+        return traj, energy(traj, arm.timestep, c.energy_kind, arm.dof_inertia)
+
+    # every episode starts at rest; the start state goes in batched (see `rollout`)
+    rest = arm.rest_data()
+    n = intents.shape[0]
+    start = (jnp.broadcast_to(rest.qpos, (n, arm.nq)), jnp.broadcast_to(rest.qvel, (n, arm.nv)))
+    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance, start)
+    return Episodes(intents, traj, phi)
+
+
+def generate(
+    game: Game,
+    sender: Any,
+    intents: jax.Array,
+    key: jax.Array,
+    condition: Condition | None = None,
+    policy: SenderFn = agents.mlp_sender,
+) -> Episodes:
+    """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``
+    (`action_noise`, then `play`). ``policy`` is the sender's function (default: mjcomm's MLP)."""
+    noise = action_noise(game, key, intents.shape[0], condition)
+    return play(game, sender, intents, noise, policy)
+
+
+def observe(
+    game: Game,
+    episodes: Episodes,
+    key: jax.Array,
+    kind: str,
+    energy_unit: jax.Array | float | None = None,
+) -> jax.Array:
+    """What an observer of one kind reads, (B, D).
+
+    'trajectory': joint positions with N(0, sigma_p) noise and, for ``view =
+    "positions_rotations"``, rotations with N(0, sigma_r) noise, flattened over (T, J, C).
+    'energy': Phi / ``energy_unit`` (a pair's `Condition.energy_unit`; default the game's own),
+    shape (B, 1).
+    """
+    c = game.config
+    if kind == "energy":
+        unit = game.energy_unit if energy_unit is None else energy_unit
+        return (episodes.energy / unit)[:, None]
+    traj = episodes.trajectory
+    kp, kr = jax.random.split(key)
+    pos = traj.joint_pos + c.sigma_pos * jax.random.normal(kp, traj.joint_pos.shape)
+    if c.view == "positions":
+        return pos.reshape(pos.shape[0], -1)
+    rot = traj.joint_rot + c.sigma_rot * jax.random.normal(kr, traj.joint_rot.shape)
+    view = jnp.concatenate([pos, rot], axis=-1)
+    return view.reshape(view.shape[0], -1)
+
+
+def receiver_view(
+    game: Game,
+    episodes: Episodes,
+    key: jax.Array,
+    energy_input: jax.Array,
+    energy_unit: jax.Array | float | None = None,
+) -> jax.Array:
+    """What a receiver reads, (B, D = game.receiver_size): its trajectory view, or Phi /
+    ``energy_unit`` (the pair's; default the game's own) zero-padded to D when ``energy_input``."""
+    phi = observe(game, episodes, key, "energy", energy_unit)
+    if game.receiver_size == 1:
+        return phi
+    view = observe(game, episodes, key, "trajectory")
+    padded = jnp.pad(phi, ((0, 0), (0, game.receiver_size - 1)))
+    return jnp.where(energy_input, padded, view)
+
+
+def mask_logits(logits: jax.Array, n_intents: jax.Array) -> jax.Array:
+    """Logits (..., N_max) with intents >= ``n_intents`` ruled out (set to -1e9)."""
+    valid = jnp.arange(logits.shape[-1]) < n_intents
+    return jnp.where(valid, logits, -1e9)
+
+
+def cross_entropy(logits: jax.Array, intents: jax.Array) -> jax.Array:
+    """Per-episode cross-entropy (B,), nats."""
+    return -jnp.take_along_axis(jax.nn.log_softmax(logits), intents[:, None], axis=-1)[:, 0]
+
+
+def energy_per_intent(game: Game, episodes: Episodes) -> jax.Array:
+    """Mean Phi per intent (N_max,); NaN for intents absent from the batch."""
+    n = game.n_intents
+    total = jax.ops.segment_sum(episodes.energy, episodes.intents, num_segments=n)
+    count = jax.ops.segment_sum(jnp.ones_like(episodes.energy), episodes.intents, num_segments=n)
+    return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan)
+
+
+def pair_loss(
+    game: Game,
+    params: PairParams,
+    condition: Condition,
+    key: jax.Array,
+    curriculum: jax.Array | bool = False,
+    step: jax.Array | int = 0,
+) -> tuple[jax.Array, dict]:
+    """One iteration's loss for one pair on a fresh batch, and its metrics.
+
+    Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
+    mean(Phi) / condition.energy_unit; with the frequency curriculum, protocol step ``step``
+    (0-based) draws only the k most frequent intents (`active_intents`), Zipf renormalised over
+    them, and the receiver's logits are masked to them. With ``balanced_intents`` the intents
+    are drawn uniformly over those k and each episode's Phi is weighted by p_i / u_i, so the
+    penalty is still lambda E_p[Phi] / Phi_unit (`mjcomm.core.intents.training_draw`). Torque
+    curriculum (``curriculum`` true): intents uniform over the pair's N, loss = mean(Phi) /
+    game.energy_unit (the receiver gets no gradient).
+
+    Returns:
+        loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
+        (mean Phi), energy_per_intent (N_max,), active_intents (k).
+    """
+    c = game.config
+    ki, ka, ko = jax.random.split(key, 3)
+    k = active_intents(condition, step)
+    uniform = (jnp.arange(game.n_intents) < condition.n_intents) / condition.n_intents
+    draw, weight = training_draw(condition.probs, k, condition.balanced_intents)
+    probs = jnp.where(curriculum, uniform, draw)
+    k = jnp.where(curriculum, condition.n_intents, k)
+    intents = sample_intents(ki, probs, c.batch_size)
+    episodes = generate(game, params.sender, intents, ka, condition)
+    obs = receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
+    logits = mask_logits(agents.receiver_logits(params.receiver, obs), k)
+    # balanced draws: the loss reads the logits shifted by log(draw_i / p_i) (logit adjustment),
+    # so the receiver's own logits stay the posterior under p (zero shift under 'prior')
+    logits = logits - jnp.log(jnp.where(weight > 0, weight, 1.0))
+    ce = jnp.mean(cross_entropy(logits, intents))
+    mean_phi = jnp.mean(episodes.energy)
+    expected_phi = jnp.mean(weight[intents] * episodes.energy)
+    penalty = condition.energy_weight * (expected_phi / condition.energy_unit)
+    loss = jnp.where(curriculum, mean_phi / game.energy_unit, ce + penalty)
+    metrics = {
+        "accuracy": jnp.where(
+            curriculum, jnp.nan, jnp.mean(jnp.argmax(logits, axis=-1) == intents)
+        ),
+        "cross_entropy": jnp.where(curriculum, jnp.nan, ce),
+        "energy": jnp.mean(episodes.energy),
+        "energy_per_intent": energy_per_intent(game, episodes),
+        "active_intents": k,
+    }
+    return loss, metrics
+
+
+def active_intents(condition: Condition, step: jax.Array | int) -> jax.Array:
+    """() int32 k: how many of the most frequent intents protocol step ``step`` (0-based) trains
+    on: the pair's N, or with the frequency curriculum `mjcomm.core.intents.curriculum_stage`."""
+    staged = curriculum_stage(jnp.asarray(step), condition.iterations, condition.n_intents)
+    return jnp.where(condition.intent_curriculum, staged, condition.n_intents).astype(jnp.int32)
+
+
+def accuracy_matrix(
+    game: Game,
+    senders: agents.Params,
+    receivers: agents.Params,
+    key: jax.Array,
+    batch_size: int,
+    condition: Condition | None = None,
+) -> jax.Array:
+    """Accuracy (P, P) of sender i decoded by receiver j on fresh intents from the distribution.
+
+    The diagonal is self-play; off-diagonal entries are cross-play. Every sender's episodes
+    (with its own action and observation noise) are shown to every receiver. All P pairs share
+    one ``condition`` (default: the game's own).
+    """
+    cond = game.condition() if condition is None else condition
+    n_pairs = jax.tree_util.tree_leaves(senders)[0].shape[0]
+    keys = jax.random.split(key, n_pairs)
+
+    def per_sender(sender, k):
+        ki, ka, ko = jax.random.split(k, 3)
+        intents = sample_intents(ki, cond.probs, batch_size)
+        episodes = generate(game, sender, intents, ka, cond)
+        obs = receiver_view(game, episodes, ko, cond.energy_input, cond.energy_unit)
+        logits = jax.vmap(agents.receiver_logits, in_axes=(0, None))(receivers, obs)
+        logits = mask_logits(logits, cond.n_intents)
+        return jnp.mean(jnp.argmax(logits, axis=-1) == intents[None], axis=-1)
+
+    return jax.vmap(per_sender)(senders, keys)
+
+
+def run_accuracy_matrices(
+    game: Game,
+    params: PairParams,
+    conditions: Condition,
+    keys: jax.Array,
+    batch_size: int,
+) -> jax.Array:
+    """`accuracy_matrix` of every run: (R, P_run, P_run) for pairs (R * P_run,) cut into runs of
+    ``population_size`` consecutive pairs that share a condition; run r draws with keys[r]."""
+    runs, cond = split_runs((params, conditions), game.config.population_size)
+    cond = jax.tree_util.tree_map(lambda x: x[:, 0], cond)  # a run's pairs share it
+
+    def one(p, cnd, key):
+        return accuracy_matrix(game, p.sender, p.receiver, key, batch_size, cnd)
+
+    return jax.vmap(one)(runs, cond, keys)

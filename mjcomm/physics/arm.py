@@ -1,0 +1,513 @@
+"""The physics: an MJCF arm on MuJoCo MJX, torque rollouts, trajectories and energy.
+
+This module knows nothing of games, agents or training. It loads an arm, checks that reverse-mode
+gradients can flow through `mjx.step` (no active constraints), and rolls out a torque controller
+for ``horizon`` policy steps, each held for ``substeps`` physics steps, with `jax.lax.scan`.
+Everything here is jit-, vmap- and grad-able.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjcomm.physics.linalg import with_linalg
+
+with contextlib.redirect_stdout(io.StringIO()):
+    # mujoco-mjx prints a notice when the optional Warp backend is absent; mjcomm uses impl='jax'.
+    from mujoco import mjx
+
+ENERGY_KINDS = ("torque_sq", "work", "kinematic")
+"""Energy measures: ``torque_sq`` is sum_t sum_a tau_a^2 dt in N^2 m^2 s; ``work`` is the
+mechanical work sum_t sum_a |tau_a * omega_a| dt in joules (N m); ``kinematic`` is the paper's
+eq. 2, sum_t sum_i (I_i (omega_t,i - omega_t-1,i))^2 over the T policy steps (omega_0 = 0:
+episodes start at rest), with I_i = `Arm.dof_inertia`, in (N m s)^2: the squared angular
+impulse that changes each joint's velocity, so it charges every change of motion an observer
+sees, whatever moved the arm."""
+
+
+class ArmError(ValueError):
+    """An MJCF arm that mjcomm cannot use; the message names the problem and the fix."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Arm:
+    """An articulated arm: the C model, its MJX copy and static facts about it.
+
+    Attributes:
+        path: where the MJCF came from.
+        mj_model: the C `mujoco.MjModel` (reference simulation, rendering).
+        model: the `mjx.Model` (impl='jax') used in rollouts.
+        joint_body_ids: (J,) ids of the bodies that carry joints; a receiver sees these "joints".
+        ctrl_low, ctrl_high: (nu,) actuator control range (N m for the bundled arm's motors).
+        timestep: physics step in seconds.
+    """
+
+    path: str
+    mj_model: mujoco.MjModel
+    model: mjx.Model
+    joint_body_ids: np.ndarray
+    ctrl_low: np.ndarray
+    ctrl_high: np.ndarray
+    timestep: float
+    _cache: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n_joints(self) -> int:
+        """J: number of articulated bodies (a receiver sees position and rotation of each)."""
+        return int(self.joint_body_ids.shape[0])
+
+    @property
+    def nu(self) -> int:
+        """Number of actuators (size of a torque command)."""
+        return int(self.mj_model.nu)
+
+    @property
+    def dof_inertia(self) -> np.ndarray:
+        """(nv,) I_i, kg m^2: the moment of inertia about each degree of freedom of everything
+        it moves, at the rest pose, armature included (MuJoCo's ``dof_M0``, the diagonal of the
+        joint-space mass matrix at qpos0)."""
+        return np.asarray(self.mj_model.dof_M0, dtype=np.float64)
+
+    @property
+    def nq(self) -> int:
+        return int(self.mj_model.nq)
+
+    @property
+    def nv(self) -> int:
+        return int(self.mj_model.nv)
+
+    def actuator_moment(self) -> np.ndarray:
+        """(nu, nv) the generalized force each unit of actuator force exerts (gear on the
+        actuator's degree of freedom), for arms whose actuators drive hinge or slide joints.
+
+        Raises:
+            ArmError: an actuator with another transmission (tendon, site, ball joint).
+        """
+        m = self.mj_model
+        moment = np.zeros((m.nu, m.nv))
+        for a in range(m.nu):
+            joint = int(m.actuator_trnid[a, 0])
+            ok = int(m.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT) and int(
+                m.jnt_type[joint]
+            ) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+            if not ok:
+                name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+                raise ArmError(
+                    f"actuator {name!r} does not drive a hinge or slide joint, so "
+                    "action_noise='disturbance' cannot apply its noise as a joint force; use "
+                    "action_noise='command'"
+                )
+            moment[a, m.jnt_dofadr[joint]] = m.actuator_gear[a, 0]
+        return moment
+
+    def init_data(self) -> mjx.Data:
+        """The reference pose (qpos0, at rest) as MJX data with kinematics computed."""
+        return mjx.kinematics(self.model, mjx.make_data(self.model))
+
+    def rest_data(self) -> mjx.Data:
+        """`init_data` as concrete arrays, computed once per arm and float width (even inside
+        traced code)."""
+        key = ("rest_data", jax.config.jax_enable_x64)
+        if key not in self._cache:
+            # one compiled call (op by op it takes seconds), concrete even inside a trace
+            compiled = jax.jit(self.init_data).lower().compile()
+            with jax.ensure_compile_time_eval():
+                self._cache[key] = compiled()
+        return self._cache[key]
+
+
+class Trajectory(NamedTuple):
+    """A rollout of ``horizon`` (T) policy steps of ``substeps`` (k) physics steps each.
+
+    The per-policy-step fields hold the state after that step (s_1 ... s_T).
+
+    Attributes:
+        joint_pos: (T, J, 3) world position of each articulated body's frame, metres.
+        joint_rot: (T, J, 3) world orientation of each articulated body as a rotation vector
+            (axis times angle, radians, angle in [0, pi]).
+        qpos: (T, nq) generalized positions.
+        qvel: (T, nv) generalized velocities.
+        ctrl: (T, nu) the command held during each policy step.
+        actuator_force: (T, k, nu) the force (torque, N m) the simulator applied at each physics
+            step; the energy is computed from this, not from the controller's output.
+        actuator_velocity: (T, k, nu) actuator velocity (rad/s) at each physics step.
+        substep_qpos: (T, k, nq) qpos after every physics step (for rendering at physics rate).
+    """
+
+    joint_pos: jax.Array
+    joint_rot: jax.Array
+    qpos: jax.Array
+    qvel: jax.Array
+    ctrl: jax.Array
+    actuator_force: jax.Array
+    actuator_velocity: jax.Array
+    substep_qpos: jax.Array
+
+
+def bundled_file(package: str, folder: str, filename: str) -> Path:
+    """A data file installed as ``mjcomm.<package>``, or found in the source tree's ``folder``
+    when mjcomm runs from a checkout on PYTHONPATH without being installed."""
+    try:
+        return Path(str(resources.files(f"mjcomm.{package}").joinpath(filename)))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parents[2] / folder / filename
+
+
+def bundled_arm_path(name: str = "arm4") -> Path:
+    """Path of an MJCF model shipped with mjcomm (``assets/NAME.xml``)."""
+    return bundled_file("assets", "assets", f"{name}.xml")
+
+
+def resolve_arm_path(arm: str) -> Path:
+    """A bundled arm's name (e.g. ``arm4``) or a path to an MJCF file."""
+    if "/" not in arm and not arm.endswith(".xml"):
+        path = bundled_arm_path(arm)
+        if not path.exists():
+            raise ArmError(f"no bundled arm named {arm!r}: use 'arm4' or a path to an MJCF file")
+        return path
+    return Path(arm)
+
+
+def check_model(m: mujoco.MjModel, where: str = "the arm") -> None:
+    """Raises ArmError if the model has no actuators or has constraints that break gradients."""
+    if m.nu == 0:
+        raise ArmError(f"{where} has no actuators: add a <motor> per joint degree of freedom")
+    contacts_off = bool(m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    colliding = np.flatnonzero((m.geom_contype != 0) | (m.geom_conaffinity != 0))
+    if not contacts_off and (colliding.size or m.npair):
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) or str(i) for i in colliding]
+        raise ArmError(
+            f"{where} can make contacts (geoms {names[:4]}): contacts break gradients through "
+            'mjx.step; add <flag contact="disable"/> to <option> or set contype=conaffinity=0'
+        )
+    limited = np.flatnonzero(m.jnt_limited)
+    if limited.size:
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, i) for i in limited]
+        raise ArmError(
+            f"{where} has joint limits on {names[:4]}: limits are constraints that break "
+            "gradients; remove range/limited from these joints"
+        )
+    if m.neq:
+        raise ArmError(f"{where} has {m.neq} equality constraint(s): remove them")
+    if m.ntendon and np.any(m.tendon_limited):
+        raise ArmError(f"{where} has tendon limits: remove them")
+    if np.any(m.dof_frictionloss > 0):
+        raise ArmError(f"{where} has joint frictionloss (a constraint): set frictionloss=0")
+    if not np.all(m.actuator_ctrllimited):
+        bad = np.flatnonzero(m.actuator_ctrllimited == 0)
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in bad]
+        raise ArmError(
+            f"{where} has actuators without ctrlrange ({names[:4]}): the policy bounds its "
+            'torques to ctrlrange, so give every actuator ctrlrange="lo hi"'
+        )
+
+
+def load_arm(arm: str | Path = "arm4") -> Arm:
+    """Loads an MJCF arm (a bundled name or a path), checks it and puts it on MJX (impl='jax').
+
+    Args:
+        arm: ``"arm4"`` (bundled) or a path to an MJCF file.
+
+    Returns:
+        An `Arm`.
+
+    Raises:
+        ArmError: missing or malformed file, no actuators, or constraints that break gradients.
+    """
+    path = resolve_arm_path(str(arm))
+    if not path.is_file():
+        raise ArmError(f"MJCF file not found: {str(path)!r}; pass 'arm4' or an existing .xml path")
+    try:
+        mj_model = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else "parse error"
+        raise ArmError(f"malformed MJCF {str(path)!r}: {first}") from None
+    check_model(mj_model, where=f"MJCF {str(path)!r}")
+    joint_bodies = sorted({int(b) for b in mj_model.jnt_bodyid})
+    model = mjx.put_model(mj_model, impl="jax")
+    return Arm(
+        path=str(path),
+        mj_model=mj_model,
+        model=model,
+        joint_body_ids=np.asarray(joint_bodies, dtype=np.int32),
+        ctrl_low=np.asarray(mj_model.actuator_ctrlrange[:, 0], dtype=np.float64),
+        ctrl_high=np.asarray(mj_model.actuator_ctrlrange[:, 1], dtype=np.float64),
+        timestep=float(mj_model.opt.timestep),
+    )
+
+
+def quat_to_rotvec(quat: jax.Array) -> jax.Array:
+    """Unit quaternions (..., 4) in MuJoCo's (w, x, y, z) order to rotation vectors (..., 3).
+
+    Smooth at the identity (where the naive formula divides by zero), angle in [0, pi].
+    """
+    sign = jnp.where(quat[..., :1] < 0, -1.0, 1.0)
+    q = quat * sign
+    w, v = q[..., 0], q[..., 1:]
+    s2 = jnp.sum(v * v, axis=-1)
+    small = s2 < 1e-12
+    s = jnp.sqrt(jnp.where(small, 1.0, s2))
+    scale = jnp.where(small, 2.0 / jnp.maximum(w, 1e-12), 2.0 * jnp.arctan2(s, w) / s)
+    return v * scale[..., None]
+
+
+Controller = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+"""controller(t, qpos, qvel) -> ctrl: t is the policy step index (int32 scalar), qpos (nq,),
+qvel (nv,), ctrl (nu,). Noise, intents and parameters live in the closure."""
+
+
+def physics_step_fn(arm: Arm, d0: mjx.Data) -> Callable:
+    """One `mjx.step` of ``arm`` from ``d0`` with its state and command replaced, as the
+    function ``(qpos (nq,), qvel (nv,), ctrl (nu,), qfrc (nv,)) -> (qpos, qvel,
+    actuator_force (nu,), actuator_velocity (nu,))`` of one example (rad, rad/s, N m); ``qfrc``
+    is an applied generalized force (a disturbance that no actuator exerts, N m)."""
+
+    def physics(qpos, qvel, ctrl, qfrc):
+        d = mjx.step(arm.model, d0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl, qfrc_applied=qfrc))
+        impl = getattr(d, "_impl", d)  # actuator_velocity moved behind Data._impl in mjx 3.x
+        return d.qpos, d.qvel, d.actuator_force, impl.actuator_velocity
+
+    return physics
+
+
+def rollout_step_fn(arm: Arm, d0: mjx.Data, remat: bool = True, linalg: str = "xla") -> Callable:
+    """`physics_step_fn` as `rollout` runs it: through ``linalg``
+    (`mjcomm.physics.linalg.with_linalg`) and, with ``remat``, rematerialised in reverse mode
+    (`jax.checkpoint`; ``fused_batch_last`` always recomputes the step, so it needs none). ``d0``
+    must be concrete for ``fused_batch_last``."""
+    physics = with_linalg(physics_step_fn(arm, d0), linalg)
+    if linalg == "fused_batch_last":  # it recomputes in reverse mode anyway
+        return physics
+    physics = jax.jit(physics)  # traced once per process for every program that calls it
+    return jax.checkpoint(physics) if remat else physics
+
+
+class PolicyStep(NamedTuple):
+    """One policy step's outcome (no batch axis): the state after it and what happened during it.
+
+    Attributes:
+        qpos: (nq,) and qvel: (nv,) the state after the step.
+        joint_pos: (J, 3) and joint_rot: (J, 3) world poses after the step (see `Trajectory`).
+        actuator_force: (k, nu) and actuator_velocity: (k, nu) at each physics step.
+        substep_qpos: (k, nq) qpos after each physics step.
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    joint_pos: jax.Array
+    joint_rot: jax.Array
+    actuator_force: jax.Array
+    actuator_velocity: jax.Array
+    substep_qpos: jax.Array
+
+
+def policy_step_fn(arm: Arm, physics: Callable, d0: mjx.Data, substeps: int) -> Callable:
+    """One policy step: ``ctrl`` held for ``substeps`` calls of ``physics`` (a
+    `rollout_step_fn`), as ``(qpos, qvel, ctrl (nu,), qfrc (nv,)) -> PolicyStep``. `rollout` and
+    `mjcomm.game.envs` both step through this, so an environment episode is a rollout."""
+    m = arm.model
+    body_ids = jnp.asarray(arm.joint_body_ids)
+
+    def physics_step(carry, _):
+        qpos, qvel, ctrl, qfrc = carry
+        qpos, qvel, force, velocity = physics(qpos, qvel, ctrl, qfrc)
+        return (qpos, qvel, ctrl, qfrc), (force, velocity, qpos)
+
+    def step(qpos, qvel, ctrl, qfrc):
+        (qpos, qvel, _, _), (force, velocity, sub_qpos) = jax.lax.scan(
+            physics_step, (qpos, qvel, ctrl, qfrc), None, length=substeps
+        )
+        # world poses of the new state (mjx.step leaves xpos/xquat at the pre-step pose)
+        d = mjx.kinematics(m, d0.replace(qpos=qpos, qvel=qvel))
+        return PolicyStep(
+            qpos,
+            qvel,
+            d.xpos[body_ids],
+            quat_to_rotvec(d.xquat[body_ids]),
+            force,
+            velocity,
+            sub_qpos,
+        )
+
+    return step
+
+
+def rollout_physics(
+    arm: Arm, data0: mjx.Data | None = None, remat: bool = True, linalg: str = "xla"
+) -> tuple[mjx.Data, Callable]:
+    """The start state and physics step function `rollout` uses: for ``data0``, or for the
+    rest pose (None) one step function per arm and settings, cached on the arm."""
+    if data0 is not None:
+        return data0, rollout_step_fn(arm, data0, remat, linalg)
+    # the rest pose as constants and one step function per arm, so every program of a process
+    # traces the same step: JAX caches the jitted step's tracing and transformations, and
+    # fused_batch_last's traced jaxpr (its step must close over no tracer) serves them all
+    d0 = arm.rest_data()
+    key = ("rest_step_fn", remat, linalg, jax.config.jax_enable_x64)
+    if key not in arm._cache:
+        arm._cache[key] = rollout_step_fn(arm, d0, remat, linalg)
+    return d0, arm._cache[key]
+
+
+def rollout(
+    arm: Arm,
+    controller: Controller,
+    horizon: int,
+    substeps: int,
+    data0: mjx.Data | None = None,
+    remat: bool = True,
+    linalg: str = "xla",
+    disturbance: jax.Array | None = None,
+    start: tuple[jax.Array, jax.Array] | None = None,
+) -> Trajectory:
+    """Rolls out a closed-loop torque controller from the rest pose (or ``data0``).
+
+    At each of ``horizon`` policy steps the controller reads the current qpos, qvel and returns a
+    command that is held for ``substeps`` calls of `mjx.step`.
+
+    The scans carry only (qpos, qvel): with no constraints, `mjx.step` of a time-invariant arm
+    depends on nothing else, so every step rebuilds its `mjx.Data` from ``data0``. With
+    ``remat`` each physics step is rematerialised (`jax.checkpoint`): reverse mode stores 2 nv
+    numbers per step instead of every intermediate of `mjx.step`, and recomputes the step's
+    forward pass in the backward pass. The values are the same either way. ``linalg``
+    ``"unrolled"`` writes out the step's Cholesky factorisations and triangular solves, and
+    ``"fused"`` also its matrix products, gathers and scatters (`mjcomm.physics.linalg`), and
+    ``"fused_batch_last"`` evaluates that, once vmapped, with the batch as the last axis of
+    every intermediate (`mjcomm.physics.batchlast`; reverse mode then always recomputes the step, so
+    ``remat`` changes nothing); the values are the same up to float rounding.
+
+    Args:
+        arm: the arm.
+        controller: ``controller(t, qpos, qvel) -> ctrl`` (see `Controller`).
+        horizon: T, number of policy steps (static).
+        substeps: k, physics steps per policy step (static).
+        data0: starting state; the rest pose when None.
+        remat: rematerialise every physics step in reverse mode.
+        linalg: one of `mjcomm.physics.linalg.LINALG_KINDS` (see `mjcomm.physics.linalg`).
+        disturbance: (T, nv) generalized forces (N m) applied to the joints during each policy
+            step, beside the actuators (``qfrc_applied``); the actuators' forces, and so the
+            energy, do not include them. None: no disturbance.
+        start: the initial (qpos (nq,), qvel (nv,)); None: ``data0``'s. Under `jax.vmap`,
+            passing the start state as a batched argument (though every episode shares it)
+            lets the scans be batched in one pass instead of two, which halves their tracing.
+
+    Returns:
+        A `Trajectory` for one episode (no batch axis; vmap for a batch).
+    """
+    m = arm.model
+    d0, physics = rollout_physics(arm, data0, remat, linalg)
+    if disturbance is None:
+        disturbance = jnp.zeros((horizon, m.nv), d0.qpos.dtype)
+    step = policy_step_fn(arm, physics, d0, substeps)
+
+    def policy_step(carry, t):
+        qpos, qvel = carry
+        ctrl = controller(t, qpos, qvel)
+        out = step(qpos, qvel, ctrl, disturbance[t])
+        return (out.qpos, out.qvel), (
+            out.joint_pos,
+            out.joint_rot,
+            out.qpos,
+            out.qvel,
+            ctrl,
+            out.actuator_force,
+            out.actuator_velocity,
+            out.substep_qpos,
+        )
+
+    carry = (d0.qpos, d0.qvel) if start is None else start
+    _, outs = jax.lax.scan(policy_step, carry, jnp.arange(horizon, dtype=jnp.int32))
+    return Trajectory(*outs)
+
+
+def rollout_torques(
+    arm: Arm,
+    torques: jax.Array,
+    substeps: int,
+    data0: mjx.Data | None = None,
+    linalg: str = "xla",
+) -> Trajectory:
+    """Rolls out an open-loop torque sequence ``torques`` (T, nu), each held for ``substeps``."""
+    torques = jnp.asarray(torques)
+    return rollout(
+        arm, lambda t, qpos, qvel: torques[t], torques.shape[0], substeps, data0, linalg=linalg
+    )
+
+
+def energy(
+    traj: Trajectory, timestep: float, kind: str = "torque_sq", inertia: np.ndarray | None = None
+) -> jax.Array:
+    """The energy Phi(tau) of a trajectory that started at rest (see `ENERGY_KINDS`).
+
+    Args:
+        traj: a trajectory; extra leading (batch) axes are kept.
+        timestep: physics step in seconds.
+        kind: ``torque_sq`` (sum tau^2 dt, N^2 m^2 s, from the simulator's actuator forces),
+            ``work`` (sum |tau * omega| dt, J) or ``kinematic`` (sum (I d omega)^2, (N m s)^2,
+            from the joint velocities after each policy step).
+        inertia: (nv,) `Arm.dof_inertia`; needed for ``kinematic`` only.
+
+    Returns:
+        Array of shape traj's leading axes (a scalar for one episode).
+    """
+    if kind == "kinematic":
+        if inertia is None:
+            raise ValueError("kinematic energy needs the arm's dof_inertia")
+        before = jnp.concatenate(
+            [jnp.zeros_like(traj.qvel[..., :1, :]), traj.qvel[..., :-1, :]], axis=-2
+        )
+        return jnp.sum(kinematic_step_energy(before, traj.qvel, inertia), axis=-1)
+    return step_energy(traj.actuator_force, traj.actuator_velocity, timestep, kind)
+
+
+def kinematic_step_energy(
+    qvel_before: jax.Array, qvel_after: jax.Array, inertia: np.ndarray
+) -> jax.Array:
+    """sum_i (I_i (omega_after,i - omega_before,i))^2 of one policy step, (N m s)^2; the inputs
+    (..., nv), the result their leading axes."""
+    return jnp.sum((jnp.asarray(inertia) * (qvel_after - qvel_before)) ** 2, axis=-1)
+
+
+def step_energy(
+    actuator_force: jax.Array, actuator_velocity: jax.Array, timestep: float, kind: str
+) -> jax.Array:
+    """Phi of the physics steps in ``actuator_force`` and ``actuator_velocity`` (..., T, k, nu),
+    summed over the last three axes (see `energy`; ``torque_sq`` and ``work`` only)."""
+    if kind == "torque_sq":
+        per_step = actuator_force**2
+    elif kind == "work":
+        per_step = jnp.abs(actuator_force * actuator_velocity)
+    else:
+        raise ValueError(f"energy kind {kind!r} is not a sum over physics steps: use `energy`")
+    return jnp.sum(per_step, axis=(-3, -2, -1)) * timestep
+
+
+def energy_scale(arm: Arm, horizon: int, substeps: int, kind: str = "torque_sq") -> float:
+    """A natural unit of energy for the arm: full torque on every actuator for the whole episode.
+
+    For ``work`` the unit is full torque at 1 rad/s; for ``kinematic``, the angular impulse of
+    full torque held for one policy step on every degree of freedom, squared, summed over the
+    T steps. Receivers read Phi divided by this and the energy penalty weighs Phi divided by
+    this, so lambda is dimensionless across arms.
+    """
+    tau_max = np.maximum(np.abs(arm.ctrl_low), np.abs(arm.ctrl_high))
+    duration = horizon * substeps * arm.timestep
+    if kind == "torque_sq":
+        return float(np.sum(tau_max**2) * duration)
+    if kind == "work":
+        return float(np.sum(tau_max) * duration)
+    if kind == "kinematic":
+        impulse = np.abs(arm.actuator_moment()).T @ tau_max * substeps * arm.timestep  # (nv,)
+        return float(horizon * np.sum(impulse**2))
+    raise ValueError(f"unknown energy kind {kind!r}: use one of {ENERGY_KINDS}")
