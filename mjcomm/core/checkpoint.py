@@ -9,6 +9,7 @@ renamed, so a reader never sees half a file.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import platform
@@ -81,18 +82,10 @@ def atomic_write_json(path: Path, obj: Any) -> None:
 
 
 def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Writes an .npz atomically (temporary file in the same directory, fsync, rename)."""
-    path = Path(path)
-    tmp = temporary_beside(path, ".npz")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Writes an .npz atomically (`atomic_write_bytes`)."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def _array_info(arrays: dict[str, np.ndarray]) -> dict:
