@@ -14,6 +14,8 @@ from mjcomm.physics import arm as A
 from mjcomm.physics import linalg as L
 from tests.test_arm import K, c_reference
 
+from .conftest import REPO
+
 
 @pytest.fixture(scope="module")
 def x64():
@@ -120,7 +122,10 @@ def _targets(jaxpr: core.Jaxpr, names=("cholesky", "triangular_solve")) -> int:
 
 
 def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
-    arm = A.load_arm("arm4")  # float64 under x64
+    """On the two-link test arm (a coupled tree of 6 hinges; its step compiles in a fraction of
+    arm4's time): every rewrite's values and gradients equal mjx.step's to float64 rounding.
+    The rollouts against C MuJoCo below run on arm4."""
+    arm = A.load_arm(str(REPO / "tests" / "assets" / "arm2.xml"))  # float64 under x64
     d0 = arm.init_data()
 
     def physics(qpos, qvel, ctrl):
