@@ -104,8 +104,13 @@ RULES_LAMBDAS = (0.01, 0.1, 1.0, 10.0)
 MAP_SIGMAS = (0.1, 0.3, 1.0)
 
 
-def _method(noise: str, curriculum: str, weighting: str = "prior") -> dict:
-    return dict(action_noise=noise, intent_curriculum=curriculum, intent_weighting=weighting)
+def _method(noise: str, curriculum: str, weighting: str = "prior", other_play="none") -> dict:
+    return dict(
+        action_noise=noise,
+        intent_curriculum=curriculum,
+        intent_weighting=weighting,
+        other_play=other_play,
+    )
 
 
 METHODS = {
@@ -115,9 +120,11 @@ METHODS = {
     "frequency_disturbance": _method("disturbance", "frequency"),
     "balanced_disturbance": _method("disturbance", "none", "balanced"),
     "balanced_frequency_disturbance": _method("disturbance", "frequency", "balanced"),
+    "mirror_frequency_disturbance": _method("disturbance", "frequency", other_play="mirror"),
 }
-"""The training methods compared: the paper's, each of the two changes alone, both, and each
-with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``). The noise
+"""The training methods compared: the paper's, each of the two changes alone, both, each
+with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
+project's method with other-play over the arm's mirror images (``other_play = 'mirror'``). The noise
 and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
 
@@ -179,6 +186,7 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "action_noise": cfg.action_noise,
         "intent_curriculum": cfg.intent_curriculum,
         "intent_weighting": cfg.intent_weighting,
+        "other_play": cfg.other_play,
         "energy_weight": cfg.energy_weight,
         "energy_unit": cfg.energy_unit,
         "penalty_unit": summary.get("energy_unit"),
@@ -275,12 +283,13 @@ def rules_table(rows: list[dict]) -> str:
 
 
 def method_of(row: dict) -> str:
-    """The `METHODS` name of a row's training (action noise, intent curriculum and weighting; a
-    row written before the weighting existed trained with 'prior')."""
+    """The `METHODS` name of a row's training (action noise, intent curriculum, weighting and
+    other-play; a row written before the last two existed trained with 'prior' and 'none')."""
     settings = {
         "action_noise": row["action_noise"],
         "intent_curriculum": row["intent_curriculum"],
         "intent_weighting": row.get("intent_weighting", "prior"),
+        "other_play": row.get("other_play", "none"),
     }
     return next(m for m, over in METHODS.items() if over == settings)
 

@@ -195,3 +195,40 @@ def test_missing_and_malformed_mjcf(tmp_path):
         A.load_arm(str(bad))
     with pytest.raises(A.ArmError, match="no bundled arm"):
         A.load_arm("arm7")
+
+
+def test_mirror_images_are_symmetries_of_c_mujoco(arm, torques):
+    """Each of arm4's mirror images (`Arm.mirror_signs`) maps a rollout to a rollout: C MuJoCo
+    driven by the mirrored torques s * tau moves every hinge by s * q, at large amplitude
+    (80% of full torque, 24 steps), and the energy from the actuator forces is unchanged. A
+    map that is not a symmetry (flipping the x hinges alone) fails the same check."""
+    m = arm.mj_model
+    body_ids = list(range(1, m.nbody))
+    signs = arm.mirror_signs()
+    assert signs.shape == (4, arm.nv) and np.all(signs[0] == 1)
+    act = np.abs(arm.actuator_moment()) > 0  # (nu, nv)
+    ref = c_reference(m, body_ids, torques, K)
+    for s in [*signs, np.where(np.arange(arm.nv) % 3 == 0, -1.0, 1.0)]:
+        mirrored = c_reference(m, body_ids, torques * (act @ s), K)
+        gap = np.abs(mirrored["qpos"] - ref["qpos"] * s).max()
+        if s.tolist() in signs.tolist():
+            assert gap < 1e-9, s
+            assert_allclose(np.sum(mirrored["force"] ** 2), np.sum(ref["force"] ** 2), rtol=1e-9)
+        else:
+            assert gap > 1e-3  # x hinges alone: not a symmetry, and the check sees it
+
+
+def test_mirror_signs_refuse_an_arm_off_the_vertical_axis(tmp_path):
+    path = tmp_path / "arm.xml"
+    off_axis = 'contype="0" conaffinity="0"/><geom type="sphere" pos="0.1 0 -0.3" size="0.05"'
+    path.write_text(
+        BASE.format(
+            flag='<flag contact="disable"/>',
+            joint="",
+            geom=off_axis + ' contype="0" conaffinity="0"',
+            act='<actuator><motor joint="h" ctrlrange="-1 1"/></actuator>',
+        )
+    )
+    with pytest.raises(A.ArmError, match="off the vertical axis.*use other_play='none'"):
+        A.load_arm(str(path)).mirror_signs()
+    assert A.load_arm("arm4_notwist").mirror_signs().shape == (4, 8)

@@ -125,12 +125,52 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     assert_allclose(penalty, 2.0 * float(m["energy"]) / unit, rtol=1e-5)
 
 
+def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
+    """other_play='mirror': a training episode whose sender acts as mirror image g moves the
+    arm exactly as g maps the episode of the sender itself from the same noise when the noise
+    is mirrored too; here without noise (sigma_a = 0): qpos and qvel map by g, Phi is equal.
+    The draws: uniform over the 4 images for a pair with other-play, the identity for one
+    without, and none at all for a game where no run plays it."""
+    cfg = C.Config(**SMALL, sigma_action=0.0, other_play="mirror")
+    game = G.make_game(arm, cfg)
+    assert game.mirrors and not G.make_game(arm, cfg.replace(other_play="none")).mirrors
+    params = G.init_pair(game, jax.random.PRNGKey(5))
+    intents = jnp.arange(5, dtype=jnp.int32)
+    key = jax.random.PRNGKey(6)
+    signs = jnp.asarray(arm.mirror_signs(), jnp.float32)
+    own = jax.jit(lambda s: G.generate(game, s, intents, key))(params.sender)
+    assert np.abs(np.asarray(own.trajectory.qpos)).max() > 0.01  # it moves
+    for g in range(4):
+        mirrors = jnp.broadcast_to(signs[g], (5, arm.nv))
+        image = jax.jit(lambda s, m: G.generate(game, s, intents, key, mirrors=m))(
+            params.sender, mirrors
+        )
+        s = np.asarray(signs[g])
+        assert_allclose(
+            np.asarray(image.trajectory.qpos), np.asarray(own.trajectory.qpos) * s, atol=2e-5
+        )
+        assert_allclose(np.asarray(image.energy), np.asarray(own.energy), rtol=1e-4)
+    drawn = G.training_mirrors(game, game.condition(), jax.random.PRNGKey(0), 4000)
+    rows = np.asarray(drawn)
+    counts = [np.sum(np.all(rows == np.asarray(signs[g]), axis=1)) for g in range(4)]
+    assert sum(counts) == 4000 and min(counts) > 900
+    plain = game.condition(cfg.replace(other_play="none"))
+    assert np.all(np.asarray(G.training_mirrors(game, plain, jax.random.PRNGKey(0), 8)) == 1)
+    assert (
+        G.training_mirrors(
+            G.make_game(arm, cfg.replace(other_play="none")), plain, jax.random.PRNGKey(0), 8
+        )
+        is None
+    )
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
         ({"action_noise": "motor"}, "action_noise='motor': use one of"),
         ({"intent_curriculum": "alphabetical"}, "intent_curriculum='alphabetical': use one of"),
         ({"intent_weighting": "inverse"}, "intent_weighting='inverse': use one of"),
+        ({"other_play": "rotations"}, "other_play='rotations': use one of"),
     ],
 )
 def test_bad_noise_or_curriculum_names_the_value(change, message):

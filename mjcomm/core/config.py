@@ -156,6 +156,16 @@ class Config:
         "mjcomm.core.intents.training_draw).",
         role="condition",
     )
+    other_play: str = _f(
+        "none",
+        "Other-play over the arm's symmetries in protocol training (beyond the paper): 'none', "
+        "or 'mirror' (each training episode's sender acts as one of the arm's 4 mirror images, "
+        "drawn uniformly: reflections x -> -x, y -> -y and the half turn about the vertical; "
+        "mjcomm.physics.arm.Arm.mirror_signs), so receivers read every mirror image of a "
+        "gesture as one intent and pairs cannot tell intents apart by a convention the "
+        "physics leaves to chance. Needs an arm built on the vertical axis.",
+        role="condition",
+    )
     curriculum_iterations: int = _f(
         0,
         "Torque curriculum: iterations of pre-training senders to minimise energy (0: off).",
@@ -204,6 +214,9 @@ class Config:
 
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
+
+OTHER_PLAYS = ("none", "mirror")
+"""``other_play``: none, or over the arm's mirror images (`mjcomm.game.rules.training_mirrors`)."""
 
 ABSENT_MEANS: dict[str, Any] = {"action_noise": "command"}
 """What a record (a run's config.json, a grid.json) that lacks a key ran with, for the keys
@@ -399,6 +412,10 @@ def validate(cfg: Config) -> None:
     need(
         cfg.intent_weighting in INTENT_WEIGHTINGS,
         f"intent_weighting={cfg.intent_weighting!r}: use one of {INTENT_WEIGHTINGS}",
+    )
+    need(
+        cfg.other_play in OTHER_PLAYS,
+        f"other_play={cfg.other_play!r}: use one of {OTHER_PLAYS}",
     )
     need(
         cfg.receiver_input in RECEIVER_INPUTS,

@@ -45,6 +45,8 @@ class Condition(NamedTuple):
             charge (``action_noise='disturbance'``) instead of part of the command.
         intent_curriculum: () bool, protocol training follows the frequency curriculum
             (`mjcomm.core.intents.curriculum_stage`).
+        other_play: () bool, ``other_play = 'mirror'``: each training episode's sender acts
+            as one of the arm's mirror images, drawn uniformly (`mirror_signs`).
         balanced_intents: () bool, ``intent_weighting = 'balanced'``: protocol training draws
             intents uniformly and weights the energy by p_i / u_i
             (`mjcomm.core.intents.training_draw`).
@@ -61,6 +63,7 @@ class Condition(NamedTuple):
     noise_disturbance: jax.Array
     intent_curriculum: jax.Array
     balanced_intents: jax.Array
+    other_play: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -82,6 +85,8 @@ class Game:
         probs: (N,) intent probabilities of ``config`` (its own N).
         disturbs: whether any run applies its action noise as a joint disturbance (only then
             do rollouts carry one).
+        mirrors: whether any run trains with other-play over the arm's mirror images (only
+            then do training rollouts carry a symmetry per episode).
     """
 
     arm: Arm
@@ -91,6 +96,7 @@ class Game:
     energy_unit: float
     probs: np.ndarray
     disturbs: bool = False
+    mirrors: bool = False
 
     def observation_size(self, kind: str) -> int:
         """Size of an observation of one kind: T*J*C for 'trajectory' (C = 6 channels per body
@@ -166,6 +172,7 @@ def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
         noise_disturbance=jnp.asarray(config.action_noise == "disturbance"),
         intent_curriculum=jnp.asarray(config.intent_curriculum == "frequency"),
         balanced_intents=jnp.asarray(config.intent_weighting == "balanced"),
+        other_play=jnp.asarray(config.other_play == "mirror"),
     )
 
 
@@ -201,6 +208,9 @@ def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> 
     disturbs = any(c.action_noise == "disturbance" for c in configs)
     if disturbs:
         arm.actuator_moment()  # raises ArmError for an arm whose actuators cannot be disturbed
+    mirrors = any(c.other_play == "mirror" for c in configs)
+    if mirrors:
+        arm.mirror_signs()  # raises ArmError for an arm whose mirror images are no symmetry
     return Game(
         arm=arm,
         config=config,
@@ -209,6 +219,7 @@ def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> 
         energy_unit=unit,
         probs=probs,
         disturbs=disturbs,
+        mirrors=mirrors,
     )
 
 
@@ -334,18 +345,31 @@ def sender_controller(
     intent: jax.Array,
     command_noise: jax.Array,
     policy: SenderFn = agents.mlp_sender,
+    mirror: jax.Array | None = None,
 ) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
     """The `mjcomm.physics.arm.Controller` of one episode: ``policy`` with parameters ``sender``
     reads (qpos, qvel, progress t / T, one-hot ``intent``) and its action plus ``command_noise[t]``
-    ((T, nu), before the bound) is squashed into the actuators' ctrlrange (N m)."""
+    ((T, nu), before the bound) is squashed into the actuators' ctrlrange (N m).
+
+    With ``mirror`` ((nv,) signs, a row of `mjcomm.physics.arm.Arm.mirror_signs`) the sender
+    acts as its mirror image g: it reads g(qpos, qvel) and its action is mapped by g, so the
+    arm moves as the mirror image of what the sender would do from the mirrored state."""
     c, arm = game.config, game.arm
     low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
     onehot = jax.nn.one_hot(intent, game.n_intents)
+    if mirror is not None:
+        to_actuators = jnp.asarray(np.abs(arm.actuator_moment()) > 0, mirror.dtype)  # (nu, nv)
+        mirror_u = to_actuators @ mirror
 
     def controller(t, qpos, qvel):
         progress = t.astype(qpos.dtype) / c.horizon
+        if mirror is not None:
+            qpos, qvel = mirror * qpos, mirror * qvel
         obs = agents.sender_observation(qpos, qvel, progress, onehot)
-        return agents.squash(policy(sender, obs) + command_noise[t], low, high)
+        action = policy(sender, obs)
+        if mirror is not None:
+            action = mirror_u * action
+        return agents.squash(action + command_noise[t], low, high)
 
     return controller
 
@@ -356,16 +380,18 @@ def play(
     intents: jax.Array,
     noise: ActionNoise,
     policy: SenderFn = agents.mlp_sender,
+    mirrors: jax.Array | None = None,
 ) -> Episodes:
     """Rolls out ``policy`` with parameters ``sender`` once per intent of ``intents`` (B,) under
     the given ``noise``: torque = squash(action + noise.command), with noise.disturbance on the
-    joints; Phi from the simulator's actuator forces."""
+    joints; Phi from the simulator's actuator forces. ``mirrors`` (B, nv): each episode's
+    mirror image of the sender (`sender_controller`), or None for the sender itself."""
     c, arm = game.config, game.arm
 
-    def one(intent, command_noise, push, start):
+    def one(intent, command_noise, push, start, mirror):
         traj = rollout(
             arm,
-            sender_controller(game, sender, intent, command_noise, policy),
+            sender_controller(game, sender, intent, command_noise, policy, mirror),
             c.horizon,
             c.substeps,
             remat=c.remat,
@@ -379,7 +405,7 @@ def play(
     rest = arm.rest_data()
     n = intents.shape[0]
     start = (jnp.broadcast_to(rest.qpos, (n, arm.nq)), jnp.broadcast_to(rest.qvel, (n, arm.nv)))
-    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance, start)
+    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance, start, mirrors)
     return Episodes(intents, traj, phi)
 
 
@@ -390,11 +416,24 @@ def generate(
     key: jax.Array,
     condition: Condition | None = None,
     policy: SenderFn = agents.mlp_sender,
+    mirrors: jax.Array | None = None,
 ) -> Episodes:
     """Rolls out ``sender`` once per intent in ``intents`` (B,), with action noise from ``key``
-    (`action_noise`, then `play`). ``policy`` is the sender's function (default: mjcomm's MLP)."""
+    (`action_noise`, then `play`). ``policy`` is the sender's function (default: mjcomm's MLP);
+    ``mirrors`` (B, nv) as in `play`."""
     noise = action_noise(game, key, intents.shape[0], condition)
-    return play(game, sender, intents, noise, policy)
+    return play(game, sender, intents, noise, policy, mirrors)
+
+
+def training_mirrors(game: Game, condition: Condition, key: jax.Array, n: int) -> jax.Array | None:
+    """(n, nv) each training episode's mirror image of the sender under other-play: one of
+    the arm's 4 (`mjcomm.physics.arm.Arm.mirror_signs`) drawn uniformly from ``key``, or the
+    identity for pairs without it; None when no run of the game plays it."""
+    if not game.mirrors:
+        return None
+    group = jnp.asarray(game.arm.mirror_signs(), jnp.float32)
+    drawn = group[jax.random.randint(key, (n,), 0, group.shape[0])]
+    return jnp.where(condition.other_play, drawn, jnp.ones_like(drawn))
 
 
 def observe(
@@ -492,7 +531,9 @@ def pair_loss(
     probs = jnp.where(curriculum, uniform, draw)
     k = jnp.where(curriculum, condition.n_intents, k)
     intents = sample_intents(ki, probs, c.batch_size)
-    episodes = generate(game, params.sender, intents, ka, condition)
+    # other-play: a key of its own, so that runs without it draw exactly as before
+    mirrors = training_mirrors(game, condition, jax.random.fold_in(key, 7), c.batch_size)
+    episodes = generate(game, params.sender, intents, ka, condition, mirrors=mirrors)
     obs = receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
     logits = mask_logits(agents.receiver_logits(params.receiver, obs), k)
     # balanced draws: the loss reads the logits shifted by log(draw_i / p_i) (logit adjustment),

@@ -111,6 +111,72 @@ class Arm:
             moment[a, m.jnt_dofadr[joint]] = m.actuator_gear[a, 0]
         return moment
 
+    def mirror_signs(self) -> np.ndarray:
+        """(4, nv) the arm's mirror symmetries in joint coordinates: for the identity, the
+        reflections x -> -x and y -> -y, and the half turn about the vertical axis, the sign
+        each hinge's angle (and torque, and velocity) takes under the map.
+
+        A reflection M = diag(m) maps a rotation about the body axis e_k by theta to one about
+        e_k by m_k det(M) theta, so a hinge about x keeps its sign under x -> -x and the y and
+        z hinges flip. These are exact symmetries of the dynamics (gravity is along -z) for
+        arms built on the vertical axis: hinge joints about body x, y or z, every body, its
+        centre of mass and every geom on the axis (x = y = 0) with axis-aligned frames, and
+        symmetric actuator ranges (``tests/test_arm.py`` checks the mirrored rollouts against C
+        MuJoCo).
+
+        Raises:
+            ArmError: an arm for which the maps are not symmetries (it names what breaks them).
+        """
+        m = self.mj_model
+
+        def fail(what: str):
+            raise ArmError(
+                f"{what}, so the arm's mirror images are not symmetries; use other_play='none'"
+            )
+
+        for j in range(m.njnt):
+            if int(m.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_HINGE):
+                fail(f"joint {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)!r} is not a hinge")
+            axis = np.abs(m.jnt_axis[j])
+            if np.sort(axis).tolist() != [0.0, 0.0, 1.0] or np.any(
+                np.abs(m.jnt_pos[j][:2]) > 1e-12
+            ):
+                name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+                fail(f"joint {name!r} has axis {m.jnt_axis[j].tolist()} at {m.jnt_pos[j].tolist()}")
+
+        def mat(quat) -> np.ndarray:
+            out = np.zeros(9)
+            mujoco.mju_quat2Mat(out, np.asarray(quat, np.float64))
+            return out.reshape(3, 3)
+
+        def axis_aligned(rot: np.ndarray) -> bool:  # a signed permutation that keeps z vertical
+            return bool(np.allclose(np.abs(rot).round(), np.abs(rot), atol=1e-9)) and bool(
+                np.isclose(abs(rot[2, 2]), 1.0)
+            )
+
+        for b in range(1, m.nbody):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
+            rot = mat(m.body_iquat[b])
+            inertia = rot @ np.diag(m.body_inertia[b]) @ rot.T  # in the body's frame
+            off = np.abs(inertia - np.diag(np.diag(inertia))).max()
+            on_axis = np.abs(np.concatenate([m.body_pos[b][:2], m.body_ipos[b][:2]])).max()
+            if on_axis > 1e-9 or not axis_aligned(mat(m.body_quat[b])) or off > 1e-9:
+                fail(f"body {name!r} or its centre of mass is off the vertical axis or turned")
+        for g in range(m.ngeom):
+            if int(m.geom_bodyid[g]) == 0:
+                continue
+            if np.abs(m.geom_pos[g][:2]).max() > 1e-9 or not axis_aligned(mat(m.geom_quat[g])):
+                name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+                fail(f"geom {name!r} is off the vertical axis or turned")
+        if not np.allclose(self.ctrl_low, -np.asarray(self.ctrl_high)):
+            fail("its actuator ranges are not symmetric about zero")
+        reflections = np.array([[1, 1, 1], [-1, 1, 1], [1, -1, 1], [-1, -1, 1]], np.float64)
+        signs = np.ones((4, m.nv))
+        for j in range(m.njnt):
+            k = int(np.argmax(np.abs(m.jnt_axis[j])))
+            signs[:, m.jnt_dofadr[j]] = reflections[:, k] * np.prod(reflections, axis=1)
+        return signs
+
     def init_data(self) -> mjx.Data:
         """The reference pose (qpos0, at rest) as MJX data with kinematics computed."""
         return mjx.kinematics(self.model, mjx.make_data(self.model))
