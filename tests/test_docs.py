@@ -24,3 +24,28 @@ def test_every_relative_link_of_the_readme_and_docs_resolves():
             if not (page.parent / target.split("#")[0]).exists():
                 broken.append(f"{page.name}: {target}")
     assert not broken, broken
+
+
+def test_every_mjcomm_import_in_the_readme_and_docs_resolves():
+    """Each ``from mjcomm... import NAME`` and ``import mjcomm...`` line of the README's and the
+    docs' code names a module and attribute that exist (the layout moved them once)."""
+    import importlib
+    import importlib.util
+    import re
+
+    pattern = re.compile(r"^\s*(?:from (mjcomm[\w.]*) import ([\w, ]+)|import (mjcomm[\w.]*))")
+    seen = 0
+    for page in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]:
+        for line in page.read_text().splitlines():
+            m = pattern.match(line)
+            if not m:
+                continue
+            seen += 1
+            module = importlib.import_module(m.group(1) or m.group(3))
+            for name in (m.group(2) or "").split(","):
+                name = name.strip().split(" as ")[0]
+                if name:
+                    assert hasattr(module, name) or importlib.util.find_spec(
+                        f"{module.__name__}.{name}"
+                    ), f"{page.name}: {line.strip()}"
+    assert seen >= 10
