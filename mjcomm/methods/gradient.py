@@ -83,3 +83,13 @@ register("paper_nocurr")(lambda: GradientMethod("paper_nocurr", torque_curriculu
 register("frequency")(
     lambda: GradientMethod("frequency", torque_curriculum=False, intent_curriculum="frequency")
 )
+register("mirror")(
+    lambda: GradientMethod(
+        "mirror",
+        torque_curriculum=False,
+        intent_curriculum="frequency",
+        overrides={"other_play": "mirror"},
+    )
+)
+"""``frequency`` with other-play over the arm's mirror images (``other_play = 'mirror'``;
+docs/grounding.md)."""
