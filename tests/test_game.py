@@ -140,11 +140,9 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
     signs = jnp.asarray(arm.mirror_signs(), jnp.float32)
     own = jax.jit(lambda s: G.generate(game, s, intents, key))(params.sender)
     assert np.abs(np.asarray(own.trajectory.qpos)).max() > 0.01  # it moves
+    mirrored = jax.jit(lambda s, m: G.generate(game, s, intents, key, mirrors=m))
     for g in range(4):
-        mirrors = jnp.broadcast_to(signs[g], (5, arm.nv))
-        image = jax.jit(lambda s, m: G.generate(game, s, intents, key, mirrors=m))(
-            params.sender, mirrors
-        )
+        image = mirrored(params.sender, jnp.broadcast_to(signs[g], (5, arm.nv)))
         s = np.asarray(signs[g])
         assert_allclose(
             np.asarray(image.trajectory.qpos), np.asarray(own.trajectory.qpos) * s, atol=2e-5

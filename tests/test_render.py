@@ -239,13 +239,14 @@ def test_report_needs_a_finished_run(tmp_path, tiny_run, capsys):
 def test_quickstart_ends_with_the_report(tmp_path, monkeypatch, capsys):
     """quickstart trains, evaluates, then writes the report and prints its path (the three
     steps replaced by recorders: each is tested on its own above and in test_cli)."""
+    from mjcomm.cli import runs
     from mjcomm.viz import report
 
     calls = []
     summary = {"majority_baseline": 0.4, "sp_accuracy": [0.9], "energy_per_intent": None}
     monkeypatch.setattr(R, "train_run", lambda *a, **k: calls.append("train") or summary)
-    monkeypatch.setattr(cli, "eval_run", lambda *a, **k: calls.append("eval") or {})
-    monkeypatch.setattr(cli, "format_eval", lambda ev, title: "evaluation")
+    monkeypatch.setattr(runs, "eval_run", lambda *a, **k: calls.append("eval") or {})
+    monkeypatch.setattr(runs, "format_eval", lambda ev, title: "evaluation")
 
     def fake_report(run_dir, force, gestures=None):
         calls.append(("report", Path(run_dir), force))
