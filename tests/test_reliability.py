@@ -230,6 +230,37 @@ def test_corrupted_and_mismatched_checkpoints_are_refused(tiny_run, tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+def test_a_checkpoint_from_before_a_condition_field_existed_resumes_to_the_same_run(
+    tiny_run, tmp_path
+):
+    """A checkpoint written before the condition fields ``balanced_intents`` and ``other_play``
+    existed (the same arrays without them) resumes, the fields taken from the config, and gives
+    bit-for-bit the uninterrupted run."""
+    import hashlib
+
+    out = tmp_path / "older"
+    npz = _unfinished_copy(tiny_run, out)
+    with np.load(npz) as stored:
+        arrays = {k: stored[k] for k in stored.files}
+    dropped = [k for k in arrays if k.endswith(("balanced_intents", "other_play"))]
+    assert len(dropped) == 2, sorted(arrays)
+    for k in dropped:
+        del arrays[k]
+    with open(npz, "wb") as fh:
+        np.savez(fh, **arrays)
+    manifest = json.loads((out / "checkpoint.json").read_text())
+    manifest["sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
+    (out / "checkpoint.json").write_text(json.dumps(manifest))
+    mjcomm_cli("train", "--resume", out, "--quiet")
+    assert (out / "metrics.jsonl").read_text() == (tiny_run / "metrics.jsonl").read_text()
+    ours, theirs = _arrays(out / "population.npz"), _arrays(tiny_run / "population.npz")
+    assert ours.keys() == theirs.keys()
+    for k in ours:
+        np.testing.assert_array_equal(ours[k], theirs[k], err_msg=k)
+    summary = [json.loads((d / "summary.json").read_text()) for d in (out, tiny_run)]
+    assert summary[0]["accuracy_matrix"] == summary[1]["accuracy_matrix"]
+
+
 def _poisoned(trainer, at_call, pair):
     """A trainer whose step puts NaN into one pair's receiver before its ``at_call``-th chunk
     (1-based): the first iteration of that chunk has a non-finite loss."""

@@ -103,12 +103,16 @@ def _read_npz(npz: Path) -> dict[str, np.ndarray]:
 
 
 def _restore(stored: dict[str, np.ndarray], like: Any, where: str) -> Any:
-    """``stored`` arrays in the structure of ``like``, every leaf's shape checked."""
+    """``stored`` arrays in the structure of ``like``, every leaf's shape checked. A concrete
+    array of ``like`` (not a `jax.ShapeDtypeStruct`) is the value of a leaf ``stored`` lacks."""
     leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(like)
     out = []
     for path, leaf in leaves_with_path:
         key = _path_str(path)
         expected = np.shape(leaf)
+        if key not in stored and not isinstance(leaf, jax.ShapeDtypeStruct):
+            out.append(np.asarray(leaf))
+            continue
         if key not in stored:
             raise CheckpointError(f"{where} lacks array {key!r}: it belongs to another config")
         value = stored[key]

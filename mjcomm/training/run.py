@@ -347,8 +347,12 @@ class TrainingStoppedError(RuntimeError):
 
 
 def state_like(trainer: Any, keys: jax.Array, conditions: G.Condition) -> Any:
-    """Shapes and dtypes of ``trainer``'s state (a template for `checkpoint.load_checkpoint`)."""
-    return jax.eval_shape(trainer.init, keys, conditions)
+    """Shapes and dtypes of ``trainer``'s state (a template for `checkpoint.load_checkpoint`),
+    with ``conditions`` themselves as its condition: they follow from the hash-checked config,
+    so a checkpoint written before a condition field existed restores with the field's value
+    (`checkpoint.load_checkpoint` takes a concrete leaf of the template for an array the
+    checkpoint lacks)."""
+    return jax.eval_shape(trainer.init, keys, conditions)._replace(condition=conditions)
 
 
 def train_run(
