@@ -121,11 +121,13 @@ METHODS = {
     "balanced_disturbance": _method("disturbance", "none", "balanced"),
     "balanced_frequency_disturbance": _method("disturbance", "frequency", "balanced"),
     "mirror_frequency_disturbance": _method("disturbance", "frequency", other_play="mirror"),
+    "rarest_first_disturbance": _method("disturbance", "rarest_first"),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
-project's method with other-play over the arm's mirror images (``other_play = 'mirror'``). The noise
-and method studies default to the first four."""
+project's method with other-play over the arm's mirror images (``other_play = 'mirror'``), and
+with the curriculum reversed, the most frequent intent entering last (``intent_curriculum =
+'rarest_first'``). The noise and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
 
 

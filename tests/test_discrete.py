@@ -140,10 +140,10 @@ def test_frequency_curriculum_stages_draw_and_mask_the_most_frequent_intents():
     probs = jnp.asarray(intent_probs(5, "zipf", 1.0))
     expected_k = {0: 1, 19: 1, 20: 2, 39: 2, 40: 3, 79: 4, 80: 5, 99: 5, 150: 5}
     for t, k in expected_k.items():
-        assert int(D.stage_intents(cfg, jnp.asarray(t))) == k, t
+        assert int(D.stage_intents(cfg, jnp.asarray(t))[1]) == k, t
     p2 = np.asarray(D.staged_probs(probs, jnp.asarray(2)))
     assert_allclose(p2, [2 / 3, 1 / 3, 0, 0, 0], rtol=1e-6)  # 1 : 1/2, renormalised
-    assert int(D.stage_intents(D.DiscreteConfig(n_intents=5), jnp.asarray(0))) == 5  # "none"
+    assert int(D.stage_intents(D.DiscreteConfig(n_intents=5), jnp.asarray(0))[1]) == 5  # "none"
     # masked: a receiver that would put all its mass on intent 4 may only choose among 0, 1
     energies = jnp.asarray(D.task_energies(1))
     sender = deterministic([0, 1, 2, 3, 4], 10)
@@ -153,6 +153,21 @@ def test_frequency_curriculum_stages_draw_and_mask_the_most_frequent_intents():
     assert_allclose(loss, np.log(2), rtol=1e-5)  # uniform over the two active intents
     with pytest.raises(ValueError, match="intent-curriculum"):
         D.validate(D.DiscreteConfig(intent_curriculum="alphabetical"))
+
+
+def test_rarest_first_curriculum_stages_draw_and_mask_the_rarest_intents():
+    """The same stages on the k rarest intents: stage 2 of N = 5 draws intents 3 and 4 in the
+    Zipf ratio 1/4 : 1/5, renormalised to 5/9 : 4/9, and the receiver chooses only among them."""
+    cfg = D.DiscreteConfig(n_intents=5, iterations=100, intent_curriculum="rarest_first")
+    for t, window in {0: (4, 1), 20: (3, 2), 80: (0, 5)}.items():
+        assert tuple(int(x) for x in D.stage_intents(cfg, jnp.asarray(t))) == window, t
+    probs = jnp.asarray(intent_probs(5, "zipf", 1.0))
+    p2 = np.asarray(D.staged_probs(probs, jnp.asarray(2), jnp.asarray(3)))
+    assert_allclose(p2, [0, 0, 0, 5 / 9, 4 / 9], rtol=1e-6)
+    energies = jnp.asarray(D.task_energies(1))
+    pair = D.DiscretePair(deterministic([0, 1, 2, 3, 4], 10), jnp.zeros((10, 5)).at[:, 0].set(BIG))
+    loss = float(D.expected_loss(pair, jnp.asarray(p2), energies, 0.0, 2, 3))
+    assert_allclose(loss, np.log(2), rtol=1e-5)  # uniform over the two active intents
 
 
 def test_frequency_curriculum_beats_plain_training_in_cross_play():

@@ -79,6 +79,34 @@ def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm)
     assert_allclose(intent_probs(5)[:2] / intent_probs(5)[:2].sum(), [2 / 3, 1 / 3])
 
 
+def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(arm):
+    """intent_curriculum='rarest_first', N = 5 over 100 iterations: the same 5 stages of 20,
+    on the k rarest intents. At step 25 (stage 2) only intents 3 and 4 are drawn, in the Zipf
+    ratio 1/4 : 1/5 = 5 : 4, and a receiver that would answer intent 0 can answer only 3 or 4;
+    at step 80 every intent is in."""
+    cfg = C.Config(**SMALL, intent_curriculum="rarest_first", energy_weight=0.0)
+    game = G.make_game(arm, cfg)
+    cond = game.condition()
+    windows = {0: (4, 1), 19: (4, 1), 20: (3, 2), 40: (2, 3), 79: (1, 4), 80: (0, 5), 150: (0, 5)}
+    for step, window in windows.items():
+        assert tuple(int(x) for x in G.active_window(cond, step)) == window, step
+    params = G.init_pair(game, jax.random.PRNGKey(1))
+    last = params.receiver["layers"][-1]
+    last["w"] = jnp.zeros_like(last["w"])
+    last["b"] = jnp.zeros_like(last["b"]).at[0].set(100.0)  # always "intent 0"
+    _, m = jax.jit(lambda p, c, k: G.pair_loss(game, p, c, k, False, 25))(
+        params, cond, jax.random.PRNGKey(2)
+    )
+    drawn = ~np.isnan(np.asarray(m["energy_per_intent"]))
+    assert drawn.tolist() == [False, False, False, True, True]
+    assert int(m["active_intents"]) == 2
+    assert_allclose(float(m["cross_entropy"]), np.log(2), rtol=1e-5)  # masked: 3 and 4 tie
+    assert abs(float(m["accuracy"]) - 5 / 9) < 0.07  # the tie's argmax is intent 3
+    # the frequency curriculum's window at the same step is intents 0 and 1
+    freq = game.condition(cfg.replace(intent_curriculum="frequency"))
+    assert tuple(int(x) for x in G.active_window(freq, 25)) == (0, 2)
+
+
 def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_under_zipf(arm):
     """intent_weighting='balanced' at curriculum stage 2 of N = 5, p = (2/3, 1/3) there:
     intents 0 and 1 are drawn 1 : 1 (not 2 : 1); the penalty is lambda * (n0 * 4/3 * Phi0 +

@@ -141,9 +141,11 @@ class Config:
     iterations: int = _f(2000, "Protocol-training iterations.", role="condition")
     intent_curriculum: str = _f(
         "none",
-        "Intent curriculum of protocol training: 'none', or 'frequency' (N stages of equal "
+        "Intent curriculum of protocol training: 'none', 'frequency' (N stages of equal "
         "length; stage k draws only the k most frequent intents, Zipf renormalised over "
-        "them, and receivers' logits are masked to them; mjcomm.core.intents.curriculum_stage).",
+        "them, and receivers' logits are masked to them, so the most frequent intent enters "
+        "first) or 'rarest_first' (the same stages on the k rarest intents, so the most "
+        "frequent enters last; mjcomm.core.intents.curriculum_window).",
         role="condition",
     )
     intent_weighting: str = _f(

@@ -8,10 +8,11 @@ import numpy as np
 
 DISTRIBUTIONS = ("uniform", "zipf")
 
-INTENT_CURRICULA = ("none", "frequency")
+INTENT_CURRICULA = ("none", "frequency", "rarest_first")
 """``intent_curriculum``: ``none`` trains on every intent throughout; ``frequency`` trains in
-N stages of equal length, stage k (1-based) on the k most frequent intents only (see
-`curriculum_stage`)."""
+N stages of equal length, stage k (1-based) on the k most frequent intents only, so the most
+frequent intent enters first; ``rarest_first`` runs the same stages on the k rarest intents,
+so the most frequent intent enters last (see `curriculum_window`)."""
 
 INTENT_WEIGHTINGS = ("prior", "balanced")
 """``intent_weighting`` of protocol training: ``prior`` draws the training intents from their
@@ -62,29 +63,48 @@ def curriculum_stage(step: jax.Array, iterations: jax.Array, n_intents: jax.Arra
     return jnp.minimum(1 + step // stage, n_intents)
 
 
-def staged_probs(probs: jax.Array, k: jax.Array) -> jax.Array:
-    """(N,) ``probs`` restricted to the first ``k`` intents and renormalised over them."""
-    kept = jnp.where(jnp.arange(probs.shape[-1]) < k, probs, 0.0)
+def curriculum_window(
+    step: jax.Array, iterations: jax.Array, n_intents: jax.Array, rarest_first: jax.Array | bool
+) -> tuple[jax.Array, jax.Array]:
+    """The intents that step ``step`` (0-based) of a curriculum trains on, as the window
+    [first, first + k) of intent indices: k = `curriculum_stage`, and first = 0 (``frequency``:
+    the k most frequent) or N - k (``rarest_first``: the k rarest). Returns (first, k)."""
+    k = curriculum_stage(step, iterations, n_intents)
+    return jnp.where(rarest_first, n_intents - k, 0), k
+
+
+def window_mask(n_max: int, k: jax.Array, first: jax.Array | int = 0) -> jax.Array:
+    """(n_max,) bool: the intents first <= i < first + k."""
+    i = jnp.arange(n_max)
+    return (i >= first) & (i < first + k)
+
+
+def staged_probs(probs: jax.Array, k: jax.Array, first: jax.Array | int = 0) -> jax.Array:
+    """(N,) ``probs`` restricted to the intents [first, first + k) (default: the first ``k``)
+    and renormalised over them."""
+    kept = jnp.where(window_mask(probs.shape[-1], k, first), probs, 0.0)
     return kept / kept.sum(-1, keepdims=True)
 
 
 def training_draw(
-    probs: jax.Array, k: jax.Array, balanced: jax.Array | bool
+    probs: jax.Array, k: jax.Array, balanced: jax.Array | bool, first: jax.Array | int = 0
 ) -> tuple[jax.Array, jax.Array]:
     """The distribution protocol training draws intents from, and each intent's energy weight.
 
     Args:
         probs: (N,) the intents' distribution p.
-        k: () how many of the most frequent intents are in training (`curriculum_stage`, or N).
+        k: () how many intents are in training (`curriculum_window`, or N).
         balanced: () bool, ``intent_weighting = 'balanced'`` (see `INTENT_WEIGHTINGS`).
+        first: () the first of them (`curriculum_window`; 0 without a curriculum).
 
     Returns:
-        draw (N,): p restricted to the first k intents and renormalised (``prior``), or uniform
-        over them (``balanced``); energy_weight (N,): p_i / draw_i over them (1 for ``prior``;
-        0 beyond k), so mean(energy_weight[i] * Phi) over draws i ~ draw is E_p[Phi].
+        draw (N,): p restricted to the k intents [first, first + k) and renormalised
+        (``prior``), or uniform over them (``balanced``); energy_weight (N,): p_i / draw_i over
+        them (1 for ``prior``; 0 elsewhere), so mean(energy_weight[i] * Phi) over draws
+        i ~ draw is E_p[Phi].
     """
-    target = staged_probs(probs, k)
-    active = jnp.arange(probs.shape[-1]) < k
+    target = staged_probs(probs, k, first)
+    active = window_mask(probs.shape[-1], k, first)
     uniform = active / jnp.maximum(jnp.sum(active), 1)
     draw = jnp.where(balanced, uniform, target)
     weight = jnp.where(active & (draw > 0), target / jnp.where(draw > 0, draw, 1.0), 0.0)

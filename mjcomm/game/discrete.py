@@ -27,7 +27,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjcomm.core.intents import INTENT_CURRICULA, curriculum_stage, intent_probs, staged_probs
+from mjcomm.core.intents import (
+    INTENT_CURRICULA,
+    curriculum_window,
+    intent_probs,
+    staged_probs,
+    window_mask,
+)
 
 PAPER = {
     1: {"sp": (0.97, 0.97), "cp_zipf": (0.15, 0.12), "cp_energy": (0.58, 0.22), "majority": 0.44},
@@ -81,18 +87,20 @@ class DiscreteConfig:
     anneal_fraction: float = 0.5
     """Share of the iterations over which lambda is annealed."""
     intent_curriculum: str = "none"
-    """'none', or 'frequency': training runs in N equal stages, and stage k draws only the k
-    most frequent intents (Zipf renormalised over them; receivers' logits masked to them), so
-    each new intent must find an action the earlier ones left free (see `stage_intents`)."""
+    """'none', 'frequency' or 'rarest_first': training runs in N equal stages, and stage k
+    draws only the k most frequent intents ('frequency') or the k rarest ('rarest_first'),
+    Zipf renormalised over them, receivers' logits masked to them, so each new intent must
+    find an action the earlier ones left free (see `stage_intents`)."""
 
 
-def stage_intents(cfg: DiscreteConfig, t: jax.Array) -> jax.Array:
-    """How many of the most frequent intents iteration ``t`` trains on: all N without a
-    curriculum; with ``intent_curriculum = 'frequency'``, `mjcomm.core.intents.curriculum_stage`
-    (N stages of equal length, the last one with every intent)."""
+def stage_intents(cfg: DiscreteConfig, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The intents [first, first + k) iteration ``t`` trains on, as (first, k): all N (0, N)
+    without a curriculum; with one, `mjcomm.core.intents.curriculum_window` (N stages of
+    equal length, the last one with every intent)."""
     if cfg.intent_curriculum == "none":
-        return jnp.asarray(cfg.n_intents)
-    return curriculum_stage(t, cfg.iterations, cfg.n_intents)
+        return jnp.asarray(0), jnp.asarray(cfg.n_intents)
+    rarest = cfg.intent_curriculum == "rarest_first"
+    return curriculum_window(t, cfg.iterations, cfg.n_intents, rarest)
 
 
 class DiscretePair(NamedTuple):
@@ -111,15 +119,16 @@ def expected_loss(
     energies: jax.Array,
     energy_weight: float,
     n_active: jax.Array | None = None,
+    first: jax.Array | int = 0,
 ) -> jax.Array:
     """Exact expected loss sum_i p(i) sum_a pi(a|i) [-log rho(i|a) + lambda Phi(a)].
 
-    ``n_active``: the receiver's softmax runs over the first ``n_active`` intents only (the
-    others' logits masked); None: over all. Intents with p(i) = 0 add nothing."""
+    ``n_active``: the receiver's softmax runs over the ``n_active`` intents from ``first`` only
+    (the others' logits masked); None: over all. Intents with p(i) = 0 add nothing."""
     pi = jax.nn.softmax(pair.sender, axis=-1)  # (N, A)
     logits = pair.receiver
     if n_active is not None:
-        logits = jnp.where(jnp.arange(logits.shape[-1]) < n_active, logits, -1e9)
+        logits = jnp.where(window_mask(logits.shape[-1], n_active, first), logits, -1e9)
     log_rho = jax.nn.log_softmax(logits, axis=-1)  # (A, N)
     ce = -jnp.sum(jnp.where(probs[:, None] > 0, probs[:, None] * pi * log_rho.T, 0.0))
     energy = jnp.sum(probs[:, None] * pi * energies[None, :])
@@ -193,8 +202,9 @@ def train_population(cfg: DiscreteConfig, energy_weight: float) -> DiscretePair:
         )
 
         def loss(p, t):
-            k = stage_intents(cfg, t)
-            return expected_loss(p, staged_probs(probs, k), energies, weight_at(t), k)
+            first, k = stage_intents(cfg, t)
+            staged = staged_probs(probs, k, first)
+            return expected_loss(p, staged, energies, weight_at(t), k, first)
 
         grad_fn = jax.grad(loss)
 

@@ -19,7 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjcomm.core.config import Config, ConfigError
-from mjcomm.core.intents import curriculum_stage, intent_probs, sample_intents, training_draw
+from mjcomm.core.intents import (
+    curriculum_window,
+    intent_probs,
+    sample_intents,
+    training_draw,
+    window_mask,
+)
 from mjcomm.game import agents
 from mjcomm.physics.arm import Arm, Trajectory, energy, energy_scale, rollout
 from mjcomm.physics.price import message_price
@@ -43,13 +49,15 @@ class Condition(NamedTuple):
         sigma_action: () sigma_a, the action noise's std (see `generate`).
         noise_disturbance: () bool, the action noise is a joint disturbance the energy does not
             charge (``action_noise='disturbance'``) instead of part of the command.
-        intent_curriculum: () bool, protocol training follows the frequency curriculum
-            (`mjcomm.core.intents.curriculum_stage`).
+        intent_curriculum: () bool, protocol training follows an intent curriculum
+            (``frequency`` or ``rarest_first``; `mjcomm.core.intents.curriculum_window`).
         other_play: () bool, ``other_play = 'mirror'``: each training episode's sender acts
             as one of the arm's mirror images, drawn uniformly (`mirror_signs`).
         balanced_intents: () bool, ``intent_weighting = 'balanced'``: protocol training draws
             intents uniformly and weights the energy by p_i / u_i
             (`mjcomm.core.intents.training_draw`).
+        rarest_first: () bool, the curriculum's stages train on the k rarest intents, not the
+            k most frequent (``intent_curriculum = 'rarest_first'``).
     """
 
     probs: jax.Array
@@ -64,6 +72,7 @@ class Condition(NamedTuple):
     intent_curriculum: jax.Array
     balanced_intents: jax.Array
     other_play: jax.Array
+    rarest_first: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -170,9 +179,10 @@ def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
         iterations=jnp.asarray(config.iterations, jnp.int32),
         sigma_action=jnp.asarray(config.sigma_action, jnp.float32),
         noise_disturbance=jnp.asarray(config.action_noise == "disturbance"),
-        intent_curriculum=jnp.asarray(config.intent_curriculum == "frequency"),
+        intent_curriculum=jnp.asarray(config.intent_curriculum != "none"),
         balanced_intents=jnp.asarray(config.intent_weighting == "balanced"),
         other_play=jnp.asarray(config.other_play == "mirror"),
+        rarest_first=jnp.asarray(config.intent_curriculum == "rarest_first"),
     )
 
 
@@ -481,10 +491,10 @@ def receiver_view(
     return jnp.where(energy_input, padded, view)
 
 
-def mask_logits(logits: jax.Array, n_intents: jax.Array) -> jax.Array:
-    """Logits (..., N_max) with intents >= ``n_intents`` ruled out (set to -1e9)."""
-    valid = jnp.arange(logits.shape[-1]) < n_intents
-    return jnp.where(valid, logits, -1e9)
+def mask_logits(logits: jax.Array, n_intents: jax.Array, first: jax.Array | int = 0) -> jax.Array:
+    """Logits (..., N_max) with every intent outside [first, first + ``n_intents``) ruled out
+    (set to -1e9); by default the intents >= ``n_intents``."""
+    return jnp.where(window_mask(logits.shape[-1], n_intents, first), logits, -1e9)
 
 
 def cross_entropy(logits: jax.Array, intents: jax.Array) -> jax.Array:
@@ -511,13 +521,14 @@ def pair_loss(
     """One iteration's loss for one pair on a fresh batch, and its metrics.
 
     Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
-    mean(Phi) / condition.energy_unit; with the frequency curriculum, protocol step ``step``
-    (0-based) draws only the k most frequent intents (`active_intents`), Zipf renormalised over
-    them, and the receiver's logits are masked to them. With ``balanced_intents`` the intents
-    are drawn uniformly over those k and each episode's Phi is weighted by p_i / u_i, so the
-    penalty is still lambda E_p[Phi] / Phi_unit (`mjcomm.core.intents.training_draw`). Torque
-    curriculum (``curriculum`` true): intents uniform over the pair's N, loss = mean(Phi) /
-    game.energy_unit (the receiver gets no gradient).
+    mean(Phi) / condition.energy_unit; with an intent curriculum, protocol step ``step``
+    (0-based) draws only the k most frequent intents, or the k rarest (`active_window`), Zipf
+    renormalised over them, and the receiver's logits are masked to them. With
+    ``balanced_intents`` the intents are drawn uniformly over those k and each episode's Phi
+    is weighted by p_i / u_i, so the penalty is still lambda E_p[Phi] / Phi_unit
+    (`mjcomm.core.intents.training_draw`). Torque curriculum (``curriculum`` true): intents
+    uniform over the pair's N, loss = mean(Phi) / game.energy_unit (the receiver gets no
+    gradient).
 
     Returns:
         loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
@@ -525,17 +536,18 @@ def pair_loss(
     """
     c = game.config
     ki, ka, ko = jax.random.split(key, 3)
-    k = active_intents(condition, step)
+    first, k = active_window(condition, step)
     uniform = (jnp.arange(game.n_intents) < condition.n_intents) / condition.n_intents
-    draw, weight = training_draw(condition.probs, k, condition.balanced_intents)
+    draw, weight = training_draw(condition.probs, k, condition.balanced_intents, first)
     probs = jnp.where(curriculum, uniform, draw)
     k = jnp.where(curriculum, condition.n_intents, k)
+    first = jnp.where(curriculum, 0, first)
     intents = sample_intents(ki, probs, c.batch_size)
     # other-play: a key of its own, so that runs without it draw exactly as before
     mirrors = training_mirrors(game, condition, jax.random.fold_in(key, 7), c.batch_size)
     episodes = generate(game, params.sender, intents, ka, condition, mirrors=mirrors)
     obs = receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
-    logits = mask_logits(agents.receiver_logits(params.receiver, obs), k)
+    logits = mask_logits(agents.receiver_logits(params.receiver, obs), k, first)
     # balanced draws: the loss reads the logits shifted by log(draw_i / p_i) (logit adjustment),
     # so the receiver's own logits stay the posterior under p (zero shift under 'prior')
     logits = logits - jnp.log(jnp.where(weight > 0, weight, 1.0))
@@ -556,11 +568,21 @@ def pair_loss(
     return loss, metrics
 
 
+def active_window(condition: Condition, step: jax.Array | int) -> tuple[jax.Array, jax.Array]:
+    """() int32 (first, k): protocol step ``step`` (0-based) trains on the intents [first,
+    first + k): all the pair's N (0, N), or with an intent curriculum
+    `mjcomm.core.intents.curriculum_window` (the k most frequent, or the k rarest)."""
+    first, staged = curriculum_window(
+        jnp.asarray(step), condition.iterations, condition.n_intents, condition.rarest_first
+    )
+    on = condition.intent_curriculum
+    k = jnp.where(on, staged, condition.n_intents).astype(jnp.int32)
+    return jnp.where(on, first, 0).astype(jnp.int32), k
+
+
 def active_intents(condition: Condition, step: jax.Array | int) -> jax.Array:
-    """() int32 k: how many of the most frequent intents protocol step ``step`` (0-based) trains
-    on: the pair's N, or with the frequency curriculum `mjcomm.core.intents.curriculum_stage`."""
-    staged = curriculum_stage(jnp.asarray(step), condition.iterations, condition.n_intents)
-    return jnp.where(condition.intent_curriculum, staged, condition.n_intents).astype(jnp.int32)
+    """() int32 k: how many intents protocol step ``step`` (0-based) trains on (`active_window`)."""
+    return active_window(condition, step)[1]
 
 
 def accuracy_matrix(

@@ -36,8 +36,9 @@ class GradientMethod:
         name: the method's name in tables.
         torque_curriculum: spend the first fifth of the iterations on the paper's torque
             curriculum (uniform intents, loss = Phi / Phi_unit, sender only).
-        intent_curriculum: 'none' or 'frequency' (intents enter training in order of
-            frequency; `mjcomm.core.intents.curriculum_stage`).
+        intent_curriculum: 'none', 'frequency' (intents enter training in order of
+            frequency) or 'rarest_first' (in reverse order);
+            `mjcomm.core.intents.curriculum_window`.
         overrides: further `Config` keys of the method's own (learning_rate, hidden_size, ...);
             a task's rule keys cannot be overridden.
     """
