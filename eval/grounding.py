@@ -104,13 +104,21 @@ RULES_LAMBDAS = (0.01, 0.1, 1.0, 10.0)
 MAP_SIGMAS = (0.1, 0.3, 1.0)
 
 
-def _method(noise: str, curriculum: str, weighting: str = "prior", other_play="none") -> dict:
-    return dict(
+def _method(
+    noise: str,
+    curriculum: str,
+    weighting: str = "prior",
+    other_play: str = "none",
+    assignment: str = "learned",
+) -> dict:
+    out = dict(
         action_noise=noise,
         intent_curriculum=curriculum,
         intent_weighting=weighting,
         other_play=other_play,
     )
+    # an experiment key (one grid's runs share it): set only where it differs from the default
+    return out if assignment == "learned" else dict(out, intent_assignment=assignment)
 
 
 METHODS = {
@@ -122,12 +130,15 @@ METHODS = {
     "balanced_frequency_disturbance": _method("disturbance", "frequency", "balanced"),
     "mirror_frequency_disturbance": _method("disturbance", "frequency", other_play="mirror"),
     "rarest_first_disturbance": _method("disturbance", "rarest_first"),
+    "sorted_frequency_disturbance": _method("disturbance", "frequency", assignment="sorted"),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
 project's method with other-play over the arm's mirror images (``other_play = 'mirror'``), and
 with the curriculum reversed, the most frequent intent entering last (``intent_curriculum =
-'rarest_first'``). The noise and method studies default to the first four."""
+'rarest_first'``), and with each pair's messages sorted onto the intents by cost after every
+chunk (``intent_assignment = 'sorted'``, an experiment key: a study runs it on its own). The
+noise and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
 
 

@@ -263,6 +263,17 @@ def git_commit() -> str:
         return "unknown"
 
 
+def cpu_model() -> str:
+    """The CPU's model name (from /proc/cpuinfo where there is one), e.g. 'AMD EPYC'."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def provenance() -> dict[str, Any]:
     """Package versions, commit, machine and JAX devices, for a run's record."""
     devices = jax.devices()
@@ -270,6 +281,7 @@ def provenance() -> dict[str, Any]:
         "versions": package_versions(),
         "commit": git_commit(),
         "platform": platform.platform(),
+        "cpu": cpu_model(),
         "jax_backend": jax.default_backend(),
         "devices": [d.device_kind for d in devices],
     }

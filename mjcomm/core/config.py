@@ -168,6 +168,15 @@ class Config:
         "physics leaves to chance. Needs an arm built on the vertical axis.",
         role="condition",
     )
+    intent_assignment: str = _f(
+        "learned",
+        "The intent -> message assignment (beyond the paper): 'learned' (what gradient "
+        "descent gives) or 'sorted' (after every log_every-iteration chunk of protocol "
+        "training, each pair's messages are relabelled so that the more frequent intent gets "
+        "the cheaper message, cost = cross-entropy + lambda Phi/Phi_unit estimated on 32 "
+        "episodes per intent: an exact step down the training loss that gradient descent "
+        "cannot take; mjcomm.game.assignment).",
+    )
     curriculum_iterations: int = _f(
         0,
         "Torque curriculum: iterations of pre-training senders to minimise energy (0: off).",
@@ -219,6 +228,10 @@ FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
 OTHER_PLAYS = ("none", "mirror")
 """``other_play``: none, or over the arm's mirror images (`mjcomm.game.rules.training_mirrors`)."""
+
+INTENT_ASSIGNMENTS = ("learned", "sorted")
+"""``intent_assignment``: as learned, or sorted by cost after every chunk
+(`mjcomm.game.assignment`)."""
 
 ABSENT_MEANS: dict[str, Any] = {"action_noise": "command"}
 """What a record (a run's config.json, a grid.json) that lacks a key ran with, for the keys
@@ -418,6 +431,10 @@ def validate(cfg: Config) -> None:
     need(
         cfg.other_play in OTHER_PLAYS,
         f"other_play={cfg.other_play!r}: use one of {OTHER_PLAYS}",
+    )
+    need(
+        cfg.intent_assignment in INTENT_ASSIGNMENTS,
+        f"intent_assignment={cfg.intent_assignment!r}: use one of {INTENT_ASSIGNMENTS}",
     )
     need(
         cfg.receiver_input in RECEIVER_INPUTS,

@@ -22,6 +22,7 @@ import optax
 
 from mjcomm.core import seeds
 from mjcomm.core.programs import AheadOfTime, abstract
+from mjcomm.game import assignment as A
 from mjcomm.game import episodes as E
 from mjcomm.game import rules as G
 
@@ -125,8 +126,19 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         metrics = dict(metrics, loss=loss, finite=finite, curriculum=curriculum, active=active)
         return new, metrics
 
+    def sort_messages(state: PopulationState, protocol: jax.Array) -> PopulationState:
+        # after a chunk of protocol training: each pair's messages sorted onto its intents by
+        # cost (`mjcomm.game.assignment`), from a key of its own so the training draws are kept
+        cond = state.condition
+        step = state.iteration - cond.curriculum_iterations - 1  # the chunk's last step
+        key = jax.random.fold_in(state.key, 11)
+        params, opt_state, _ = A.sort_pair(game, state.params, state.opt_state, cond, key, step)
+        return G.tree_where(protocol, state._replace(params=params, opt_state=opt_state), state)
+
     def chunk(state):
         state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
+        if c.intent_assignment == "sorted":
+            state = sort_messages(state, metrics["active"][-1] & ~metrics["curriculum"][-1])
         finite = metrics.pop("finite")  # (log_every,): every iteration of the chunk
         last = jax.tree_util.tree_map(lambda x: x[-1], metrics)
         # finite: the whole chunk; first_nonfinite: offset of its first bad iteration

@@ -1,0 +1,127 @@
+"""The intent -> message assignment as a step of training (beyond the paper).
+
+A trained pair holds a set of messages (the sender's gesture for each one-hot input and the
+receiver's logit slot that reads it) and an assignment of intents to them. Gradient descent
+moves the messages but never swaps two of them, although a swap can lower the training loss:
+the loss is sum_i p_i c_{m(i)}, with c_m the expected cost of message m (its cross-entropy plus
+lambda Phi_m / Phi_unit), and by the rearrangement inequality it is least when the most
+frequent intent gets the cheapest message, the next the next cheapest, and so on. The cost is
+common knowledge, so independently trained pairs that hold the same messages end on the same
+assignment: the paper's argument for zero-shot coordination, taken as an exact step.
+
+`relabel` makes the swap exact: the sender's input row of intent i and the receiver's output
+column of intent i take those of message perm[i], so the relabelled pair's loss is exactly
+sum_i p_i c_{perm[i]}, and its Adam moments are permuted with the parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from mjcomm.core.intents import window_mask
+from mjcomm.game import agents
+from mjcomm.game import rules as G
+
+EPISODES_PER_INTENT = 32
+"""Episodes per intent with which `message_costs` estimates each message's cost."""
+
+
+def message_costs(
+    game: G.Game,
+    params: G.PairParams,
+    condition: G.Condition,
+    key: jax.Array,
+    first: jax.Array,
+    k: jax.Array,
+    episodes_per_intent: int = EPISODES_PER_INTENT,
+) -> jax.Array:
+    """(N_max,) each message's expected cost in nats: cross-entropy + lambda Phi / Phi_unit.
+
+    Message m is what the pair does for intent m now: ``episodes_per_intent`` episodes of it,
+    with the training noise, read by the pair's receiver with its logits masked to the window
+    [first, first + k) as in training. Messages outside the window come out as +inf.
+    """
+    n = game.n_intents
+    intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), episodes_per_intent)
+    ka, ko = jax.random.split(key)
+    episodes = G.generate(game, params.sender, intents, ka, condition)
+    obs = G.receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
+    logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), k, first)
+    cost = G.cross_entropy(logits, intents) + condition.energy_weight * (
+        episodes.energy / condition.energy_unit
+    )
+    per_message = jnp.mean(cost.reshape(n, episodes_per_intent), axis=1)
+    inside = window_mask(n, k, first)
+    return jnp.where(inside & jnp.isfinite(per_message), per_message, jnp.inf)
+
+
+def sorted_assignment(
+    costs: jax.Array, probs: jax.Array, first: jax.Array | int, k: jax.Array | int
+) -> jax.Array:
+    """(N_max,) int32 perm: intent i of the window [first, first + k) gets message perm[i], the
+    more frequent intent the cheaper message (ties in frequency keep the index order); intents
+    outside the window keep their own (perm[i] = i).
+
+    Args:
+        costs: (N_max,) each message's cost (`message_costs`).
+        probs: (N_max,) the intents' probabilities.
+        first, k: the window of intents training draws.
+    """
+    n = costs.shape[0]
+    index = jnp.arange(n, dtype=jnp.int32)
+    inside = window_mask(n, k, first)
+    cheapest = jnp.argsort(jnp.where(inside, costs, jnp.inf), stable=True)
+    # the window's intents, most frequent first; those outside it after them, by index
+    frequent = jnp.argsort(jnp.where(inside, -probs, jnp.inf), stable=True)
+    chosen = jnp.where(index < k, cheapest, frequent).astype(jnp.int32)
+    return index.at[frequent].set(chosen)
+
+
+def relabel(params: G.PairParams, perm: jax.Array, intent_offset: int) -> G.PairParams:
+    """The pair with intent i on message perm[i]: the sender's one-hot input row of intent i
+    (row ``intent_offset + i`` of its first layer) and the receiver's logit i (column i of its
+    last layer and bias) become those of intent perm[i]. Works on any pytree of the pair's
+    structure (Adam's moments too)."""
+    sender = jax.tree_util.tree_map(lambda x: x, params.sender)  # a copy to edit
+    receiver = jax.tree_util.tree_map(lambda x: x, params.receiver)
+    w = sender["layers"][0]["w"]
+    rows = w[intent_offset : intent_offset + perm.shape[0]][perm]
+    sender["layers"][0]["w"] = w.at[intent_offset : intent_offset + perm.shape[0]].set(rows)
+    last = receiver["layers"][-1]
+    last["w"] = last["w"][:, perm]
+    last["b"] = last["b"][perm]
+    return G.PairParams(sender, receiver)
+
+
+def relabel_tree(tree: Any, perm: jax.Array, intent_offset: int) -> Any:
+    """`relabel` applied to every `PairParams` inside ``tree`` (parameters, optimiser state)."""
+    return jax.tree_util.tree_map(
+        lambda x: relabel(x, perm, intent_offset) if isinstance(x, G.PairParams) else x,
+        tree,
+        is_leaf=lambda x: isinstance(x, G.PairParams),
+    )
+
+
+def sort_pair(
+    game: G.Game,
+    params: G.PairParams,
+    opt_state: Any,
+    condition: G.Condition,
+    key: jax.Array,
+    step: jax.Array,
+) -> tuple[G.PairParams, Any, jax.Array]:
+    """One pair's assignment step after protocol step ``step`` (0-based): its messages'
+    costs over that step's window (`message_costs`), sorted onto the intents by frequency.
+
+    Returns:
+        (params, opt_state, perm (N_max,)): the relabelled pair, its relabelled Adam state and
+        the permutation applied (the identity when the assignment was already sorted).
+    """
+    first, k = G.active_window(condition, step)
+    costs = message_costs(game, params, condition, key, first, k)
+    perm = sorted_assignment(costs, condition.probs, first, k)
+    offset = game.arm.nq + game.arm.nv + 1
+    return relabel(params, perm, offset), relabel_tree(opt_state, perm, offset), perm
