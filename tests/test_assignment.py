@@ -120,12 +120,15 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(arm):
 
 
 def test_sorted_training_is_learned_training_then_a_sort_after_each_chunk(tiny_setup):
-    """One chunk of population training with intent_assignment='sorted' equals one chunk with
-    'learned' followed by sort_pair on each pair (its key fold_in(key, 11), the chunk's last
-    step), so the step sits where the docs say and changes nothing else."""
+    """One chunk of population training with intent_assignment='sorted' (assignment_every =
+    log_every) equals one chunk with 'learned' followed by sort_pair on each pair (its key
+    fold_in(key, 11), the chunk's last step), so the step sits where the docs say and changes
+    nothing else. An assignment_every that log_every does not divide is refused."""
     cfg, learned, plain = tiny_setup  # its trainer: compiled once for the session
     p = cfg.population_size
-    sorted_game = G.make_game(learned.arm, cfg.replace(intent_assignment="sorted"))
+    every = cfg.log_every  # a step after the first chunk
+    sorted_cfg = cfg.replace(intent_assignment="sorted", assignment_every=every)
+    sorted_game = G.make_game(learned.arm, sorted_cfg)
     keys = Pop.pair_keys(cfg.seed, p)
     state, _ = plain.step(plain.init(keys, learned.conditions(p)))
     trainer = Pop.make_trainer(sorted_game)
@@ -147,3 +150,5 @@ def test_sorted_training_is_learned_training_then_a_sort_after_each_chunk(tiny_s
     assert perm.shape == (p, cfg.n_intents)
     # some pair was relabelled, so the comparison can fail when the step is missing
     assert np.any(perm != np.arange(cfg.n_intents))
+    with pytest.raises(C.ConfigError, match="assignment_every=30"):
+        C.validate(sorted_cfg.replace(assignment_every=30))

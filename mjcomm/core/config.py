@@ -171,11 +171,16 @@ class Config:
     intent_assignment: str = _f(
         "learned",
         "The intent -> message assignment (beyond the paper): 'learned' (what gradient "
-        "descent gives) or 'sorted' (after every log_every-iteration chunk of protocol "
-        "training, each pair's messages are relabelled so that the more frequent intent gets "
-        "the cheaper message, cost = cross-entropy + lambda Phi/Phi_unit estimated on 32 "
-        "episodes per intent: an exact step down the training loss that gradient descent "
-        "cannot take; mjcomm.game.assignment).",
+        "descent gives) or 'sorted' (every assignment_every protocol iterations, each pair's "
+        "messages are relabelled so that the more frequent intent gets the cheaper message, "
+        "cost = cross-entropy + lambda Phi/Phi_unit estimated on 32 episodes per intent: an "
+        "exact step down the training loss that gradient descent cannot take; "
+        "mjcomm.game.assignment).",
+    )
+    assignment_every: int = _f(
+        50,
+        "Protocol iterations between two assignment steps of intent_assignment 'sorted' (a "
+        "multiple of log_every: the step runs at the end of a training chunk).",
     )
     curriculum_iterations: int = _f(
         0,
@@ -435,6 +440,12 @@ def validate(cfg: Config) -> None:
     need(
         cfg.intent_assignment in INTENT_ASSIGNMENTS,
         f"intent_assignment={cfg.intent_assignment!r}: use one of {INTENT_ASSIGNMENTS}",
+    )
+    need(
+        cfg.intent_assignment == "learned"
+        or (cfg.assignment_every > 0 and cfg.assignment_every % cfg.log_every == 0),
+        f"assignment_every={cfg.assignment_every} is not a positive multiple of "
+        f"log_every={cfg.log_every}: change one so that log_every divides it",
     )
     need(
         cfg.receiver_input in RECEIVER_INPUTS,

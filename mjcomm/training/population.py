@@ -127,7 +127,7 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         return new, metrics
 
     def sort_messages(state: PopulationState, protocol: jax.Array) -> PopulationState:
-        # after a chunk of protocol training: each pair's messages sorted onto its intents by
+        # after assignment_every protocol steps: each pair's messages sorted onto its intents by
         # cost (`mjcomm.game.assignment`), from a key of its own so the training draws are kept
         cond = state.condition
         step = state.iteration - cond.curriculum_iterations - 1  # the chunk's last step
@@ -138,7 +138,9 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
     def chunk(state):
         state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
         if c.intent_assignment == "sorted":
-            state = sort_messages(state, metrics["active"][-1] & ~metrics["curriculum"][-1])
+            protocol = metrics["active"][-1] & ~metrics["curriculum"][-1]
+            steps = state.iteration - state.condition.curriculum_iterations
+            state = sort_messages(state, protocol & (steps % c.assignment_every == 0))
         finite = metrics.pop("finite")  # (log_every,): every iteration of the chunk
         last = jax.tree_util.tree_map(lambda x: x[-1], metrics)
         # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
