@@ -31,166 +31,38 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+# the parts and the report live in modules of their own; their names stay importable here
+from mjcomm.cli.reproduce_parts import (  # noqa: F401
+    ALL,
+    BEYOND,
+    CURVES,
+    GROUPS,
+    IMPORTED_NAME,
+    LOG_NAME,
+    OBSERVER,
+    STOPPED,
+    InvocationLog,
+    _NoLog,
+    describe_per_invocation,
+    imported_figure,
+    per_invocation,
+    read_invocations,
+    run_dirs,
+)
+from mjcomm.cli.reproduce_report import (  # noqa: F401
+    _all_parts_line,
+    _beyond_markdown,
+    _joined,
+    _page,
+    _wall_line,
+    beyond_table,
+    curves_table,
+    format_markdown,
+    learning_curves_figure,
+)
 from mjcomm.core import checkpoint as ckpt
 from mjcomm.core import config as C
 from mjcomm.training import run as R
-
-CURVES = {
-    "paper_n10_uniform": "uniform",
-    "paper_n10_zipf": "Zipf",
-    "paper_n10_uniform_energy": "uniform + energy",
-    "paper_n10_traj_nocurr": "Zipf + energy",
-}
-OBSERVER = [
-    f"paper_n{n}_{inp}_{curr}"
-    for n in (2, 5, 10)
-    for inp in ("traj", "energy")
-    for curr in ("nocurr", "curr")
-]
-BEYOND = {
-    f"beyond_n{n}_{inp}": f"paper_n{n}_{inp}_nocurr"
-    for n in (2, 5, 10)
-    for inp in ("traj", "energy")
-}
-"""Beyond the paper: each frequency-ordered run and the paper-method run it is compared with."""
-GROUPS = {
-    "curves": list(CURVES),
-    "observer": OBSERVER,
-    "beyond": list(BEYOND),
-    "n2": [x for x in OBSERVER if x.startswith("paper_n2_")],
-    "n5": [x for x in OBSERVER if x.startswith("paper_n5_")],
-    "n10": [x for x in OBSERVER if x.startswith("paper_n10_")],
-}
-ALL = ["curves", "observer", "beyond", "discrete"]
-
-
-LOG_NAME = "reproduce.log.jsonl"
-STOPPED = "stopped: "
-"""How the log line of an invocation stopped on request (a signal) begins."""
-
-
-class InvocationLog:
-    """Appends every progress line of one ``mjcomm reproduce`` invocation to
-    ``OUT/reproduce.log.jsonl`` as it happens, one JSON object per line::
-
-        {"invocation": k, "utc": "...", "t_s": seconds since this invocation began,
-         "event": "start" | "done" | a progress line,
-         "command": "...", "devices": [...], "commit": "..." (start only)}
-
-    A line is flushed as soon as it is written, so an invocation that is killed (a timeout, a
-    lost machine) still leaves its progress, and `read_invocations` can count its wall time up
-    to its last line. ``--resume`` appends to the same file.
-    """
-
-    def __init__(self, out: Path, command: str, devices: list[str], commit: str):
-        self.path = Path(out) / LOG_NAME
-        self.invocation = len(read_invocations(self.path))
-        self.start = time.time()
-        size = self.path.stat().st_size if self.path.is_file() else 0
-        torn = size > 0 and not self.path.read_bytes().endswith(b"\n")
-        self._file = self.path.open("a", encoding="utf-8")
-        if torn:  # a killed invocation's last write: end it so the next line parses
-            self._file.write("\n")
-        self.write("start", command=command, devices=devices, commit=commit)
-
-    def write(self, event: str, **extra) -> None:
-        """Appends one event, stamped with the UTC time and the seconds since the start."""
-        record = {
-            "invocation": self.invocation,
-            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "t_s": round(time.time() - self.start, 3),
-            "event": event,
-            **extra,
-        }
-        self._file.write(json.dumps(record) + "\n")
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
-
-
-class _NoLog:
-    """`InvocationLog`'s stand-in in a process that writes nothing."""
-
-    def __init__(self):
-        self.start = time.time()
-
-    def write(self, event: str, **extra) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def read_invocations(path: Path) -> list[dict]:
-    """The invocations recorded in a ``reproduce.log.jsonl``, oldest first.
-
-    Returns:
-        one dict per invocation: ``command``, ``started_utc``, ``wall_s`` (seconds to its last
-        recorded line, so a lower bound for an invocation that was cut off), ``completed``
-        (whether it logged "done"), ``stopped`` (whether it stopped on request, e.g. SIGTERM,
-        with a checkpoint at the end of its chunk), ``devices`` and ``commit`` (None in a log
-        written before they were recorded). A torn last line (a killed write) is skipped.
-    """
-    path = Path(path)
-    if not path.is_file():
-        return []
-    runs: dict[int, dict] = {}
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-            k = int(rec["invocation"])
-        except (ValueError, KeyError, TypeError):
-            continue
-        run = runs.setdefault(
-            k,
-            {
-                "command": None,
-                "started_utc": rec.get("utc"),
-                "wall_s": 0.0,
-                "completed": False,
-                "stopped": False,
-                "devices": None,
-                "commit": None,
-            },
-        )
-        if rec.get("event") == "start":
-            for key in ("command", "devices", "commit"):
-                run[key] = rec.get(key)
-            run["started_utc"] = rec.get("utc")
-        run["wall_s"] = max(run["wall_s"], float(rec.get("t_s", 0.0)))
-        run["completed"] = run["completed"] or rec.get("event") == "done"
-        run["stopped"] = run["stopped"] or str(rec.get("event", "")).startswith(STOPPED)
-    return [runs[k] for k in sorted(runs)]
-
-
-def per_invocation(record: dict, key: str) -> list[str | None]:
-    """The ``devices`` (joined) or ``commit`` of each invocation of a reproduce.json, oldest
-    first; None for one logged before they were recorded. The last invocation falls back to
-    the record's own provenance."""
-    provenance = record.get("provenance", {})
-    invocations = record.get("invocations") or [{}]
-    values = [inv.get(key) for inv in invocations]
-    if values[-1] is None:
-        values[-1] = provenance.get(key)
-    return [", ".join(v) if isinstance(v, list) else v for v in values]
-
-
-def describe_per_invocation(values: list[str | None]) -> str:
-    """``["A", "A", "B"]`` -> ``"A (invocations 1-2), B (invocation 3)"``; one value alone is
-    given bare; None reads "not recorded"."""
-    groups: dict[str, list[int]] = {}
-    for k, value in enumerate(values, 1):
-        groups.setdefault(value or "not recorded", []).append(k)
-    if len(groups) == 1:
-        return next(iter(groups))
-
-    def span(ks: list[int]) -> str:
-        if ks == list(range(ks[0], ks[-1] + 1)) and len(ks) > 1:
-            return f"invocations {ks[0]}-{ks[-1]}"
-        return ("invocation " if len(ks) == 1 else "invocations ") + ", ".join(map(str, ks))
-
-    return ", ".join(f"{value} ({span(ks)})" for value, ks in groups.items())
 
 
 class ReproduceError(ValueError):
@@ -289,8 +161,6 @@ BOOKKEEPING_FIELDS = C.COMPUTATION_KEYS
 saves, whether the backward pass rematerialises physics steps, how the physics step's small
 linear algebra runs, how many devices share the population), left out when a run directory
 found in ``OUT`` or imported with ``--runs-from`` is matched to its experiment."""
-
-IMPORTED_NAME = "imported.json"
 
 
 def config_differences(a: C.Config, b: C.Config) -> list[str]:
@@ -397,43 +267,6 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
     return imported
 
 
-def run_dirs(out: Path, names: list[str]) -> dict[str, Path]:
-    """Where each run of the reproduction in ``out`` is: ``out/runs/NAME`` if it is there, else
-    the directory ``out/imported.json`` records for it (``--runs-from``), else
-    ``out/runs/NAME`` (a run still to train)."""
-    out = Path(out)
-    path = out / IMPORTED_NAME
-    recorded: dict[str, str] = {}
-    if path.is_file():
-        for entry in json.loads(path.read_text()).values():
-            recorded.update(entry.get("run_dirs", {}))
-    found = {}
-    for name in names:
-        own = out / "runs" / name
-        found[name] = own if own.exists() or name not in recorded else out / recorded[name]
-    return found
-
-
-def imported_figure(out: Path, names: list[str], figure: str) -> str | None:
-    """``figure``'s path from ``out`` when a source of ``--runs-from`` holds that figure and
-    its runs ``names`` are the very run directories of this reproduction's (so the figure,
-    drawn from them, is the same), else None."""
-    import os
-
-    path = Path(out) / IMPORTED_NAME
-    if not names or not path.is_file():
-        return None
-    ours = {n: d.resolve() for n, d in run_dirs(out, names).items()}
-    for entry in json.loads(path.read_text()).values():
-        if "path_from_out" not in entry:
-            continue
-        source = Path(out) / entry["path_from_out"]
-        theirs = {n: d.resolve() for n, d in run_dirs(source, names).items()}
-        if theirs == ours and (source / figure).is_file():
-            return os.path.relpath((source / figure).resolve(), Path(out).resolve())
-    return None
-
-
 def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop=None) -> dict:
     """Trains (or resumes) the unfinished runs of one grid together, then evaluates every run
     without an eval.json together; returns the timings."""
@@ -501,278 +334,6 @@ def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop
         if evaluation is not None:
             timing["eval_ahead"] = evaluation.seconds
     return timing
-
-
-def learning_curves_figure(out: Path, names: list[str]) -> str | None:
-    from mjcomm.viz import plots
-
-    curves = [n for n in names if n in CURVES]
-    if not curves:
-        return None
-    theirs = imported_figure(out, curves, "learning_curves.png")
-    if theirs is not None:
-        return theirs  # the same runs' figure, where they were taken from
-    dirs = run_dirs(out, curves)
-    runs = {CURVES[name]: R.read_metrics(dirs[name]) for name in curves}
-    # no one baseline line: the conditions' intent distributions differ
-    plots.learning_curves(runs, None, out / "learning_curves.png")
-    return "learning_curves.png"
-
-
-def curves_table(out: Path, names: list[str]) -> list[dict]:
-    rows = []
-    dirs = run_dirs(out, [n for n in names if n in CURVES])
-    for name in dirs:
-        ev = json.loads((dirs[name] / "eval.json").read_text())
-        rows.append(
-            {
-                "condition": CURVES[name],
-                "config": name,
-                "sp_mean": ev["sp_mean"],
-                "cp_mean": ev["cp_mean"],
-                "cp_std": ev["cp_std"],
-                "majority_baseline": ev["majority_baseline"],
-            }
-        )
-    return rows
-
-
-def beyond_table(out: Path, names: list[str]) -> list[dict]:
-    """One row per frequency-ordered run of ``names`` (`BEYOND`): its SP, CP, observers and
-    frequency-energy Spearman, the same figures of the paper-method run it is compared with
-    (None where that run is not part of the reproduction) and the paper's observer figures."""
-    from mjcomm.evaluation import paper
-
-    def figures(ev: dict) -> dict:
-        return {
-            "sp_mean": ev["sp_mean"],
-            "cp_mean": ev["cp_mean"],
-            "cp_sem": ev["cp_sem"],
-            "observer": {o: ev["observer"][o]["final_mean"] for o in paper.INPUTS},
-            "spearman_mean": ev["energy"]["spearman_mean"],
-        }
-
-    ours = [n for n in names if n in BEYOND]
-    dirs = run_dirs(out, ours + [BEYOND[n] for n in ours if BEYOND[n] in names])
-    rows = []
-    for name in ours:
-        ev = json.loads((dirs[name] / "eval.json").read_text())
-        cfg = json.loads((dirs[name] / "config.json").read_text())["config"]
-        base = dirs.get(BEYOND[name])
-        theirs = paper.PAPER.get((cfg["n_intents"], False), {}).get(cfg["receiver_input"], {})
-        rows.append(
-            {
-                "config": name,
-                "compared_with": BEYOND[name],
-                "n_intents": cfg["n_intents"],
-                "receiver_input": cfg["receiver_input"],
-                "majority_baseline": ev["majority_baseline"],
-                "frequency_method": figures(ev),
-                "paper_method": figures(json.loads((base / "eval.json").read_text()))
-                if base
-                else None,
-                "paper_observer": {o: theirs.get(o) for o in paper.INPUTS},
-            }
-        )
-    return rows
-
-
-def _beyond_markdown(rows: list[dict]) -> list[str]:
-    lines = [
-        "## Beyond the paper: intents in order of frequency, noise as a disturbance",
-        "",
-        "The observer experiments without the torque curriculum, trained with mjcomm's "
-        "frequency-ordered method (docs/grounding.md), beside the same experiment trained "
-        "with the paper's method and the paper's figures. Observer cells: final accuracy on "
-        "held-out senders (mean over folds); Spearman: frequency against energy, +1 when the "
-        "most frequent intent is the cheapest.",
-        "",
-        "| N | receivers read | method | SP | CP (sem) | observer: trajectory | "
-        "observer: energy | Spearman |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-
-    def cells(f: dict) -> str:
-        return (
-            f"{f['sp_mean']:.3f} | {f['cp_mean']:.3f} ({f['cp_sem']:.3f}) | "
-            f"{f['observer']['trajectory']:.3f} | {f['observer']['energy']:.3f} | "
-            f"{f['spearman_mean']:+.2f}"
-        )
-
-    for r in rows:
-        head = f"| {r['n_intents']} | {r['receiver_input']} |"
-        lines.append(f"{head} frequency-ordered | {cells(r['frequency_method'])} |")
-        if r["paper_method"]:
-            lines.append(f"{head} paper's (mjcomm) | {cells(r['paper_method'])} |")
-        p = r["paper_observer"]
-        lines.append(
-            f"{head} the paper's figures | - | - | {p['trajectory'] or '-'} | "
-            f"{p['energy'] or '-'} | - |"
-        )
-    return lines + [""]
-
-
-def format_markdown(result: dict) -> str:
-    """The tables as Markdown, every mjcomm figure beside the paper's (quoted, labelled)."""
-    from mjcomm.evaluation import paper
-
-    lines = [
-        "# mjcomm reproduction of Bullard et al.",
-        "",
-        f"Command: `{result['command']}`  ",
-        f"Scale: {result['scale']} (1 = the paper's: 10 pairs, batch 1024, 2000 iterations)  ",
-        f"Device: {describe_per_invocation(per_invocation(result, 'devices'))}"
-        + (" (imported runs name theirs below)" if result.get("imported") else "")
-        + "  ",
-        f"Commit: {describe_per_invocation(per_invocation(result, 'commit'))}  ",
-        _wall_line(result),
-        "",
-    ]
-    for source, entry in result.get("imported", {}).items():
-        wall = ""
-        if entry["wall_s"] is not None:
-            wall = f", {entry['wall_s']:.0f} s wall"
-            if not entry["wall_of_every_invocation"]:
-                wall += " (its last invocation only)"
-        lines.append(
-            f"- {', '.join(entry['runs'])}: taken from `{source}` (device "
-            f"{_joined(entry['devices'])}, commit {entry['commit']}{wall}; "
-            "not counted in the wall time above)"
-        )
-    if result.get("imported"):
-        lines += [_all_parts_line(result), ""]
-    timings = result.get("timings", {})
-    if len(result.get("invocations", [])) > 1 and timings:
-        lines += ["Timings of the last invocation:", ""]
-    for name, t in timings.items():
-        grid = t.get("grid", {})
-        if "train_s" in t or "eval_s" in t:
-            parts = [f"{len(t['runs'])} runs"]
-            if "train_s" in t:
-                parts.append(f"train {t['train_s']:.0f} s")
-            if "iterations_per_s" in grid:
-                parts.append(
-                    f"{grid['iterations_per_s']:.2f} iterations/s after a first chunk of "
-                    f"{grid['first_chunk_s']:.0f} s (compiles included)"
-                )
-            if "eval_s" in t:
-                part = f"evaluation {t['eval_s']:.0f} s"
-                if "eval_ahead" in t:
-                    part += (
-                        f" (programs compiled beside training; waited "
-                        f"{t['eval_ahead']['compile_wait_s']:.0f} s for compiles, ran "
-                        f"{t['eval_ahead']['run_s']:.0f} s)"
-                    )
-                parts.append(part)
-            lines.append(f"- {name}: " + ", ".join(parts))
-    if any("train_s" in t or "eval_s" in t for t in timings.values()):
-        lines.append("")
-    if result["curves"]:
-        lines += [
-            "## The four conditions, N = 10 (end of training, fresh episodes)",
-            "",
-            "The paper shows these as learning curves only (no numbers to quote); see "
-            + (", ".join(f"[{Path(f).name}]({f})" for f in result.get("figures", [])) or "-")
-            + ".",
-            "",
-            "| condition | SP | CP (mean ± std over sender-receiver pairs) | majority baseline |",
-            "| --- | --- | --- | --- |",
-        ]
-        for r in result["curves"]:
-            lines.append(
-                f"| {r['condition']} | {r['sp_mean']:.3f} | {r['cp_mean']:.3f} ± "
-                f"{r['cp_std']:.3f} | {r['majority_baseline']:.3f} |"
-            )
-        lines.append("")
-    for t in result["observer_tables"]:
-        curr = "torque curriculum" if t["curriculum"] else "no curriculum"
-        lines += [
-            f"## External observer, N = {t['n_intents']}, {curr} "
-            f"(majority baseline {t['majority_baseline']:.3f})",
-            "",
-            "Rows: what receivers read in training; columns: what the observer reads. Each cell: "
-            "mjcomm's final observer accuracy (mean ± std over folds), then the paper's figure.",
-            "",
-            "| train input | observer: trajectory | observer: energy |",
-            "| --- | --- | --- |",
-        ]
-        for train in paper.INPUTS:
-            cells = []
-            for obs in paper.INPUTS:
-                cell = t["cells"].get(train, {}).get(obs)
-                ours = f"{cell[0]:.3f} ± {cell[1]:.3f}" if cell else "(not run)"
-                theirs = (t["paper"] or {}).get(train, {}).get(obs)
-                cells.append(f"{ours} (paper: {theirs if theirs is not None else '-'})")
-            lines.append(f"| {train} | {cells[0]} | {cells[1]} |")
-        lines.append("")
-    if result.get("beyond"):
-        lines += _beyond_markdown(result["beyond"])
-    for task in result["discrete"]:
-        lines += [
-            f"## Discrete domain, Task {task['task']} (CP, mean ± std over seeds)",
-            "",
-            "| condition | mjcomm | paper |",
-            "| --- | --- | --- |",
-        ]
-        for cond, row in task["conditions"].items():
-            lines.append(f"| {cond} | {row['ours']} | {row['paper']} |")
-        lines.append("")
-    lines += [
-        "Paper figures are quoted from Bullard et al.; they come from the paper's own simulator "
-        "and arm, so they are a reference, not a target: no setting was tuned per cell.",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def _joined(devices: str | list[str] | None) -> str:
-    """An imported entry's devices: a string, or a list in an imported.json written before
-    devices were recorded per invocation."""
-    if isinstance(devices, list):
-        return ", ".join(devices)
-    return devices or "?"
-
-
-def _all_parts_line(result: dict) -> str:
-    """The wall time of this invocation's reproduction and of every imported part, summed."""
-    entries = list(result["imported"].values())
-    total = result.get("total_wall_s", result["wall_s"]) + sum(e["wall_s"] or 0 for e in entries)
-    partial = any(e["wall_s"] is None or not e["wall_of_every_invocation"] for e in entries)
-    return (
-        f"All parts together: {'at least ' if partial else ''}{total:.0f} s wall, compiles "
-        "included"
-        + (" (a part that records only its last invocation counts that one)" if partial else "")
-    )
-
-
-def _wall_line(result: dict) -> str:
-    runs = result.get("invocations", [])
-    if len(runs) <= 1:
-        text = f"Wall time: {result['wall_s']:.0f} s, compiles included"
-    else:
-
-        def state(r: dict) -> str:
-            if r["completed"]:
-                return ""
-            return " (stopped)" if r.get("stopped") else " (cut off)"
-
-        states = [state(r) for r in runs]
-        each = ", ".join(f"{r['wall_s']:.0f} s{st}" for r, st in zip(runs, states, strict=True))
-        text = f"Wall time: {result['total_wall_s']:.0f} s over {len(runs)} invocations ({each}), "
-        text += "compiles included"
-        if " (cut off)" in states:
-            text += (
-                "; an invocation that was cut off counts up to its last logged line, and work "
-                "after its last checkpoint was done again"
-            )
-        if " (stopped)" in states:
-            text += (
-                "; one that stopped on a signal checkpointed the end of its last chunk, so "
-                "none of its training was done again"
-            )
-    if result.get("earlier_invocations_unrecorded"):
-        text += "; earlier invocations, from before the log was kept, are not counted"
-    return text
 
 
 def is_reproduction(out: Path) -> bool:
@@ -948,19 +509,3 @@ def _reproduce(
         "figures": [f for f in (figure,) if f],
         "provenance": ckpt.provenance(),
     }
-
-
-def _page(markdown: str, result: dict) -> str:
-    import html
-
-    figs = "".join(
-        f"<p><img src='{f}' style='max-width:100%' alt='{f}'></p>" for f in result["figures"]
-    )
-    runs = "".join(f"<li><a href='runs/{n}/eval.json'>{n}</a></li>" for n in result["configs"])
-    return (
-        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>mjcomm reproduce"
-        "</title></head><body style='font-family:system-ui,sans-serif;max-width:1100px;"
-        "margin:2em auto'><pre style='white-space:pre-wrap'>"
-        + html.escape(markdown)
-        + f"</pre>{figs}<h2>Runs</h2><ul>{runs}</ul></body></html>\n"
-    )
