@@ -131,13 +131,15 @@ METHODS = {
     "mirror_frequency_disturbance": _method("disturbance", "frequency", other_play="mirror"),
     "rarest_first_disturbance": _method("disturbance", "rarest_first"),
     "sorted_frequency_disturbance": _method("disturbance", "frequency", assignment="sorted"),
+    "sorted_disturbance": _method("disturbance", "none", assignment="sorted"),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
 project's method with other-play over the arm's mirror images (``other_play = 'mirror'``), and
 with the curriculum reversed, the most frequent intent entering last (``intent_curriculum =
-'rarest_first'``), and with each pair's messages sorted onto the intents by cost after every
-chunk (``intent_assignment = 'sorted'``, an experiment key: a study runs it on its own). The
+'rarest_first'``), and with each pair's messages sorted onto the intents by cost every 50
+iterations (``intent_assignment = 'sorted'``, with and without the curriculum; an experiment
+key, so a study runs these on their own). The
 noise and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
 
