@@ -604,11 +604,7 @@ def drive(
                 last[r] = metrics_record(split[0], iteration, split[1])
                 if primary:
                     logs[r].write(last[r])
-        acc = np.asarray(population_metrics["accuracy"], dtype=np.float64)  # NaN: curriculum
-        sp = f"{np.nanmean(acc):.3f}" if np.any(np.isfinite(acc)) else "-"
-        phi = np.mean(population_metrics["energy"])
-        bar.set_postfix(sp=sp, energy=f"{phi:.3g}", refresh=False)
-        bar.update(runs[0].config.log_every)
+        _show_progress(bar, population_metrics, runs[0].config.log_every)
         clock.append((iteration, time.time()))
 
     def checkpoint_fn(iteration, st):
@@ -640,17 +636,7 @@ def drive(
     except Pop.Stopped as e:
         raise TrainingStoppedError.at(what, e.iteration, total, checkpoint_dir) from None
     except Pop.NonFiniteError as e:
-        kept = ckpt.read_manifest(checkpoint_dir) if primary else None
-        where = (
-            f"the last good checkpoint (iteration {kept['iteration']}) is kept in "
-            f"{str(checkpoint_dir)!r}"
-            if kept
-            else "no checkpoint was reached"
-        )
-        raise TrainingDivergedError(
-            f"{what} stopped: {e}; {where}; lower learning_rate or the noise and retrain "
-            "with --force"
-        ) from None
+        raise _diverged(what, e, checkpoint_dir, primary) from None
     finally:
         bar.close()
         for log in logs:
@@ -676,8 +662,40 @@ def drive(
         )
         for r, run in enumerate(runs)
     ]
-    timing: dict = {"iterations": total - start, "train_s": train_seconds}
+    timing = _timing(total - start, train_seconds, t0, clock)
     timing["final_params"], timing["summaries"] = params, summaries
+    return timing
+
+
+def _show_progress(bar: Any, population_metrics: dict, iterations: int) -> None:
+    """Advances the progress bar by ``iterations``, showing the chunk's mean SP and energy."""
+    acc = np.asarray(population_metrics["accuracy"], dtype=np.float64)  # NaN: curriculum
+    sp = f"{np.nanmean(acc):.3f}" if np.any(np.isfinite(acc)) else "-"
+    phi = np.mean(population_metrics["energy"])
+    bar.set_postfix(sp=sp, energy=f"{phi:.3g}", refresh=False)
+    bar.update(iterations)
+
+
+def _diverged(what: str, error: Exception, checkpoint_dir: Path, primary: bool) -> Exception:
+    """The one-line `TrainingDivergedError` of a non-finite loss or gradient: where the last
+    good checkpoint is, and what to change."""
+    kept = ckpt.read_manifest(checkpoint_dir) if primary else None
+    where = (
+        f"the last good checkpoint (iteration {kept['iteration']}) is kept in "
+        f"{str(checkpoint_dir)!r}"
+        if kept
+        else "no checkpoint was reached"
+    )
+    return TrainingDivergedError(
+        f"{what} stopped: {error}; {where}; lower learning_rate or the noise and retrain "
+        "with --force"
+    )
+
+
+def _timing(iterations: int, train_s: float, t0: float, clock: list[tuple[int, float]]) -> dict:
+    """Timings of `drive`: iterations trained, seconds, the first chunk's seconds (compiles
+    included) and iterations per second after it, from ``clock`` ((iteration, time) per chunk)."""
+    timing: dict = {"iterations": iterations, "train_s": train_s}
     if clock:
         timing["first_chunk_s"] = clock[0][1] - t0
     if len(clock) > 1:
