@@ -35,10 +35,23 @@ import shlex
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
+
+# the reference and the tables live in modules of their own; their names stay importable here
+from mjcomm.cli.perf_reference import (  # noqa: F401
+    plain_episodes,
+    plain_pair_loss,
+    plain_rollout,
+    plain_train_step,
+)
+from mjcomm.cli.perf_report import (  # noqa: F401
+    _bytes_text,
+    format_scaling,
+    format_step,
+    format_table,
+)
 
 
 def _time_calls(fn, arg, n: int) -> float:
@@ -128,105 +141,6 @@ def _profile(fn, arg, out: Path) -> list[dict]:
     path = max(traces, key=lambda p: p.stat().st_mtime)
     with gzip.open(path, "rt") as fh:
         return top_ops(json.load(fh))
-
-
-def plain_rollout(arm, controller, horizon: int, substeps: int, disturbance=None):
-    """The reference rollout: stock `mjx.step` on a whole `mjx.Data` carried through two
-    `jax.lax.scan` loops, as a user of MJX would write it, with none of mjcomm's rewrites (no
-    linalg transform, no rematerialisation, no (qpos, qvel)-only carry).
-
-    Args:
-        arm: a `mjcomm.physics.arm.Arm`.
-        controller: ``controller(t, qpos, qvel) -> ctrl`` (`mjcomm.physics.arm.Controller`).
-        horizon: T policy steps; substeps: k physics steps each command is held for.
-        disturbance: (T, nv) joint forces (N m) applied beside the motors during each policy
-            step (``qfrc_applied``), or None.
-
-    Returns:
-        The `mjcomm.physics.arm.Trajectory` of one episode (no batch axis), every field filled as
-        `mjcomm.physics.arm.rollout` fills it.
-    """
-    from mujoco import mjx
-
-    from mjcomm.physics.arm import Trajectory, quat_to_rotvec
-
-    m = arm.model
-    body_ids = jnp.asarray(arm.joint_body_ids)
-
-    push = jnp.zeros((horizon, arm.nv)) if disturbance is None else disturbance
-
-    def policy_step(d, t):
-        ctrl = controller(t, d.qpos, d.qvel)
-
-        def physics_step(d, _):
-            d = mjx.step(m, d.replace(ctrl=ctrl, qfrc_applied=push[t]))
-            impl = getattr(d, "_impl", d)  # actuator_velocity sits behind Data._impl in mjx 3.x
-            return d, (d.actuator_force, impl.actuator_velocity, d.qpos)
-
-        d, (force, velocity, sub_qpos) = jax.lax.scan(physics_step, d, None, length=substeps)
-        pose = mjx.kinematics(m, d)  # mjx.step leaves xpos/xquat at the pose before the step
-        rot = quat_to_rotvec(pose.xquat[body_ids])
-        return d, (pose.xpos[body_ids], rot, d.qpos, d.qvel, ctrl, force, velocity, sub_qpos)
-
-    _, outs = jax.lax.scan(policy_step, arm.init_data(), jnp.arange(horizon, dtype=jnp.int32))
-    return Trajectory(*outs)
-
-
-def plain_episodes(game, sender, intents: jax.Array, key: jax.Array):
-    """`mjcomm.game.rules.generate` with `plain_rollout` in place of mjcomm's rollout: the same
-    sender, noise and energy, (B,) episodes."""
-    from mjcomm.game import rules as G
-    from mjcomm.physics.arm import energy
-
-    c, arm = game.config, game.arm
-    noise = G.action_noise(game, key, intents.shape[0])
-
-    def one(intent, command_noise, push):
-        controller = G.sender_controller(game, sender, intent, command_noise)
-        traj = plain_rollout(arm, controller, c.horizon, c.substeps, push)
-        return traj, energy(traj, arm.timestep, c.energy_kind, arm.dof_inertia)
-
-    traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance)
-    return G.Episodes(intents, traj, phi)
-
-
-def plain_pair_loss(game, params, key: jax.Array) -> jax.Array:
-    """The protocol loss of `mjcomm.game.rules.pair_loss` (mean cross-entropy + lambda * mean(Phi) /
-    Phi_unit on a fresh batch of the game's own intents), written on `plain_episodes`; a
-    scalar. Equal to ``pair_loss(game, params, game.condition(), key)`` for a game without
-    the frequency curriculum."""
-    from mjcomm.core.intents import sample_intents
-    from mjcomm.game import agents
-    from mjcomm.game import rules as G
-
-    cond = game.condition()
-    ki, ka, ko = jax.random.split(key, 3)
-    intents = sample_intents(ki, cond.probs, game.config.batch_size)
-    episodes = plain_episodes(game, params.sender, intents, ka)
-    obs = G.receiver_view(game, episodes, ko, cond.energy_input, cond.energy_unit)
-    logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), cond.n_intents)
-    phi = jnp.mean(episodes.energy) / cond.energy_unit
-    return jnp.mean(G.cross_entropy(logits, intents)) + cond.energy_weight * phi
-
-
-def plain_train_step(game) -> tuple[Callable, Any]:
-    """The reference training iteration, jitted, and its optimizer.
-
-    ``step((params, opt_state, keys)) -> ((params, opt_state, keys), loss (P,))`` for P pairs
-    (every leaf with a leading (P,) axis): `jax.value_and_grad` of `plain_pair_loss` and one
-    Adam update per pair, vmapped over the pairs."""
-    import optax
-
-    optimizer = optax.adam(game.config.learning_rate)
-
-    def one(params, opt_state, key):
-        key, sub = jax.random.split(key)
-        loss, grads = jax.value_and_grad(lambda p: plain_pair_loss(game, p, sub))(params)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state, key), loss
-
-    step = jax.vmap(one)
-    return jax.jit(lambda state: step(*state)), optimizer
 
 
 def bench_config(
@@ -436,22 +350,6 @@ def scaling(
     }
 
 
-def format_scaling(r: dict) -> str:
-    lines = [
-        f"scaling on {r['device_count']} x {r['device']} ({r['backend']}), batch {r['batch']}, "
-        f"T {r['horizon']}, k {r['substeps']}",
-        f"{'devices':>8} {'weak: pairs':>12} {'iteration':>11} {'efficiency':>11}   "
-        f"{'strong: pairs':>14} {'iteration':>11} {'efficiency':>11}",
-    ]
-    for w, s in zip(r["weak"], r["strong"], strict=True):
-        lines.append(
-            f"{w['devices']:>8} {w['pairs']:>12} {w['iteration_s'] * 1e3:>9.1f}ms "
-            f"{w['efficiency']:>11.2f}   {s['pairs']:>14} {s['iteration_s'] * 1e3:>9.1f}ms "
-            f"{s['efficiency']:>11.2f}"
-        )
-    return "\n".join(lines)
-
-
 def step_timing(arm_name: str, examples: int, kinds: list[str], iterations: int) -> dict:
     """One physics step of the arm for ``examples`` states at once, per linalg variant.
 
@@ -523,113 +421,6 @@ def step_timing(arm_name: str, examples: int, kinds: list[str], iterations: int)
         "iterations": iterations,
         "results": results,
     }
-
-
-def format_step(r: dict) -> str:
-    lines = [
-        f"one physics step of {r['arm']}, {r['examples']} examples, on {r['device']} "
-        f"({r['backend']}); median of {r['iterations']} calls",
-        f"{'linalg':<18} {'forward':>10} {'fwd + grad':>11} {'compile fwd / grad':>20}",
-    ]
-    for kind, x in r["results"].items():
-        lines.append(
-            f"{kind:<18} {x['forward_ms']:>7.2f} ms {x['forward_and_grad_ms']:>8.2f} ms "
-            f"{x['forward_compile_s']:>9.1f} s / {x['grad_compile_s']:.1f} s"
-        )
-    (name, first), *others = r["results"].items()
-    for kind, x in others:
-        lines.append(
-            f"speed-up of {name} over {kind}: forward "
-            f"{x['forward_ms'] / first['forward_ms']:.2f}x, forward + gradient "
-            f"{x['forward_and_grad_ms'] / first['forward_and_grad_ms']:.2f}x"
-        )
-    return "\n".join(lines)
-
-
-def _bytes_text(b: dict | None) -> str:
-    if not b:
-        return "not reported by this backend"
-    gib = 2.0**30
-    return (
-        f"{b['temp'] / gib:.2f} GiB intermediates + {b['argument'] / gib:.2f} GiB arguments "
-        f"+ {b['output'] / gib:.2f} GiB outputs (XLA buffer assignment)"
-    )
-
-
-def format_table(r: dict) -> str:
-    rows = [
-        ("device", f"{r['device']} ({r['backend']})"),
-        (
-            "population x batch x T x k",
-            f"{r['pairs']} x {r['batch']} x {r['horizon']} x {r['substeps']}"
-            f" = {r['physics_steps_per_iteration']} physics steps / iteration",
-        ),
-        ("remat (each physics step)", "on" if r.get("remat", True) else "off"),
-        ("linalg (mjx.step)", r.get("linalg", "xla")),
-        ("arm", f"{r.get('arm', 'arm4')} ({r.get('integrator', '?')}, {r.get('jacobian', '?')})"),
-    ]
-    trained = "train_iteration_s" in r
-    if trained:
-        rows.append(("compile (train step)", f"{r['compile_s']:.1f} s"))
-        rows.append(("train step memory", _bytes_text(r.get("train_bytes"))))
-    rows.append(("compile (forward)", f"{r['forward_compile_s']:.1f} s"))
-    rows.append(("forward memory", _bytes_text(r.get("forward_bytes"))))
-    if trained:
-        rows.append(("train iteration", f"{r['train_iteration_s'] * 1e3:.1f} ms"))
-        rows.append(
-            ("train throughput", f"{r['train_steps_per_s']:,.0f} physics steps/s (fwd + bwd)")
-        )
-    rows.append(("forward-only throughput", f"{r['forward_steps_per_s']:,.0f} physics steps/s"))
-    if "stock_forward_steps_per_s" in r:
-        rows.append(
-            (
-                "stock mjx.step forward",
-                f"{r['stock_forward_steps_per_s']:,.0f} physics steps/s (plain_rollout: "
-                "mjx.Data carried whole, no rewrites)",
-            )
-        )
-    if "reference_iteration_s" in r:
-        rows.append(("reference compile", f"{r['reference_compile_s']:.1f} s"))
-        rows.append(("reference memory", _bytes_text(r.get("reference_bytes"))))
-        rows.append(
-            (
-                "reference iteration",
-                f"{r['reference_iteration_s'] * 1e3:.1f} ms (stock mjx.step + jax.grad of the "
-                "same loss, vmapped; plain_train_step)",
-            )
-        )
-    rows.append(("ratios", "(higher is better for mjcomm)"))
-    if trained:
-        rows.append(("  train / forward", f"{r['train_over_forward']:.3f}  (same linalg)"))
-    if "train_over_stock_forward" in r:
-        rows.append(("  train / stock forward", f"{r['train_over_stock_forward']:.3f}"))
-    if "forward_over_stock_forward" in r:
-        rows.append(("  forward / stock forward", f"{r['forward_over_stock_forward']:.2f}x"))
-    if "train_over_reference" in r:
-        rows.append(
-            (
-                "  train / plain reference",
-                f"{r['train_over_reference']:.2f}x  (speed-up of mjcomm's training step)",
-            )
-        )
-    if "vmap_speedup" in r:
-        rows.append(("single-pair iteration", f"{r['single_pair_iteration_s'] * 1e3:.1f} ms"))
-        rows.append(
-            (
-                "vmap speed-up",
-                f"{r['vmap_speedup']:.2f}x  (P sequential single-pair steps / "
-                "one vmapped population step)",
-            )
-        )
-    width = max(len(k) for k, _ in rows)
-    lines = [f"{k:<{width}}  {v}" for k, v in rows]
-    for part, ops in r.get("profile", {}).items():
-        lines += ["", f"top operations, one {part} call (traced):"]
-        lines += [
-            f"  {op['ms']:9.2f} ms {op['share']:6.1%} x{op['count']:<6d} {op['name'][:90]}"
-            for op in ops
-        ]
-    return "\n".join(lines)
 
 
 def _write_out(args, result: dict) -> None:
