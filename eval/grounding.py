@@ -132,14 +132,18 @@ METHODS = {
     "rarest_first_disturbance": _method("disturbance", "rarest_first"),
     "sorted_frequency_disturbance": _method("disturbance", "frequency", assignment="sorted"),
     "sorted_disturbance": _method("disturbance", "none", assignment="sorted"),
+    "energy_sorted_frequency_disturbance": _method(
+        "disturbance", "frequency", assignment="energy_sorted"
+    ),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
 project's method with other-play over the arm's mirror images (``other_play = 'mirror'``), and
 with the curriculum reversed, the most frequent intent entering last (``intent_curriculum =
-'rarest_first'``), and with each pair's messages sorted onto the intents by cost every 50
-iterations (``intent_assignment = 'sorted'``, with and without the curriculum; an experiment
-key, so a study runs these on their own). The
+'rarest_first'``), and with each pair's messages sorted onto the intents every 50 iterations by
+their cost in the loss (``intent_assignment = 'sorted'``, with and without the curriculum) or
+by their energy alone (``'energy_sorted'``); the assignment is an experiment key, so a study
+runs each of these on its own. The
 noise and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
 
@@ -202,6 +206,7 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "intent_curriculum": cfg.intent_curriculum,
         "intent_weighting": cfg.intent_weighting,
         "other_play": cfg.other_play,
+        "intent_assignment": cfg.intent_assignment,
         "energy_weight": cfg.energy_weight,
         "energy_unit": cfg.energy_unit,
         "penalty_unit": summary.get("energy_unit"),
@@ -298,14 +303,17 @@ def rules_table(rows: list[dict]) -> str:
 
 
 def method_of(row: dict) -> str:
-    """The `METHODS` name of a row's training (action noise, intent curriculum, weighting and
-    other-play; a row written before the last two existed trained with 'prior' and 'none')."""
+    """The `METHODS` name of a row's training (action noise, intent curriculum, weighting,
+    other-play and assignment; a row written before the last three existed trained with
+    'prior', 'none' and 'learned')."""
     settings = {
         "action_noise": row["action_noise"],
         "intent_curriculum": row["intent_curriculum"],
         "intent_weighting": row.get("intent_weighting", "prior"),
         "other_play": row.get("other_play", "none"),
     }
+    if row.get("intent_assignment", "learned") != "learned":
+        settings["intent_assignment"] = row["intent_assignment"]
     return next(m for m, over in METHODS.items() if over == settings)
 
 

@@ -113,6 +113,11 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(arm):
     key = jax.random.PRNGKey(5)
     costs = A.message_costs(game, params, cond, key, *G.active_window(cond, step))
     assert int(jnp.argmax(costs)) == 0
+    # the cost is the cross-entropy (log 3: the receiver reads nothing) + lambda (1) x energy
+    energy = A.message_costs(
+        game, params, cond, key, *G.active_window(cond, step), energy_only=True
+    )
+    assert_allclose(np.asarray(costs - energy), np.log(3), rtol=1e-5)
     _, _, perm = jax.jit(lambda p, o: A.sort_pair(game, p, o, cond, key, step))(params, opt_state)
     perm = np.asarray(perm)
     assert perm[2] == 0 and perm[0] == int(jnp.argmin(costs))

@@ -175,11 +175,12 @@ class Config:
         "messages are relabelled so that the more frequent intent gets the cheaper message, "
         "cost = cross-entropy + lambda Phi/Phi_unit estimated on 32 episodes per intent: an "
         "exact step down the training loss that gradient descent cannot take; "
-        "mjcomm.game.assignment).",
+        "mjcomm.game.assignment) or 'energy_sorted' (the same step with the cost the energy "
+        "alone, the paper's common-knowledge order, whether or not it lowers the loss).",
     )
     assignment_every: int = _f(
         50,
-        "Protocol iterations between two assignment steps of intent_assignment 'sorted' (a "
+        "Protocol iterations between two assignment steps of a sorted intent_assignment (a "
         "multiple of log_every: the step runs at the end of a training chunk).",
     )
     curriculum_iterations: int = _f(
@@ -234,9 +235,9 @@ FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 OTHER_PLAYS = ("none", "mirror")
 """``other_play``: none, or over the arm's mirror images (`mjcomm.game.rules.training_mirrors`)."""
 
-INTENT_ASSIGNMENTS = ("learned", "sorted")
-"""``intent_assignment``: as learned, or sorted by cost after every chunk
-(`mjcomm.game.assignment`)."""
+INTENT_ASSIGNMENTS = ("learned", "sorted", "energy_sorted")
+"""``intent_assignment``: as learned, or sorted onto the messages by their cost in the loss or
+by their energy alone (`mjcomm.game.assignment`)."""
 
 ABSENT_MEANS: dict[str, Any] = {"action_noise": "command"}
 """What a record (a run's config.json, a grid.json) that lacks a key ran with, for the keys

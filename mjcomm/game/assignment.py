@@ -12,6 +12,10 @@ assignment: the paper's argument for zero-shot coordination, taken as an exact s
 `relabel` makes the swap exact: the sender's input row of intent i and the receiver's output
 column of intent i take those of message perm[i], so the relabelled pair's loss is exactly
 sum_i p_i c_{perm[i]}, and its Adam moments are permuted with the parameters.
+
+Sorting by the energy alone (``energy_only``) is the paper's argument itself: the order of the
+common-knowledge cost, whether or not it lowers the loss (where the cross-entropies of the
+messages differ by more than lambda times their energies, it raises it).
 """
 
 from __future__ import annotations
@@ -37,8 +41,10 @@ def message_costs(
     first: jax.Array,
     k: jax.Array,
     episodes_per_intent: int = EPISODES_PER_INTENT,
+    energy_only: bool = False,
 ) -> jax.Array:
-    """(N_max,) each message's expected cost in nats: cross-entropy + lambda Phi / Phi_unit.
+    """(N_max,) each message's expected cost in nats: cross-entropy + lambda Phi / Phi_unit
+    (``energy_only``: its energy alone, Phi / Phi_unit).
 
     Message m is what the pair does for intent m now: ``episodes_per_intent`` episodes of it,
     with the training noise, read by the pair's receiver with its logits masked to the window
@@ -50,8 +56,11 @@ def message_costs(
     episodes = G.generate(game, params.sender, intents, ka, condition)
     obs = G.receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
     logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), k, first)
-    cost = G.cross_entropy(logits, intents) + condition.energy_weight * (
-        episodes.energy / condition.energy_unit
+    energy = episodes.energy / condition.energy_unit
+    cost = (
+        energy
+        if energy_only
+        else G.cross_entropy(logits, intents) + (condition.energy_weight * energy)
     )
     per_message = jnp.mean(cost.reshape(n, episodes_per_intent), axis=1)
     inside = window_mask(n, k, first)
@@ -112,16 +121,18 @@ def sort_pair(
     condition: G.Condition,
     key: jax.Array,
     step: jax.Array,
+    energy_only: bool = False,
 ) -> tuple[G.PairParams, Any, jax.Array]:
     """One pair's assignment step after protocol step ``step`` (0-based): its messages'
-    costs over that step's window (`message_costs`), sorted onto the intents by frequency.
+    costs over that step's window (`message_costs`; ``energy_only``: their energies alone),
+    sorted onto the intents by frequency.
 
     Returns:
         (params, opt_state, perm (N_max,)): the relabelled pair, its relabelled Adam state and
         the permutation applied (the identity when the assignment was already sorted).
     """
     first, k = G.active_window(condition, step)
-    costs = message_costs(game, params, condition, key, first, k)
+    costs = message_costs(game, params, condition, key, first, k, energy_only=energy_only)
     perm = sorted_assignment(costs, condition.probs, first, k)
     offset = game.arm.nq + game.arm.nv + 1
     return relabel(params, perm, offset), relabel_tree(opt_state, perm, offset), perm

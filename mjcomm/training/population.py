@@ -132,12 +132,15 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         cond = state.condition
         step = state.iteration - cond.curriculum_iterations - 1  # the chunk's last step
         key = jax.random.fold_in(state.key, 11)
-        params, opt_state, _ = A.sort_pair(game, state.params, state.opt_state, cond, key, step)
+        energy_only = c.intent_assignment == "energy_sorted"
+        params, opt_state, _ = A.sort_pair(
+            game, state.params, state.opt_state, cond, key, step, energy_only
+        )
         return G.tree_where(protocol, state._replace(params=params, opt_state=opt_state), state)
 
     def chunk(state):
         state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
-        if c.intent_assignment == "sorted":
+        if c.intent_assignment != "learned":
             protocol = metrics["active"][-1] & ~metrics["curriculum"][-1]
             steps = state.iteration - state.condition.curriculum_iterations
             state = sort_messages(state, protocol & (steps % c.assignment_every == 0))
