@@ -140,18 +140,27 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
 
     def chunk(state):
         state, metrics = jax.lax.scan(iteration, state, None, length=c.log_every)
-        if c.intent_assignment != "learned":
-            protocol = metrics["active"][-1] & ~metrics["curriculum"][-1]
-            steps = state.iteration - state.condition.curriculum_iterations
-            state = sort_messages(state, protocol & (steps % c.assignment_every == 0))
         finite = metrics.pop("finite")  # (log_every,): every iteration of the chunk
         last = jax.tree_util.tree_map(lambda x: x[-1], metrics)
         # finite: the whole chunk; first_nonfinite: offset of its first bad iteration
         return state, dict(last, finite=jnp.all(finite), first_nonfinite=jnp.argmin(finite))
 
+    def step(states):
+        states, metrics = jax.vmap(chunk)(states)
+        if c.intent_assignment == "learned":
+            return states, metrics
+        # the pairs whose last iteration was protocol step k * assignment_every; the cond sits
+        # outside the vmap so that the costs' rollouts run only in chunks where one is due
+        steps = states.iteration - states.condition.curriculum_iterations
+        due = metrics["active"] & ~metrics["curriculum"] & (steps % c.assignment_every == 0)
+        states = jax.lax.cond(
+            jnp.any(due), lambda s: jax.vmap(sort_messages)(s, due), lambda s: s, states
+        )
+        return states, metrics
+
     return Trainer(
         init=jax.jit(jax.vmap(init_pair)),
-        step=jax.jit(jax.vmap(chunk)),
+        step=jax.jit(step),
         # `train` compiles it beside the first chunk; the final evaluation shares it
         evaluate=E.accuracy_matrices_program(game),
     )
