@@ -110,6 +110,7 @@ def _method(
     weighting: str = "prior",
     other_play: str = "none",
     assignment: str = "learned",
+    credit: str = "all",
 ) -> dict:
     out = dict(
         action_noise=noise,
@@ -117,6 +118,8 @@ def _method(
         intent_weighting=weighting,
         other_play=other_play,
     )
+    if credit != "all":  # set only where it differs from the default, as the assignment
+        out["curriculum_credit"] = credit
     # an experiment key (one grid's runs share it): set only where it differs from the default
     return out if assignment == "learned" else dict(out, intent_assignment=assignment)
 
@@ -135,6 +138,7 @@ METHODS = {
     "energy_sorted_frequency_disturbance": _method(
         "disturbance", "frequency", assignment="energy_sorted"
     ),
+    "newest_frequency_disturbance": _method("disturbance", "frequency", credit="newest"),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
@@ -142,8 +146,9 @@ project's method with other-play over the arm's mirror images (``other_play = 'm
 with the curriculum reversed, the most frequent intent entering last (``intent_curriculum =
 'rarest_first'``), and with each pair's messages sorted onto the intents every 50 iterations by
 their cost in the loss (``intent_assignment = 'sorted'``, with and without the curriculum) or
-by their energy alone (``'energy_sorted'``); the assignment is an experiment key, so a study
-runs each of these on its own. The
+by their energy alone (``'energy_sorted'``), and with each stage's newcomer alone moving the
+sender for the first half of its stage (``curriculum_credit = 'newest'``); the assignment is an
+experiment key, so a study runs each of these on its own. The
 noise and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
 
@@ -153,11 +158,15 @@ DEFAULT_N = {"noise": (5,), "map": (2, 5), "method": (2, 5, 10), "rules": (2, 5)
 
 
 def variants(
-    study: str, methods: tuple[str, ...] = FIRST_METHODS, n_values: tuple[int, ...] | None = None
+    study: str,
+    methods: tuple[str, ...] = FIRST_METHODS,
+    n_values: tuple[int, ...] | None = None,
+    lambdas: tuple[float, ...] | None = None,
 ) -> dict[str, dict]:
     """{variant name: config overrides} of a study (before the scale and ``--set``); the
     ``noise`` and ``method`` studies train ``methods`` at each N of ``n_values`` (default
-    `DEFAULT_N`; names carry the N only when there are several)."""
+    `DEFAULT_N`; names carry the N only when there are several), the ``rules`` study at each
+    lambda of ``lambdas`` too (default `RULES_LAMBDAS`)."""
     n_values = n_values or DEFAULT_N[study]
     if study == "noise":
         out = {}
@@ -177,7 +186,7 @@ def variants(
             f"{m}_n{n}_lam{lam:g}": dict(
                 PAPER, n_intents=n, energy_weight=lam, energy_unit="visible", **METHODS[m]
             )
-            for m, n, lam in itertools.product(methods, n_values, RULES_LAMBDAS)
+            for m, n, lam in itertools.product(methods, n_values, lambdas or RULES_LAMBDAS)
         }
     if study == "method":
         out = {}
@@ -207,6 +216,7 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "intent_weighting": cfg.intent_weighting,
         "other_play": cfg.other_play,
         "intent_assignment": cfg.intent_assignment,
+        "curriculum_credit": cfg.curriculum_credit,
         "energy_weight": cfg.energy_weight,
         "energy_unit": cfg.energy_unit,
         "penalty_unit": summary.get("energy_unit"),
@@ -304,8 +314,8 @@ def rules_table(rows: list[dict]) -> str:
 
 def method_of(row: dict) -> str:
     """The `METHODS` name of a row's training (action noise, intent curriculum, weighting,
-    other-play and assignment; a row written before the last three existed trained with
-    'prior', 'none' and 'learned')."""
+    other-play, assignment and credit; a row written before the last four existed trained with
+    'prior', 'none', 'learned' and 'all')."""
     settings = {
         "action_noise": row["action_noise"],
         "intent_curriculum": row["intent_curriculum"],
@@ -314,6 +324,8 @@ def method_of(row: dict) -> str:
     }
     if row.get("intent_assignment", "learned") != "learned":
         settings["intent_assignment"] = row["intent_assignment"]
+    if row.get("curriculum_credit", "all") != "all":
+        settings["curriculum_credit"] = row["curriculum_credit"]
     return next(m for m, over in METHODS.items() if over == settings)
 
 
@@ -408,6 +420,13 @@ def main(argv: list[str] | None = None) -> None:
         help="N values (noise: 5, method: 2 5 10)",
     )
     parser.add_argument(
+        "--lambdas",
+        nargs="+",
+        type=float,
+        default=None,
+        help="the rules study's lambdas, in the unit of a visible message (0.01 0.1 1 10)",
+    )
+    parser.add_argument(
         "--runs-per-grid",
         type=int,
         default=0,
@@ -424,6 +443,10 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"grounding: --resume: {str(args.out)!r} holds no grid: drop --resume")
     if args.seeds < 1:
         sys.exit(f"grounding: --seeds {args.seeds}: use 1 or more")
+    if args.lambdas is not None and args.study != "rules":
+        sys.exit(f"grounding: --lambdas with --study {args.study}: only the rules study takes it")
+    if args.lambdas is not None and any(not lam >= 0 for lam in args.lambdas):
+        sys.exit(f"grounding: --lambdas {args.lambdas}: use numbers >= 0")
     if args.runs_per_grid < 0:
         sys.exit(f"grounding: --runs-per-grid {args.runs_per_grid}: use 0 (one grid) or more")
 
@@ -435,7 +458,12 @@ def main(argv: list[str] | None = None) -> None:
         overrides = C.parse_overrides(args.set)
         configs, variant_of = {}, {}
         methods = args.methods or (RULES_METHODS if args.study == "rules" else FIRST_METHODS)
-        studied = variants(args.study, tuple(methods), tuple(args.n_intents or ()))
+        studied = variants(
+            args.study,
+            tuple(methods),
+            tuple(args.n_intents or ()),
+            tuple(args.lambdas) if args.lambdas else None,
+        )
         for variant, over in studied.items():
             for seed in range(args.seeds):
                 name = variant if args.seeds == 1 else f"{variant}_s{seed}"

@@ -9,6 +9,9 @@ from numpy.testing import assert_allclose
 from mjcomm.core import config as C
 from mjcomm.core.intents import intent_probs
 from mjcomm.game import rules as G
+from mjcomm.physics.arm import load_arm
+
+from .conftest import REPO
 
 SMALL = dict(horizon=2, substeps=2, hidden_size=16, batch_size=512, n_intents=5, iterations=100)
 
@@ -107,6 +110,63 @@ def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(arm):
     assert tuple(int(x) for x in G.active_window(freq, 25)) == (0, 2)
 
 
+def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entropy(arm):
+    """curriculum_credit='newest', N = 5 over 100 iterations (stages of 20): at step 25 (the
+    first half of stage 2) the sender's gradient is that of the cross-entropy of intent 1's
+    episodes alone (a reference loss that zeroes the others' terms), the receiver's is what
+    'all' gives; at step 35 (the stage's second half) the sender's is what 'all' gives."""
+    from mjcomm.core.intents import arrival, sample_intents, training_draw
+    from mjcomm.game import agents
+
+    for step, (newest, arriving) in {
+        0: (0, False),
+        19: (0, False),
+        20: (1, True),
+        29: (1, True),
+        30: (1, False),
+        49: (2, True),
+        50: (2, False),
+        80: (4, True),
+        99: (4, False),
+    }.items():
+        got = arrival(jnp.asarray(step), 100, 5, False)
+        assert (int(got[0]), bool(got[1])) == (newest, arriving), step
+    assert int(arrival(jnp.asarray(25), 100, 5, True)[0]) == 3  # rarest first: N - k
+
+    # the test arm, compiled once for both conditions and steps (they are traced arguments)
+    cfg = C.Config(
+        **dict(SMALL, horizon=2, substeps=1, batch_size=64),
+        intent_curriculum="frequency",
+        energy_weight=0.0,
+    )
+    newest = cfg.replace(curriculum_credit="newest")
+    game = G.make_game(load_arm(REPO / "tests" / "assets" / "arm1.xml"), cfg, [cfg, newest])
+    held = game.condition(newest)
+    every = game.condition()
+    params = G.init_pair(game, jax.random.PRNGKey(1))
+    key = jax.random.PRNGKey(2)
+    grad_fn = jax.jit(jax.grad(lambda p, c, s: G.pair_loss(game, p, c, key, False, s)[0]))
+
+    def reference(sender):  # the draws of pair_loss, the CE of intent 1's episodes only
+        ki, ka, ko = jax.random.split(key, 3)
+        draw, _ = training_draw(every.probs, 2, False)
+        intents = sample_intents(ki, draw, cfg.batch_size)
+        episodes = G.generate(game, sender, intents, ka, every)
+        obs = G.receiver_view(game, episodes, ko, every.energy_input, every.energy_unit)
+        logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), 2)
+        ce = G.cross_entropy(logits, intents)
+        return jnp.sum(jnp.where(intents == 1, ce, 0.0)) / cfg.batch_size
+
+    g_held, g_all = grad_fn(params, held, 25), grad_fn(params, every, 25)
+    g_ref = jax.jit(jax.grad(reference))(params.sender)
+    flat = lambda t: np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(t)])  # noqa: E731
+    assert_allclose(flat(g_held.sender), flat(g_ref), rtol=1e-4, atol=1e-7)
+    assert np.abs(flat(g_held.sender) - flat(g_all.sender)).max() > 1e-3  # intent 0 held
+    assert_allclose(flat(g_held.receiver), flat(g_all.receiver), rtol=0, atol=0)
+    late_held, late_all = grad_fn(params, held, 35), grad_fn(params, every, 35)
+    assert_allclose(flat(late_held.sender), flat(late_all.sender), rtol=0, atol=0)
+
+
 def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_under_zipf(arm):
     """intent_weighting='balanced' at curriculum stage 2 of N = 5, p = (2/3, 1/3) there:
     intents 0 and 1 are drawn 1 : 1 (not 2 : 1); the penalty is lambda * (n0 * 4/3 * Phi0 +
@@ -197,6 +257,8 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
         ({"intent_curriculum": "alphabetical"}, "intent_curriculum='alphabetical': use one of"),
         ({"intent_weighting": "inverse"}, "intent_weighting='inverse': use one of"),
         ({"other_play": "rotations"}, "other_play='rotations': use one of"),
+        ({"curriculum_credit": "oldest"}, "curriculum_credit='oldest': use one of"),
+        ({"curriculum_credit": "newest"}, "with intent_curriculum='none': a newest intent"),
     ],
 )
 def test_bad_noise_or_curriculum_names_the_value(change, message):

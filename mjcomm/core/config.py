@@ -15,7 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mjcomm.core.intents import DISTRIBUTIONS, INTENT_CURRICULA, INTENT_WEIGHTINGS
+from mjcomm.core.intents import (
+    CURRICULUM_CREDITS,
+    DISTRIBUTIONS,
+    INTENT_CURRICULA,
+    INTENT_WEIGHTINGS,
+)
 from mjcomm.physics.arm import ENERGY_KINDS, bundled_file
 from mjcomm.physics.linalg import LINALG_KINDS
 from mjcomm.physics.price import VIEWS
@@ -146,6 +151,15 @@ class Config:
         "them, and receivers' logits are masked to them, so the most frequent intent enters "
         "first) or 'rarest_first' (the same stages on the k rarest intents, so the most "
         "frequent enters last; mjcomm.core.intents.curriculum_window).",
+        role="condition",
+    )
+    curriculum_credit: str = _f(
+        "all",
+        "With an intent curriculum, which episodes' cross-entropy moves the sender (beyond the "
+        "paper): 'all', or 'newest' (for the first half of each stage only the episodes of the "
+        "intent the stage brings in, so the newcomer finds a message of its own and the "
+        "intents before it keep theirs; the energy and the receiver learn from every episode; "
+        "mjcomm.core.intents.arrival).",
         role="condition",
     )
     intent_weighting: str = _f(
@@ -429,6 +443,16 @@ def validate(cfg: Config) -> None:
     need(
         cfg.intent_curriculum in INTENT_CURRICULA,
         f"intent_curriculum={cfg.intent_curriculum!r}: use one of {INTENT_CURRICULA}",
+    )
+    need(
+        cfg.curriculum_credit in CURRICULUM_CREDITS,
+        f"curriculum_credit={cfg.curriculum_credit!r}: use one of {CURRICULUM_CREDITS}",
+    )
+    need(
+        cfg.curriculum_credit == "all" or cfg.intent_curriculum != "none",
+        f"curriculum_credit={cfg.curriculum_credit!r} with intent_curriculum='none': a newest "
+        "intent exists only in a curriculum; set intent_curriculum='frequency' or "
+        "curriculum_credit='all'",
     )
     need(
         cfg.intent_weighting in INTENT_WEIGHTINGS,

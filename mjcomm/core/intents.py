@@ -14,6 +14,13 @@ N stages of equal length, stage k (1-based) on the k most frequent intents only,
 frequent intent enters first; ``rarest_first`` runs the same stages on the k rarest intents,
 so the most frequent intent enters last (see `curriculum_window`)."""
 
+CURRICULUM_CREDITS = ("all", "newest")
+"""``curriculum_credit``: with an intent curriculum, which episodes' cross-entropy moves the
+sender. ``all``: every episode's. ``newest``: for the first half of each stage, only the
+episodes of the intent that stage brings in (its energy and the receiver still learn from every
+episode), so the newcomer must find a message of its own and the intents before it keep theirs;
+then every episode's again (see `arrival`)."""
+
 INTENT_WEIGHTINGS = ("prior", "balanced")
 """``intent_weighting`` of protocol training: ``prior`` draws the training intents from their
 distribution, so the loss is E_p[CE] + lambda E_p[Phi] / Phi_unit; ``balanced`` draws them
@@ -71,6 +78,21 @@ def curriculum_window(
     the k most frequent) or N - k (``rarest_first``: the k rarest). Returns (first, k)."""
     k = curriculum_stage(step, iterations, n_intents)
     return jnp.where(rarest_first, n_intents - k, 0), k
+
+
+def arrival(
+    step: jax.Array, iterations: jax.Array, n_intents: jax.Array, rarest_first: jax.Array | bool
+) -> tuple[jax.Array, jax.Array]:
+    """The intent that the curriculum stage of step ``step`` (0-based) brings in, and whether the
+    step lies in the first half of that stage (its first ceil(L / 2) steps, L = ceil(iterations /
+    N) the stage length) of a stage after the first. Returns (newest, arriving): () int32 and ()
+    bool. The newest is k - 1 (``frequency``) or N - k (``rarest_first``), k = `curriculum_stage`.
+    """
+    first, k = curriculum_window(step, iterations, n_intents, rarest_first)
+    newest = jnp.where(rarest_first, first, first + k - 1)
+    length = (iterations + n_intents - 1) // n_intents
+    arriving = (k > 1) & (step - (k - 1) * length < (length + 1) // 2)
+    return newest, arriving
 
 
 def window_mask(n_max: int, k: jax.Array, first: jax.Array | int = 0) -> jax.Array:

@@ -20,6 +20,7 @@ import numpy as np
 
 from mjcomm.core.config import Config, ConfigError
 from mjcomm.core.intents import (
+    arrival,
     curriculum_window,
     intent_probs,
     sample_intents,
@@ -58,6 +59,9 @@ class Condition(NamedTuple):
             (`mjcomm.core.intents.training_draw`).
         rarest_first: () bool, the curriculum's stages train on the k rarest intents, not the
             k most frequent (``intent_curriculum = 'rarest_first'``).
+        newest_credit: () bool, ``curriculum_credit = 'newest'``: for the first half of each
+            curriculum stage only the newest intent's cross-entropy moves the sender
+            (`mjcomm.core.intents.arrival`).
     """
 
     probs: jax.Array
@@ -73,6 +77,7 @@ class Condition(NamedTuple):
     balanced_intents: jax.Array
     other_play: jax.Array
     rarest_first: jax.Array
+    newest_credit: jax.Array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -96,6 +101,8 @@ class Game:
             do rollouts carry one).
         mirrors: whether any run trains with other-play over the arm's mirror images (only
             then do training rollouts carry a symmetry per episode).
+        holds: whether any run trains with ``curriculum_credit = 'newest'`` (only then does
+            the loss hold back the earlier intents' cross-entropy from the sender).
     """
 
     arm: Arm
@@ -106,6 +113,7 @@ class Game:
     probs: np.ndarray
     disturbs: bool = False
     mirrors: bool = False
+    holds: bool = False
 
     def observation_size(self, kind: str) -> int:
         """Size of an observation of one kind: T*J*C for 'trajectory' (C = 6 channels per body
@@ -183,6 +191,7 @@ def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
         balanced_intents=jnp.asarray(config.intent_weighting == "balanced"),
         other_play=jnp.asarray(config.other_play == "mirror"),
         rarest_first=jnp.asarray(config.intent_curriculum == "rarest_first"),
+        newest_credit=jnp.asarray(config.curriculum_credit == "newest"),
     )
 
 
@@ -230,6 +239,7 @@ def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> 
         probs=probs,
         disturbs=disturbs,
         mirrors=mirrors,
+        holds=any(c.curriculum_credit == "newest" for c in configs),
     )
 
 
@@ -526,9 +536,11 @@ def pair_loss(
     renormalised over them, and the receiver's logits are masked to them. With
     ``balanced_intents`` the intents are drawn uniformly over those k and each episode's Phi
     is weighted by p_i / u_i, so the penalty is still lambda E_p[Phi] / Phi_unit
-    (`mjcomm.core.intents.training_draw`). Torque curriculum (``curriculum`` true): intents
-    uniform over the pair's N, loss = mean(Phi) / game.energy_unit (the receiver gets no
-    gradient).
+    (`mjcomm.core.intents.training_draw`). With ``newest_credit``, in the first half of each
+    curriculum stage the episodes of intents other than the stage's newcomer reach the sender
+    through their energy alone (`mjcomm.core.intents.arrival`). Torque curriculum
+    (``curriculum`` true): intents uniform over the pair's N, loss = mean(Phi) /
+    game.energy_unit (the receiver gets no gradient).
 
     Returns:
         loss (scalar) and metrics: accuracy, cross_entropy (NaN in the curriculum), energy
@@ -547,6 +559,15 @@ def pair_loss(
     mirrors = training_mirrors(game, condition, jax.random.fold_in(key, 7), c.batch_size)
     episodes = generate(game, params.sender, intents, ka, condition, mirrors=mirrors)
     obs = receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
+    # curriculum_credit = 'newest': while a stage's newcomer arrives, the other intents'
+    # episodes reach the sender through their energy alone (the receiver reads them as before)
+    if game.holds:
+        newest, arriving = arrival(
+            jnp.asarray(step), condition.iterations, condition.n_intents, condition.rarest_first
+        )
+        held = condition.newest_credit & condition.intent_curriculum & arriving & ~curriculum
+        held = held & (intents != newest)
+        obs = jnp.where(held[:, None], jax.lax.stop_gradient(obs), obs)
     logits = mask_logits(agents.receiver_logits(params.receiver, obs), k, first)
     # balanced draws: the loss reads the logits shifted by log(draw_i / p_i) (logit adjustment),
     # so the receiver's own logits stay the posterior under p (zero shift under 'prior')
