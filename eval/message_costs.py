@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from mjcomm.game import assignment as A
-from mjcomm.game import rules as G
+from mjcomm.game import loss as GL
 from mjcomm.training import run as R
 
 
@@ -28,7 +28,7 @@ def costs(run_dir: Path, episodes: int, seed: int = 0) -> dict:
     """{"cross_entropy": (P, N), "energy_term": (P, N)} of one run (nats), as lists."""
     game, params = R.load_population(run_dir)
     cond = game.condition()
-    first, k = G.active_window(cond, cond.iterations - 1)
+    first, k = GL.active_window(cond, cond.iterations - 1)
 
     def one(pair, key, energy_only):
         return A.message_costs(game, pair, cond, key, first, k, episodes, energy_only)

@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose
 from mjcomm.core import config as C
 from mjcomm.core.intents import intent_probs
 from mjcomm.game import assignment as A
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics.arm import load_arm
 from mjcomm.training import population as Pop
@@ -111,11 +112,11 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(arm):
     opt_state = optax.adam(0.1).init(params)
     step = jnp.asarray(cfg.iterations - 1)
     key = jax.random.PRNGKey(5)
-    costs = A.message_costs(game, params, cond, key, *G.active_window(cond, step))
+    costs = A.message_costs(game, params, cond, key, *GL.active_window(cond, step))
     assert int(jnp.argmax(costs)) == 0
     # the cost is the cross-entropy (log 3: the receiver reads nothing) + lambda (1) x energy
     energy = A.message_costs(
-        game, params, cond, key, *G.active_window(cond, step), energy_only=True
+        game, params, cond, key, *GL.active_window(cond, step), energy_only=True
     )
     assert_allclose(np.asarray(costs - energy), np.log(3), rtol=1e-5)
     _, _, perm = jax.jit(lambda p, o: A.sort_pair(game, p, o, cond, key, step))(params, opt_state)

@@ -110,6 +110,7 @@ def test_plain_reference_loss_is_mjcomms_loss():
     import numpy as np
 
     from mjcomm.core import config as C
+    from mjcomm.game import loss as GL
     from mjcomm.game import rules as G
     from mjcomm.physics.arm import load_arm
 
@@ -120,7 +121,7 @@ def test_plain_reference_loss_is_mjcomms_loss():
     key = jax.random.PRNGKey(7)
 
     def theirs(p):
-        return G.pair_loss(game, p, game.condition(), key)[0]
+        return GL.pair_loss(game, p, game.condition(), key)[0]
 
     ours, g_ours = jax.jit(jax.value_and_grad(lambda p: bench.plain_pair_loss(game, p, key)))(
         params

@@ -1,5 +1,5 @@
 """The evaluation's staged programs (draws -> one rollout program -> reads) against the fused
-functions they replace, from the same keys: `mjcomm.game.rules.run_accuracy_matrices`,
+functions they replace, from the same keys: `mjcomm.game.loss.run_accuracy_matrices`,
 `mjcomm.evaluation.metrics.intent_energies`, `mjcomm.evaluation.metrics.train_observers` with
 `episode_sampler`, and the causal check written out here as one program."""
 
@@ -13,6 +13,7 @@ from mjcomm.core.intents import sample_intents
 from mjcomm.evaluation import metrics as M
 from mjcomm.game import agents
 from mjcomm.game import episodes as E
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics.arm import load_arm
 
@@ -70,7 +71,7 @@ def fused_causal(game, params, conditions, keys, batch):
             episodes = G.generate(game, sender, intents, ka, cnd)
             obs = G.receiver_view(game, episodes, ko, cnd.energy_input)
             obs = obs[jax.random.permutation(kp, batch)]
-            logits = G.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
+            logits = GL.mask_logits(agents.receiver_logits(receiver, obs), cnd.n_intents)
             return jnp.mean(jnp.argmax(logits, -1) == intents)
 
         return jax.vmap(one)(p.sender, p.receiver, jax.random.split(k, p_run))
@@ -89,7 +90,7 @@ def test_evaluation_gives_the_fused_functions_numbers(setup):
     k_cp, k_obs, k_init, k_shuf, k_phi = (
         jax.vmap(lambda k: jax.random.split(k, 5))(keys)[:, i] for i in range(5)
     )
-    matrices = jax.jit(lambda p, c, k: G.run_accuracy_matrices(game, p, c, k, batch))(
+    matrices = jax.jit(lambda p, c, k: GL.run_accuracy_matrices(game, p, c, k, batch))(
         params, conditions, k_cp
     )
     causal = jax.jit(lambda p, c, k: fused_causal(game, p, c, k, batch))(params, conditions, k_shuf)

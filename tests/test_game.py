@@ -8,6 +8,7 @@ from numpy.testing import assert_allclose
 
 from mjcomm.core import config as C
 from mjcomm.core.intents import intent_probs
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics.arm import load_arm
 
@@ -56,14 +57,14 @@ def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm)
     game = G.make_game(arm, cfg)
     cond = game.condition()
     for step, k in {0: 1, 19: 1, 20: 2, 39: 2, 40: 3, 79: 4, 80: 5, 99: 5, 150: 5}.items():
-        assert int(G.active_intents(cond, step)) == k, step
-    assert int(G.active_intents(game.condition(cfg.replace(intent_curriculum="none")), 0)) == 5
+        assert int(GL.active_intents(cond, step)) == k, step
+    assert int(GL.active_intents(game.condition(cfg.replace(intent_curriculum="none")), 0)) == 5
 
     params = G.init_pair(game, jax.random.PRNGKey(1))
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
     last["b"] = jnp.zeros_like(last["b"]).at[4].set(100.0)  # always "intent 4"
-    loss = jax.jit(lambda p, c, k, cur, s: G.pair_loss(game, p, c, k, cur, s))
+    loss = jax.jit(lambda p, c, k, cur, s: GL.pair_loss(game, p, c, k, cur, s))
     key = jax.random.PRNGKey(2)
     _, m = loss(params, cond, key, False, 25)
     drawn = ~np.isnan(np.asarray(m["energy_per_intent"]))
@@ -92,12 +93,12 @@ def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(arm):
     cond = game.condition()
     windows = {0: (4, 1), 19: (4, 1), 20: (3, 2), 40: (2, 3), 79: (1, 4), 80: (0, 5), 150: (0, 5)}
     for step, window in windows.items():
-        assert tuple(int(x) for x in G.active_window(cond, step)) == window, step
+        assert tuple(int(x) for x in GL.active_window(cond, step)) == window, step
     params = G.init_pair(game, jax.random.PRNGKey(1))
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
     last["b"] = jnp.zeros_like(last["b"]).at[0].set(100.0)  # always "intent 0"
-    _, m = jax.jit(lambda p, c, k: G.pair_loss(game, p, c, k, False, 25))(
+    _, m = jax.jit(lambda p, c, k: GL.pair_loss(game, p, c, k, False, 25))(
         params, cond, jax.random.PRNGKey(2)
     )
     drawn = ~np.isnan(np.asarray(m["energy_per_intent"]))
@@ -107,7 +108,7 @@ def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(arm):
     assert abs(float(m["accuracy"]) - 5 / 9) < 0.07  # the tie's argmax is intent 3
     # the frequency curriculum's window at the same step is intents 0 and 1
     freq = game.condition(cfg.replace(intent_curriculum="frequency"))
-    assert tuple(int(x) for x in G.active_window(freq, 25)) == (0, 2)
+    assert tuple(int(x) for x in GL.active_window(freq, 25)) == (0, 2)
 
 
 def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entropy(arm):
@@ -145,7 +146,7 @@ def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entro
     every = game.condition()
     params = G.init_pair(game, jax.random.PRNGKey(1))
     key = jax.random.PRNGKey(2)
-    grad_fn = jax.jit(jax.grad(lambda p, c, s: G.pair_loss(game, p, c, key, False, s)[0]))
+    grad_fn = jax.jit(jax.grad(lambda p, c, s: GL.pair_loss(game, p, c, key, False, s)[0]))
 
     def reference(sender):  # the draws of pair_loss, the CE of intent 1's episodes only
         ki, ka, ko = jax.random.split(key, 3)
@@ -153,8 +154,8 @@ def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entro
         intents = sample_intents(ki, draw, cfg.batch_size)
         episodes = G.generate(game, sender, intents, ka, every)
         obs = G.receiver_view(game, episodes, ko, every.energy_input, every.energy_unit)
-        logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), 2)
-        ce = G.cross_entropy(logits, intents)
+        logits = GL.mask_logits(agents.receiver_logits(params.receiver, obs), 2)
+        ce = GL.cross_entropy(logits, intents)
         return jnp.sum(jnp.where(intents == 1, ce, 0.0)) / cfg.batch_size
 
     g_held, g_all = grad_fn(params, held, 25), grad_fn(params, every, 25)
@@ -188,7 +189,7 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
     last["b"] = jnp.zeros_like(last["b"])  # logits tie
-    loss = jax.jit(lambda p, c, k: G.pair_loss(game, p, c, k, False, 25))
+    loss = jax.jit(lambda p, c, k: GL.pair_loss(game, p, c, k, False, 25))
     key = jax.random.PRNGKey(3)
     total, m = loss(params, game.condition(), key)
     share1 = float(m["accuracy"])  # the shifted logits favour intent 1: accuracy = its share
@@ -203,7 +204,7 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     # the same draws under 'prior' come 2 : 1, the tie reads 1/2, 1/2 and the penalty is
     # lambda * mean(Phi) / Phi_unit
     prior = G.make_game(arm, cfg)
-    total, m = jax.jit(lambda p, c, k: G.pair_loss(prior, p, c, k, False, 25))(
+    total, m = jax.jit(lambda p, c, k: GL.pair_loss(prior, p, c, k, False, 25))(
         params, prior.condition(), key
     )
     assert abs(float(m["accuracy"]) - 2 / 3) < 0.07  # argmax of the tie is intent 0

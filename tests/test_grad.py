@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mjcomm.core import config as C
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics import arm as A
 
@@ -73,8 +74,8 @@ def test_game_loss_gradient_matches_directional_differences(x64):
     params.sender["layers"][-1]["w"] = params.sender["layers"][-1]["w"] * 10
     key = jax.random.PRNGKey(3)
     cond = game.condition()
-    loss = jax.jit(lambda p: G.pair_loss(game, p, cond, key)[0])
-    grad = jax.jit(jax.grad(lambda p: G.pair_loss(game, p, cond, key)[0]))(params)
+    loss = jax.jit(lambda p: GL.pair_loss(game, p, cond, key)[0])
+    grad = jax.jit(jax.grad(lambda p: GL.pair_loss(game, p, cond, key)[0]))(params)
     sender_grad = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(grad.sender)])
     assert np.abs(sender_grad).max() > 1e-6  # gradient reaches the sender through the physics
     rng = np.random.default_rng(1)

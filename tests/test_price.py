@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose
 
 from mjcomm.core import config as C
 from mjcomm.core.intents import intent_probs
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics import price as P
 from mjcomm.physics.arm import energy, energy_scale, load_arm, rollout_torques
@@ -142,7 +143,7 @@ def test_the_visible_unit_prices_the_penalty_and_the_energy_view():
     assert_allclose(float(full.energy_unit), energy_scale(arm, 2, 2), rtol=1e-6)
     params = G.init_pair(game, jax.random.key(3))
     for cond in (game.condition(), full):
-        loss, metrics = jax.jit(lambda p, c: G.pair_loss(game, p, c, jax.random.key(4)))(
+        loss, metrics = jax.jit(lambda p, c: GL.pair_loss(game, p, c, jax.random.key(4)))(
             params, cond
         )
         penalty = 0.7 * float(metrics["energy"]) / float(cond.energy_unit)

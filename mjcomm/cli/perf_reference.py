@@ -72,12 +72,13 @@ def plain_episodes(game, sender, intents: jax.Array, key: jax.Array):
 
 
 def plain_pair_loss(game, params, key: jax.Array) -> jax.Array:
-    """The protocol loss of `mjcomm.game.rules.pair_loss` (mean cross-entropy + lambda * mean(Phi) /
+    """The protocol loss of `mjcomm.game.loss.pair_loss` (mean cross-entropy + lambda * mean(Phi) /
     Phi_unit on a fresh batch of the game's own intents), written on `plain_episodes`; a
     scalar. Equal to ``pair_loss(game, params, game.condition(), key)`` for a game without
     the frequency curriculum."""
     from mjcomm.core.intents import sample_intents
     from mjcomm.game import agents
+    from mjcomm.game import loss as GL
     from mjcomm.game import rules as G
 
     cond = game.condition()
@@ -85,9 +86,9 @@ def plain_pair_loss(game, params, key: jax.Array) -> jax.Array:
     intents = sample_intents(ki, cond.probs, game.config.batch_size)
     episodes = plain_episodes(game, params.sender, intents, ka)
     obs = G.receiver_view(game, episodes, ko, cond.energy_input, cond.energy_unit)
-    logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), cond.n_intents)
+    logits = GL.mask_logits(agents.receiver_logits(params.receiver, obs), cond.n_intents)
     phi = jnp.mean(episodes.energy) / cond.energy_unit
-    return jnp.mean(G.cross_entropy(logits, intents)) + cond.energy_weight * phi
+    return jnp.mean(GL.cross_entropy(logits, intents)) + cond.energy_weight * phi
 
 
 def plain_train_step(game) -> tuple[Callable, Any]:

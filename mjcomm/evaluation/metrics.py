@@ -1,7 +1,7 @@
 """Evaluation under one standard protocol: SP/CP, the external observer, energy diagnostics and
 the causal check.
 
-- SP and CP: `mjcomm.game.rules.accuracy_matrix` shows each sender's fresh episodes to every
+- SP and CP: `mjcomm.game.loss.accuracy_matrix` shows each sender's fresh episodes to every
   receiver; `cp_stats` summarises the (P, P) matrix (diagonal: SP; off-diagonal: CP).
 - External observer (Bullard et al., "Third-Party Observer Evaluation"): a freshly initialised
   observer watches only training actors, each generating ``observer_batch_size`` fresh episodes
@@ -116,7 +116,7 @@ class Evaluation:
     outputs: the accuracy matrices (shared with training's evaluation), the causal check, the
     energy diagnostics and the external observer, ``eval_batch_size // observer_batch_size``
     of its iterations a call. The draws are the fused functions'
-    (`mjcomm.game.rules.accuracy_matrix`, `intent_energies`, `train_observers` with
+    (`mjcomm.game.loss.accuracy_matrix`, `intent_energies`, `train_observers` with
     `episode_sampler`) from the same keys.
 
     Building it traces every program for placeholders of the parameters and starts their

@@ -16,6 +16,7 @@ import optax
 from mjcomm.core.intents import sample_intents
 from mjcomm.game import agents
 from mjcomm.game import episodes as E
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 
 OBSERVER_INPUTS = ("trajectory", "energy")
@@ -141,11 +142,11 @@ def observer_steps(
     optimizer = optax.adam(learning_rate)
 
     def logits_of(p, obs):
-        return G.mask_logits(agents.receiver_logits(p, obs), n_intents)  # (A, B, N)
+        return GL.mask_logits(agents.receiver_logits(p, obs), n_intents)  # (A, B, N)
 
     def fold_loss(p, mask, obs, intents):
         logits = logits_of(p, obs)
-        ce = G.cross_entropy(logits.reshape(-1, logits.shape[-1]), intents.reshape(-1))
+        ce = GL.cross_entropy(logits.reshape(-1, logits.shape[-1]), intents.reshape(-1))
         ce = ce.reshape(intents.shape).mean(axis=1)  # (A,)
         return jnp.sum(ce * mask) / jnp.sum(mask)
 

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 
 from mjcomm.core.intents import window_mask
 from mjcomm.game import agents
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 
 EPISODES_PER_INTENT = 32
@@ -55,12 +56,12 @@ def message_costs(
     ka, ko = jax.random.split(key)
     episodes = G.generate(game, params.sender, intents, ka, condition)
     obs = G.receiver_view(game, episodes, ko, condition.energy_input, condition.energy_unit)
-    logits = G.mask_logits(agents.receiver_logits(params.receiver, obs), k, first)
+    logits = GL.mask_logits(agents.receiver_logits(params.receiver, obs), k, first)
     energy = episodes.energy / condition.energy_unit
     cost = (
         energy
         if energy_only
-        else G.cross_entropy(logits, intents) + (condition.energy_weight * energy)
+        else GL.cross_entropy(logits, intents) + (condition.energy_weight * energy)
     )
     per_message = jnp.mean(cost.reshape(n, episodes_per_intent), axis=1)
     inside = window_mask(n, k, first)
@@ -131,7 +132,7 @@ def sort_pair(
         (params, opt_state, perm (N_max,)): the relabelled pair, its relabelled Adam state and
         the permutation applied (the identity when the assignment was already sorted).
     """
-    first, k = G.active_window(condition, step)
+    first, k = GL.active_window(condition, step)
     costs = message_costs(game, params, condition, key, first, k, energy_only=energy_only)
     perm = sorted_assignment(costs, condition.probs, first, k)
     offset = game.arm.nq + game.arm.nv + 1

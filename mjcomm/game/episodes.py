@@ -7,7 +7,7 @@ they would hold one copy each of the MJX rollout, which is what costs the tracin
 Here they share one: `episodes_program` rolls out ``(S, B)`` episodes (S senders, B =
 ``eval_batch_size``) for intents and action noise drawn outside it, and small programs draw the
 inputs and read the `Recorded` outputs. The draws are those the fused functions make
-(`mjcomm.game.rules.accuracy_matrix`, `mjcomm.evaluation.metrics.intent_energies`, ...) from the
+(`mjcomm.game.loss.accuracy_matrix`, `mjcomm.evaluation.metrics.intent_energies`, ...) from the
 same keys, so the numbers are theirs.
 
 Shapes: S is the number of pairs of the game's conditions (R runs x P pairs), B the config's
@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from mjcomm.core.intents import sample_intents
 from mjcomm.core.programs import AheadOfTime, abstract
 from mjcomm.game import agents
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 
 
@@ -187,7 +188,7 @@ def _flatten_runs(tree: Any) -> Any:
 def matrix_draws(
     game: G.Game, conditions: G.Condition, keys: jax.Array, batch: int, shuffled: bool = False
 ) -> Draws:
-    """The draws of `mjcomm.game.rules.run_accuracy_matrices`: run r splits keys[r] into one key per
+    """The draws of `mjcomm.game.loss.run_accuracy_matrices`: run r splits keys[r] into one key per
     sender, and each sender splits its key into intents, action noise and observation keys.
     With ``shuffled``, the draws of the causal check (`mjcomm.evaluation.metrics.Evaluation`): each
     sender's key splits in four, the last for the permutation of its observations.
@@ -222,7 +223,7 @@ def read_matrices(
     shuffled: bool = False,
 ) -> jax.Array:
     """Accuracy (R, P, P) of each run's sender i decoded by its receiver j on ``recorded``
-    (drawn by `matrix_draws`), as `mjcomm.game.rules.accuracy_matrix` reads them. With
+    (drawn by `matrix_draws`), as `mjcomm.game.loss.accuracy_matrix` reads them. With
     ``shuffled`` (draws of ``matrix_draws(..., shuffled=True)``), instead (R, P): each pair's
     self-play accuracy with its observations permuted across the batch (the causal check)."""
     p_run = game.config.population_size
@@ -242,12 +243,12 @@ def read_matrices(
             logits = jax.vmap(
                 lambda o: jax.vmap(agents.receiver_logits, in_axes=(0, None))(receivers_r, o)
             )(obs)  # (P senders, P receivers, B, N)
-            logits = G.mask_logits(logits, cond.n_intents)
+            logits = GL.mask_logits(logits, cond.n_intents)
             return jnp.mean(jnp.argmax(logits, -1) == draws_r.intents[:, None], axis=-1)
 
         def one(receiver, o, intents, kp):
             o = o[jax.random.permutation(kp, o.shape[0])]
-            logits = G.mask_logits(agents.receiver_logits(receiver, o), cond.n_intents)
+            logits = GL.mask_logits(agents.receiver_logits(receiver, o), cond.n_intents)
             return jnp.mean(jnp.argmax(logits, -1) == intents)
 
         return jax.vmap(one)(receivers_r, obs, draws_r.intents, keys[:, 1])
@@ -295,7 +296,7 @@ class StagedProgram:
 
 
 class AccuracyMatrices(StagedProgram):
-    """`mjcomm.game.rules.run_accuracy_matrices` at the config's ``eval_batch_size`` as three staged
+    """`mjcomm.game.loss.run_accuracy_matrices` at the config's ``eval_batch_size`` as three staged
     programs: ``(params (R * P,), conditions (R * P,), keys (R, 2)) -> (R, P, P)``, the same
     numbers. With ``shuffled``, the causal check's (R, P) self-play accuracies on permuted
     observations instead (`read_matrices`). One per game (`accuracy_matrices_program`):

@@ -15,6 +15,7 @@ import optax
 
 from mjcomm.core.intents import sample_intents
 from mjcomm.game import agents
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.methods.api import Agents, SenderFn, Task, register
 from mjcomm.methods.gradient import budget_shape
@@ -54,7 +55,7 @@ def fit_receivers(
 
     def loss(r, view, intents):
         logits = agents.receiver_logits(r, view)
-        return jnp.mean(G.cross_entropy(logits, intents)), jnp.mean(
+        return jnp.mean(GL.cross_entropy(logits, intents)), jnp.mean(
             jnp.argmax(logits, -1) == intents
         )
 

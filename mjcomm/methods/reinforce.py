@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import optax
 
 from mjcomm.game import agents
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.game.envs import GestureEnv
 from mjcomm.methods.api import Agents, Task, register
@@ -83,7 +84,7 @@ class Reinforce:
                 log_prob = -0.5 * jnp.sum(((actions - mu) / std) ** 2, axis=-1)  # (B, T)
                 policy = -jnp.mean(jnp.sum(log_prob * advantage, axis=-1))
                 logits = agents.receiver_logits(p.receiver, views)
-                return policy + jnp.mean(G.cross_entropy(logits, intents))
+                return policy + jnp.mean(GL.cross_entropy(logits, intents))
 
             grads = jax.grad(loss)(params)
             updates, opt_state = optimizer.update(grads, opt_state, params)

@@ -24,6 +24,7 @@ from mjcomm.core import seeds
 from mjcomm.core.programs import AheadOfTime, abstract
 from mjcomm.game import assignment as A
 from mjcomm.game import episodes as E
+from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 
 
@@ -103,7 +104,7 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         active = state.iteration < cond.curriculum_iterations + cond.iterations
         key, sub = jax.random.split(state.key)
         (loss, metrics), grads = jax.value_and_grad(
-            lambda p: G.pair_loss(
+            lambda p: GL.pair_loss(
                 game, p, cond, sub, curriculum, state.iteration - cond.curriculum_iterations
             ),
             has_aux=True,

@@ -301,8 +301,8 @@ def load_population(run_dir: Path) -> tuple[G.Game, G.PairParams]:
     Example::
 
         game, params = load_population("runs/quick")
-        acc = mjcomm.game.rules.accuracy_matrix(game, params.sender, params.receiver,
-                                          jax.random.PRNGKey(0), 1024)  # (P, P)
+        acc = mjcomm.game.loss.accuracy_matrix(game, params.sender, params.receiver,
+                                        jax.random.PRNGKey(0), 1024)  # (P, P)
     """
     config = read_config(run_dir)
     game = G.make_game(load_arm(config.arm), config)
