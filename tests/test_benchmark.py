@@ -18,6 +18,7 @@ from mjcomm.methods.baselines import RandomSender, ScriptedSender
 from mjcomm.zs import benchmark as B
 from mjcomm.zs import pool as PL
 from mjcomm.zs import results as R
+from mjcomm.zs import scoring as SC
 
 from .conftest import REPO, mjcomm_cli
 
@@ -182,11 +183,11 @@ def test_baseline_pairs_are_independent_and_each_comes_from_its_own_key(task):
 
 def test_normalised_scores_leave_out_senders_without_headroom():
     best = np.array([0.9, 0.68, 0.5])  # majority 0.667: only the first sender has headroom
-    score = B._normalised(np.array([0.8, 0.7, 0.6]), best, 0.667)
+    score = SC.normalised(np.array([0.8, 0.7, 0.6]), best, 0.667)
     assert score[0] == pytest.approx((0.8 - 0.667) / (0.9 - 0.667))
     assert np.isnan(score[1]) and np.isnan(score[2])
-    assert B._nanmean(score) == pytest.approx(score[0])
-    assert np.isnan(B._nanmean(score[1:]))
+    assert SC._nanmean(score) == pytest.approx(score[0])
+    assert np.isnan(SC._nanmean(score[1:]))
 
 
 def test_iqm_and_bootstrap_closed_forms():
