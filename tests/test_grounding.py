@@ -40,6 +40,26 @@ def test_each_study_is_one_valid_grid_of_the_variants_it_names():
     for view in ("positions_rotations", "positions"):  # the view is an experiment key
         scale = {**grounding.SCALES["cpu_learn"], "view": view}
         Gr.check_grid({n: C.from_dict({**scale, **v}) for n, v in rules.items()})
+    # --lambdas picks the rules study's lambdas; a method's keys name it back from a row
+    picked = grounding.variants("rules", ("newest_frequency_disturbance",), (5,), (0.1,))
+    assert list(picked) == ["newest_frequency_disturbance_n5_lam0.1"]
+    over = picked["newest_frequency_disturbance_n5_lam0.1"]
+    assert over["curriculum_credit"] == "newest" and over["energy_weight"] == 0.1
+    row = {**over, "action_noise": "disturbance"}
+    assert grounding.method_of(row) == "newest_frequency_disturbance"
+    assert grounding.method_of({**row, "curriculum_credit": "all"}) == "frequency_disturbance"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--study", "map", "--lambdas", "0.1"], "--lambdas with --study map"),
+        (["--study", "rules", "--lambdas", "-1"], "--lambdas [-1.0]: use numbers >= 0"),
+    ],
+)
+def test_bad_lambdas_are_refused_in_one_line(tmp_path, args, message):
+    with pytest.raises(SystemExit, match=message.replace("[", r"\[").replace("]", r"\]")):
+        grounding.main([*args, "--out", str(tmp_path / "new")])
 
 
 def _row(variant, seed, noise, curriculum, obs_energy, cp):
