@@ -1,11 +1,19 @@
 """mjcomm: zero-shot emergent communication grounded in physics (MuJoCo MJX).
 
-With jaxlib 0.10, importing mjcomm adds ``--xla_cpu_use_fusion_emitters=false`` to
-``XLA_FLAGS`` (unless the user set that flag). XLA:CPU's newer fusion emitters run MJX's many
-tiny fused kernels about three thousand times slower once a batch axis is vmapped in (measured:
-12 ms instead of 4 us per arm per kinematics call); the flag restores the classic emitters. It
-only affects the CPU backend, and it must be set before JAX initialises a backend, so import
-mjcomm before running JAX code.
+With jaxlib 0.10, importing mjcomm adds two flags to ``XLA_FLAGS`` (each unless the user set
+it). Both only affect the CPU backend, and they must be set before JAX initialises a backend,
+so import mjcomm before running JAX code.
+
+- ``--xla_cpu_use_fusion_emitters=false``: XLA:CPU's newer fusion emitters run MJX's many tiny
+  fused kernels about three thousand times slower once a batch axis is vmapped in (measured:
+  12 ms instead of 4 us per arm per kinematics call); the flag restores the classic emitters.
+- ``--xla_cpu_enable_concurrency_optimized_scheduler=false``: with it on, XLA:CPU runs
+  independent batched triangular solves (LAPACK, MJX's ``linalg = "xla"``) at once on the
+  intra-op threads, each solve splits its batch over those same threads and waits for them,
+  and when every thread waits the process stalls for good at 0% CPU (jaxlib 0.10.2, 2 cores:
+  a grid of 24 pairs at batch 64 stalled in its first chunk; ``tests/test_programs.py`` holds
+  the 15-line reproduction). The flag schedules the program for memory instead, which runs
+  those solves one after another; values are unchanged.
 
 Rendering is headless: on Linux without a display, when ``MUJOCO_GL`` is unset, importing
 mjcomm sets it to ``egl`` if libEGL is present, else to ``osmesa`` if libOSMesa is (MuJoCo reads
@@ -23,11 +31,14 @@ def _jaxlib_version() -> str:
         return ""
 
 
-_FLAG = "--xla_cpu_use_fusion_emitters"
-# The flag exists (and is needed) in jaxlib 0.10; jaxlib 0.11's XLA rejects it as unknown and
-# aborts, so it is only set where it was tested.
-if _jaxlib_version().startswith("0.10.") and _FLAG not in _os.environ.get("XLA_FLAGS", ""):
-    _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + f" {_FLAG}=false").strip()
+_FLAGS = ("--xla_cpu_use_fusion_emitters", "--xla_cpu_enable_concurrency_optimized_scheduler")
+# The flags exist (and are needed) in jaxlib 0.10; jaxlib 0.11's XLA rejects the first as
+# unknown and aborts, so they are only set where they were tested.
+if _jaxlib_version().startswith("0.10."):
+    for _flag in _FLAGS:
+        _set = _os.environ.get("XLA_FLAGS", "")
+        if _flag not in _set:
+            _os.environ["XLA_FLAGS"] = f"{_set} {_flag}=false".strip()
 
 
 def _headless_gl() -> str | None:

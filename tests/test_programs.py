@@ -104,3 +104,41 @@ def test_background_compiles_run_at_a_lower_priority_than_the_caller():
     assert pool.submit(own_niceness).result() == max(before, P.BACKGROUND_NICENESS)
     np.testing.assert_array_equal(ahead(jnp.zeros(3)), np.ones(3))
     assert own_niceness() == before
+
+
+STALL = r"""
+import mjcomm  # first: its XLA flags
+import jax, jax.numpy as jnp
+key = jax.random.PRNGKey(0)
+a = jnp.tril(jax.random.normal(key, (16384, 8, 8))) + 8 * jnp.eye(8)
+b = jax.random.normal(key, (16384, 8, 1))
+big = jax.random.normal(key, (1024, 1024))
+
+@jax.jit
+def f(a, b, big):  # four independent batched LAPACK solves, each after a parallel kernel
+    outs = [
+        jax.scipy.linalg.solve_triangular(a * jnp.sin(big * (i + 1)).sum(), b, lower=True)
+        for i in range(4)
+    ]
+    return sum(o.sum() for o in outs)
+
+for _ in range(50):
+    f(a, b, big).block_until_ready()
+print("done")
+"""
+
+
+def test_independent_batched_solves_do_not_stall_xla_cpu():
+    """Without ``--xla_cpu_enable_concurrency_optimized_scheduler=false`` (set by `import
+    mjcomm` on jaxlib 0.10) this program stalls for good at 0% CPU on 2 cores: XLA:CPU runs
+    the solves at once on its intra-op threads, each splits its batch over those threads and
+    waits, and no thread is left to do the work (measured: every run of 20 calls stalled)."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    proc = subprocess.run(
+        [sys.executable, "-c", STALL], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().endswith("done")
