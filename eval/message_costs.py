@@ -11,7 +11,6 @@ which `intent_assignment = "sorted"` orders a pair's messages. It shows which te
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from mjcomm.cli.common import trained_runs_args
 from mjcomm.game import assignment as A
 from mjcomm.game import loss as GL
 from mjcomm.training import run as R
@@ -48,16 +48,9 @@ def costs(run_dir: Path, episodes: int, seed: int = 0) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="trained run directories")
-    parser.add_argument("--episodes", type=int, default=256, help="episodes per message")
-    parser.add_argument("--out", type=Path, help="also write the figures as JSON here")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        sys.exit(f"message_costs: --episodes {args.episodes}: use 1 or more")
-    for d in args.runs:
-        if not (d / "population.npz").is_file():
-            sys.exit(f"message_costs: {d} holds no trained population: pass a run directory")
+    args = trained_runs_args(
+        "message_costs", __doc__.splitlines()[0], 256, "episodes per message", argv
+    )
     result = {}
     for d in args.runs:
         result[d.name] = r = costs(d, args.episodes)

@@ -16,7 +16,6 @@ what CP would be if the pairs had agreed on that convention.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -25,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjcomm.cli.common import trained_runs_args
 from mjcomm.core.intents import sample_intents
 from mjcomm.game import agents
 from mjcomm.game import loss as GL
@@ -105,16 +105,7 @@ def summary(matrices: np.ndarray) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="trained run directories")
-    parser.add_argument("--episodes", type=int, default=512, help="episodes per sender")
-    parser.add_argument("--out", type=Path, help="also write the figures as JSON here")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        sys.exit(f"mirror_cp: --episodes {args.episodes}: use 1 or more")
-    for d in args.runs:
-        if not (d / "population.npz").is_file():
-            sys.exit(f"mirror_cp: {d} holds no trained population: pass a run directory")
+    args = trained_runs_args("mirror_cp", __doc__.splitlines()[0], 512, "episodes per sender", argv)
     out = {"episodes": args.episodes, "images": list(IMAGES), "runs": {}}
     for d in args.runs:
         try:

@@ -130,3 +130,23 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         help="start over in a non-empty --out (removes the earlier run's files)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def trained_runs_args(
+    tool: str, description: str, episodes: int, episodes_help: str, argv: list[str] | None
+) -> argparse.Namespace:
+    """The arguments of a recipe that reads trained run directories (``eval/message_costs.py``,
+    ``eval/mirror_cp.py``): ``runs`` (paths), ``--episodes`` (default ``episodes``) and
+    ``--out`` (a JSON file). Exits with one line naming the bad value when ``--episodes`` < 1
+    or a path holds no trained population."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("runs", nargs="+", type=Path, help="trained run directories")
+    parser.add_argument("--episodes", type=int, default=episodes, help=episodes_help)
+    parser.add_argument("--out", type=Path, help="also write the figures as JSON here")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        sys.exit(f"{tool}: --episodes {args.episodes}: use 1 or more")
+    for d in args.runs:
+        if not (d / "population.npz").is_file():
+            sys.exit(f"{tool}: {d} holds no trained population: pass a run directory")
+    return args
