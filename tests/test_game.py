@@ -237,6 +237,12 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
             np.asarray(image.trajectory.qpos), np.asarray(own.trajectory.qpos) * s, atol=2e-5
         )
         assert_allclose(np.asarray(image.energy), np.asarray(own.energy), rtol=1e-4)
+        # what a mirror-invariant receiver reads of them (noise-free) is the same; the paper's
+        # view tells the images apart
+        for view, same in (("mirror_invariant", True), ("positions_rotations", g == 0)):
+            seen = G.make_game(arm, cfg.replace(view=view, sigma_pos=0.0, sigma_rot=0.0))
+            a, b = (np.asarray(G.observe(seen, e, key, "trajectory")) for e in (image, own))
+            assert np.allclose(a, b, atol=1e-4) == same, (view, g)
     drawn = G.training_mirrors(game, game.condition(), jax.random.PRNGKey(0), 4000)
     rows = np.asarray(drawn)
     counts = [np.sum(np.all(rows == np.asarray(signs[g]), axis=1)) for g in range(4)]
@@ -265,3 +271,22 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
 def test_bad_noise_or_curriculum_names_the_value(change, message):
     with pytest.raises(C.ConfigError, match=message):
         C.from_dict(change)
+
+
+def test_mirror_invariant_view_by_hand():
+    """Reach, height, |rot_xy|, |rot_z| of hand-built bodies, unchanged by a reflection and a
+    quarter turn about the vertical axis through (1, -1)."""
+    pos = jnp.asarray([[1.0 + 3.0, -1.0 + 4.0, 2.0]])  # 5 m from the axis, 2 m high
+    rot = jnp.asarray([[0.3, 0.4, -0.5]])
+    axis = jnp.asarray([1.0, -1.0])
+    want = np.array([[5.0, 2.0, 0.5, 0.5]])
+    assert_allclose(np.asarray(G.mirror_invariant_view(pos, rot, axis)), want, rtol=1e-6)
+    reflected = (jnp.asarray([[1.0 - 3.0, 3.0, 2.0]]), jnp.asarray([[0.3, -0.4, 0.5]]))
+    turned = (jnp.asarray([[1.0 - 4.0, -1.0 + 3.0, 2.0]]), jnp.asarray([[-0.4, 0.3, -0.5]]))
+    for p, r in (reflected, turned):
+        assert_allclose(np.asarray(G.mirror_invariant_view(p, r, axis)), want, rtol=1e-6)
+    # the norm has a finite gradient at the axis itself
+    grad = jax.grad(lambda p: G.mirror_invariant_view(p, rot, axis).sum())(
+        jnp.asarray([[1.0, -1.0, 2.0]])
+    )
+    assert np.all(np.isfinite(np.asarray(grad)))

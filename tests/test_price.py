@@ -155,6 +155,18 @@ def test_the_visible_unit_prices_the_penalty_and_the_energy_view():
         assert_allclose(np.asarray(view), [[2.0]], rtol=1e-6)
 
 
+def test_the_mirror_invariant_view_is_priced_in_the_papers_views_unit():
+    """It has no linear gain at rest (view_gain refuses it) and is priced as the paper's view."""
+    arm = load_arm(ARM1)
+    with pytest.raises(ValueError, match="no linear gain"):
+        P.view_gain(arm, 2, 2, 0.3, 0.4, "mirror_invariant")
+    paper, invariant = (
+        P.message_price(arm, 2, 2, 0.3, 0.4, 0.1, view)
+        for view in ("positions_rotations", "mirror_invariant")
+    )
+    assert invariant.energy == paper.energy and np.isfinite(paper.energy)
+
+
 def test_bad_rules_are_refused_with_the_fix():
     with pytest.raises(C.ConfigError, match="energy_kind='work'.*'torque_sq' and 'kinematic'"):
         C.from_dict({"energy_unit": "visible", "energy_kind": "work"})
@@ -162,6 +174,8 @@ def test_bad_rules_are_refused_with_the_fix():
     with pytest.raises(C.ConfigError, match="sigma_rot=0"):
         C.from_dict({"energy_unit": "visible", "sigma_rot": 0})
     C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "positions"})  # unused there
+    with pytest.raises(C.ConfigError, match="sigma_rot=0"):  # the invariant view reads rotations
+        C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "mirror_invariant"})
     with pytest.raises(C.ConfigError, match="view='camera'"):
         C.from_dict({"view": "camera"})
 

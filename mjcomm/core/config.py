@@ -120,8 +120,11 @@ class Config:
     view: str = _f(
         "positions_rotations",
         "What a trajectory view shows of each articulated body per policy step: "
-        "'positions_rotations' (position and rotation vector, the paper's) or 'positions' "
-        "(position alone, what a camera sees of a symmetric link; sigma_rot is then unused).",
+        "'positions_rotations' (position and rotation vector, the paper's), 'positions' "
+        "(position alone, what a camera sees of a symmetric link; sigma_rot is then unused) or "
+        "'mirror_invariant' (of the paper's noisy view, only what the arm's mirror images and "
+        "turns about the vertical share: reach, height, |rot_xy|, |rot_z|; priced, under "
+        "energy_unit='visible', in the paper's view's unit, a lower bound on its own).",
     )
     remat: bool = _f(
         True,
@@ -500,7 +503,7 @@ def validate(cfg: Config) -> None:
             "message is defined for 'torque_sq' and 'kinematic'; set one of them or "
             "energy_unit='full_torque'",
         )
-        noise = ("sigma_pos",) + (("sigma_rot",) if cfg.view == "positions_rotations" else ())
+        noise = ("sigma_pos",) + (("sigma_rot",) if cfg.view != "positions" else ())
         for name in noise:
             need(
                 getattr(cfg, name) > 0,

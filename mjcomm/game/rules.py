@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from mjcomm.core.config import Config, ConfigError
@@ -111,8 +112,8 @@ class Game:
     holds: bool = False
 
     def observation_size(self, kind: str) -> int:
-        """Size of an observation of one kind: T*J*C for 'trajectory' (C = 6 channels per body
-        for ``view = "positions_rotations"``, 3 for ``"positions"``), 1 for 'energy'."""
+        """Size of an observation of one kind: T*J*C for 'trajectory' (C = `VIEW_CHANNELS` per
+        body), 1 for 'energy'."""
         if kind == "trajectory":
             return self.config.horizon * self.arm.n_joints * view_channels(self.config.view)
         return 1
@@ -128,9 +129,49 @@ class Game:
         return stack_conditions([self.condition()] * n)
 
 
+VIEW_CHANNELS = {"positions_rotations": 6, "positions": 3, "mirror_invariant": 4}
+"""Channels a trajectory view shows of each body per policy step (see `observe`)."""
+
+
 def view_channels(view: str) -> int:
     """Channels a trajectory view shows of each body per policy step (see `observe`)."""
-    return 6 if view == "positions_rotations" else 3
+    return VIEW_CHANNELS[view]
+
+
+def vertical_axis(arm: Arm) -> np.ndarray:
+    """(2,) the horizontal position (x, y, metres) of the first articulated body's frame at the
+    reference pose: the vertical line through it is the axis the arm's mirror images and turns
+    keep (for the bundled arms, the mount's)."""
+    m = arm.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    return np.array(d.xpos[arm.joint_body_ids[0], :2])
+
+
+def _norm(x: jax.Array) -> jax.Array:
+    """Euclidean norm over the last axis with a finite gradient (zero) at the origin."""
+    return jnp.sqrt(jnp.maximum(jnp.sum(x**2, axis=-1), 1e-24))
+
+
+def mirror_invariant_view(pos: jax.Array, rot: jax.Array, axis: jax.Array) -> jax.Array:
+    """What every mirror image of a motion, and every turn of it about the vertical, share.
+
+    Per body: its reach (horizontal distance from the vertical ``axis``), its height, and the
+    lengths of the horizontal and vertical parts of its rotation vector. A reflection x -> -x
+    maps a rotation vector (a, b, c) to (a, -b, -c) and a turn about the vertical turns its
+    horizontal part, so none of these changes; the receiver cannot tell a gesture from its
+    mirror images, nor (to first order near rest) +u from -u.
+
+    Args:
+        pos: (..., 3) world positions, metres.
+        rot: (..., 3) world rotation vectors, radians.
+        axis: (2,) the axis' horizontal position, metres (`vertical_axis`).
+
+    Returns:
+        (..., 4): reach (m), height (m), |rot_xy| (rad), |rot_z| (rad).
+    """
+    reach = _norm(pos[..., :2] - axis)
+    return jnp.stack([reach, pos[..., 2], _norm(rot[..., :2]), jnp.abs(rot[..., 2])], axis=-1)
 
 
 def penalty_unit(arm: Arm, config: Config) -> float:
@@ -461,7 +502,8 @@ def observe(
     """What an observer of one kind reads, (B, D).
 
     'trajectory': joint positions with N(0, sigma_p) noise and, for ``view =
-    "positions_rotations"``, rotations with N(0, sigma_r) noise, flattened over (T, J, C).
+    "positions_rotations"``, rotations with N(0, sigma_r) noise, flattened over (T, J, C); for
+    ``"mirror_invariant"``, the `mirror_invariant_view` of those noisy positions and rotations.
     'energy': Phi / ``energy_unit`` (a pair's `Condition.energy_unit`; default the game's own),
     shape (B, 1).
     """
@@ -475,6 +517,10 @@ def observe(
     if c.view == "positions":
         return pos.reshape(pos.shape[0], -1)
     rot = traj.joint_rot + c.sigma_rot * jax.random.normal(kr, traj.joint_rot.shape)
+    if c.view == "mirror_invariant":
+        axis = jnp.asarray(vertical_axis(game.arm), pos.dtype)
+        view = mirror_invariant_view(pos, rot, axis)
+        return view.reshape(view.shape[0], -1)
     view = jnp.concatenate([pos, rot], axis=-1)
     return view.reshape(view.shape[0], -1)
 

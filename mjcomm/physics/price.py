@@ -37,9 +37,24 @@ import numpy as np
 
 from mjcomm.physics.arm import Arm
 
-VIEWS = ("positions_rotations", "positions")
+LINEAR_VIEWS = ("positions_rotations", "positions")
+"""The views that are linear in the gesture near rest, so that `view_gain` applies."""
+
+VIEWS = (*LINEAR_VIEWS, "mirror_invariant")
 """What a trajectory view shows of each articulated body: its position and rotation vector (the
-paper's view), or its position alone (what a camera sees of a symmetric link)."""
+paper's view), its position alone (what a camera sees of a symmetric link), or only what the arm's
+mirror images and turns about the vertical share (`mjcomm.game.rules.mirror_invariant_view`:
+reach, height and the unsigned horizontal and vertical parts of the rotation vector)."""
+
+PRICE_VIEW = {
+    "positions_rotations": "positions_rotations",
+    "positions": "positions",
+    "mirror_invariant": "positions_rotations",
+}
+"""The linear view whose price stands for each view's. ``mirror_invariant`` is even in the
+gesture near rest (its linear gain is zero), and it is a function of the paper's view, so it tells
+no gesture from rest better than that view does: the paper's view's price is a lower bound on its
+own, and is the unit it is priced in."""
 
 DPRIME = 3.0
 """The separation (in noise standard deviations) at which a gesture counts as visible."""
@@ -123,15 +138,15 @@ def view_gain(
         arm: the arm (its C model is simulated).
         horizon, substeps: T policy steps of k physics steps.
         sigma_pos, sigma_rot: the observation noise stds (metres, radians), both > 0.
-        view: one of `VIEWS`.
+        view: one of `LINEAR_VIEWS`.
         step: central-difference step, N m (deep in the linear regime).
 
     Returns:
         (D, T * nu) with D = T * J * 6 (or T * J * 3 for ``positions``), rows ordered as the
         game's flattened view, columns as u.reshape(T * nu).
     """
-    if view not in VIEWS:
-        raise ValueError(f"unknown view {view!r}: use one of {VIEWS}")
+    if view not in LINEAR_VIEWS:
+        raise ValueError(f"view {view!r} has no linear gain at rest: use one of {LINEAR_VIEWS}")
     m = arm.mj_model
     d = mujoco.MjData(m)
     scale = np.asarray([sigma_pos] * 3 + [sigma_rot] * 3, dtype=float)
@@ -252,13 +267,16 @@ def message_price(
         sigma_pos, sigma_rot: observation noise stds (> 0; ``sigma_rot`` unused for
             ``view = "positions"``).
         sigma_action: the action noise's sigma_a (0: observation noise alone).
-        view: one of `VIEWS`.
+        view: one of `VIEWS`; priced as `PRICE_VIEW` says.
         dprime: the separation that counts as visible.
         energy_kind: ``torque_sq`` or ``kinematic`` (`energy_metric`).
 
     Returns:
         a `Price`; ``Price.energy`` in the units of the energy kind.
     """
+    if view not in VIEWS:
+        raise ValueError(f"unknown view {view!r}: use one of {VIEWS}")
+    view = PRICE_VIEW[view]
     rot = sigma_rot if view == "positions_rotations" else 1.0
     return _price(
         arm,
