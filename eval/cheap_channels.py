@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm.core import config as C
     from mjcomm.core.intents import intent_probs
     from mjcomm.physics import arm as A
+    from mjcomm.physics import energy as E
     from mjcomm.physics import price as P
 
     cfg = C.Config()
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     variants, per_actuator, checks = [], {}, {}
     for name, arm in arms.items():
         for kind, view in itertools.product(KINDS, P.VIEWS):
-            unit = A.energy_scale(arm, T, k, kind)
+            unit = E.energy_scale(arm, T, k, kind)
             price = P.message_price(
                 arm, T, k, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action, view, energy_kind=kind
             )

@@ -8,6 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mjcomm.physics import arm as A
+from mjcomm.physics import energy as E
 
 T, K = 4, 6
 
@@ -92,9 +93,9 @@ def test_energy_from_simulator_forces(arm, torques, mjx_traj):
     dt = arm.mj_model.opt.timestep
     torque_sq = float(np.sum(ref["force"] ** 2) * dt)
     work = float(np.sum(np.abs(ref["force"] * ref["vel"])) * dt)
-    assert_allclose(float(A.energy(mjx_traj, arm.timestep, "torque_sq")), torque_sq, rtol=1e-5)
-    assert_allclose(float(A.energy(mjx_traj, arm.timestep, "work")), work, rtol=2e-3)
-    assert float(A.energy_scale(arm, T, K)) >= torque_sq
+    assert_allclose(float(E.energy(mjx_traj, arm.timestep, "torque_sq")), torque_sq, rtol=1e-5)
+    assert_allclose(float(E.energy(mjx_traj, arm.timestep, "work")), work, rtol=2e-3)
+    assert float(E.energy_scale(arm, T, K)) >= torque_sq
 
 
 def test_kinematic_energy_against_c_mujoco_and_a_closed_form(arm, torques, mjx_traj, tmp_path):
@@ -103,15 +104,15 @@ def test_kinematic_energy_against_c_mujoco_and_a_closed_form(arm, torques, mjx_t
     with C MuJoCo's dof_M0; I_i of a one-hinge pendulum equal to its closed form."""
     hand = A.Trajectory(*[None] * 3, jnp.array([[1.0, 0.0], [1.0, 2.0]]), *[None] * 4)
     # (2 * 1)^2 + 0 in step 1, then 0 + (3 * 2)^2 in step 2
-    assert_allclose(float(A.energy(hand, 0.01, "kinematic", np.array([2.0, 3.0]))), 40.0)
+    assert_allclose(float(E.energy(hand, 0.01, "kinematic", np.array([2.0, 3.0]))), 40.0)
     ref = c_reference(arm.mj_model, arm.joint_body_ids, torques, K)
     change = np.diff(np.concatenate([np.zeros((1, arm.nv)), ref["qvel"]]), axis=0)
     expected = float(np.sum((arm.mj_model.dof_M0 * change) ** 2))
-    got = float(A.energy(mjx_traj, arm.timestep, "kinematic", arm.dof_inertia))
+    got = float(E.energy(mjx_traj, arm.timestep, "kinematic", arm.dof_inertia))
     assert_allclose(got, expected, rtol=2e-3)
     assert expected > 1.0  # the arm moved: the test compares real motion
     with pytest.raises(ValueError, match="dof_inertia"):
-        A.energy(mjx_traj, arm.timestep, "kinematic")
+        E.energy(mjx_traj, arm.timestep, "kinematic")
     # a sphere (mass m, radius a) whose centre hangs L below an x hinge with armature r:
     # I = r + 2/5 m a^2 + m L^2 about x; about a z hinge through its centre line, r + 2/5 m a^2
     m, a, L, r = 1.5, 0.05, 0.4, 0.01

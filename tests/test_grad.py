@@ -9,6 +9,7 @@ from mjcomm.core import config as C
 from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics import arm as A
+from mjcomm.physics import energy as E
 
 from .conftest import REPO
 
@@ -33,7 +34,7 @@ def test_rollout_gradient_matches_central_differences(x64):
     def loss(tq):
         traj = A.rollout(arm, lambda t, qpos, qvel: tq[t], tq.shape[0], 3, remat=False)
         view = jnp.concatenate([traj.joint_pos, traj.joint_rot], axis=-1)
-        return jnp.sum(w * view) + 1e-3 * A.energy(traj, arm.timestep)
+        return jnp.sum(w * view) + 1e-3 * E.energy(traj, arm.timestep)
 
     f = jax.jit(loss)
     grad = np.asarray(jax.jit(jax.grad(loss))(torques))

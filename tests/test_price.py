@@ -15,7 +15,8 @@ from mjcomm.core.intents import intent_probs
 from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics import price as P
-from mjcomm.physics.arm import energy, energy_scale, load_arm, rollout_torques
+from mjcomm.physics.arm import load_arm, rollout_torques
+from mjcomm.physics.energy import energy, energy_scale
 
 ARM1 = Path(__file__).resolve().parent / "assets" / "arm1.xml"
 

@@ -57,7 +57,7 @@ def plain_episodes(game, sender, intents: jax.Array, key: jax.Array):
     """`mjcomm.game.rules.generate` with `plain_rollout` in place of mjcomm's rollout: the same
     sender, noise and energy, (B,) episodes."""
     from mjcomm.game import rules as G
-    from mjcomm.physics.arm import energy
+    from mjcomm.physics.energy import energy
 
     c, arm = game.config, game.arm
     noise = G.action_noise(game, key, intents.shape[0])

@@ -21,7 +21,8 @@ from mjcomm.core.intents import (
     INTENT_CURRICULA,
     INTENT_WEIGHTINGS,
 )
-from mjcomm.physics.arm import ENERGY_KINDS, bundled_file
+from mjcomm.physics.arm import bundled_file
+from mjcomm.physics.energy import ENERGY_KINDS
 from mjcomm.physics.linalg import LINALG_KINDS
 from mjcomm.physics.price import VIEWS
 

@@ -26,14 +26,8 @@ from mjcomm.core import config as C
 from mjcomm.core.intents import sample_intents
 from mjcomm.game import agents
 from mjcomm.game import rules as G
-from mjcomm.physics.arm import (
-    Trajectory,
-    kinematic_step_energy,
-    load_arm,
-    policy_step_fn,
-    rollout_physics,
-    step_energy,
-)
+from mjcomm.physics.arm import Trajectory, load_arm, policy_step_fn, rollout_physics
+from mjcomm.physics.energy import kinematic_step_energy, step_energy
 
 
 class EnvData(NamedTuple):

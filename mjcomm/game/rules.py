@@ -24,7 +24,8 @@ from mjcomm.core.intents import (
     intent_probs,
 )
 from mjcomm.game import agents
-from mjcomm.physics.arm import Arm, Trajectory, energy, energy_scale, rollout
+from mjcomm.physics.arm import Arm, Trajectory, rollout
+from mjcomm.physics.energy import energy, energy_scale
 from mjcomm.physics.price import message_price
 
 
@@ -179,10 +180,10 @@ def penalty_unit(arm: Arm, config: Config) -> float:
     energy receivers and observers read Phi / Phi_unit.
 
     ``energy_unit = "full_torque"``: full torque on every actuator for the whole episode
-    (`mjcomm.physics.arm.energy_scale`). ``"visible"``: the price of the smallest visible message,
-    the energy of the cheapest gesture a receiver tells from rest at d' = 3 under the run's view,
-    observation noise and action noise (`mjcomm.physics.price.message_price`), so lambda = 1 makes
-    that gesture cost one nat.
+    (`mjcomm.physics.energy.energy_scale`). ``"visible"``: the price of the smallest visible
+    message, the energy of the cheapest gesture a receiver tells from rest at d' = 3 under the
+    run's view, observation noise and action noise (`mjcomm.physics.price.message_price`), so
+    lambda = 1 makes that gesture cost one nat.
     """
     c = config
     if c.energy_unit == "visible":
