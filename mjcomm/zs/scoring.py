@@ -124,105 +124,129 @@ def self_play(task: M.Task, agents: M.Agents, key: jax.Array, episodes: int = 20
     return total / draws
 
 
+ENERGY_READERS = ("best_response_energy", "energy")
+"""The evaluation's receivers that read Phi / Phi_unit alone (`fit_receivers`)."""
+
+
+def _observer_masks(groups: Groups, n_seeds: int) -> np.ndarray:
+    """(1 + S, A) which senders each observer trains on: the pool's, then each population's."""
+    n_method = groups.sizes[0]
+    p_pop = n_method // n_seeds
+    masks = np.zeros((1 + n_seeds, groups.total), np.float32)
+    masks[0, n_method:] = 1.0
+    for s in range(n_seeds):
+        masks[1 + s, s * p_pop : (s + 1) * p_pop] = 1.0
+    return masks
+
+
+def _fresh_evaluation_receivers(
+    task: M.Task, groups: Groups, n_observers: int, k_br: jax.Array, k_obs: jax.Array
+) -> dict:
+    """Initial parameters of every receiver `fit_receivers` trains (leading axis: A or 1 + S)."""
+    h, n = task.config.hidden_size, task.n_intents
+
+    def energy_readers(key, count):
+        return jax.vmap(lambda k: A.receiver_init(k, 1, n, h))(jax.random.split(key, count))
+
+    return {
+        "best_response": fresh_receivers(task, jax.random.split(k_br, groups.total), h),
+        "trajectory": fresh_receivers(task, jax.random.split(k_obs, n_observers), h),
+        "energy": energy_readers(jax.random.fold_in(k_obs, 1), n_observers),
+        "best_response_energy": energy_readers(jax.random.fold_in(k_br, 1), groups.total),
+    }
+
+
+def _ce(p, view, intents):
+    """Mean cross-entropy of one receiver on one sender's views (B, D)."""
+    return jnp.mean(GL.cross_entropy(A.receiver_logits(p, view), intents))
+
+
+def _observer_loss(p, mask, views, intents):
+    """One observer's cross-entropy over the senders its mask (A,) selects; views (A, B, D)."""
+    per_sender = jax.vmap(_ce, (None, 0, 0))(p, views, intents)
+    return jnp.sum(per_sender * mask) / jnp.sum(mask)
+
+
+def _receiver_grads(p: dict, masks, views, energy_views, intents, kinds) -> dict:
+    """The gradients of the receivers named in ``kinds``: ceilings on their own sender's
+    episodes, observers on their masked senders'."""
+    inputs = {
+        "best_response": views,
+        "trajectory": views,
+        "best_response_energy": energy_views,
+        "energy": energy_views,
+    }
+    grads = {}
+    for k in kinds:
+        if k.startswith("best_response"):
+            grads[k] = jax.vmap(jax.grad(_ce))(p[k], inputs[k], intents)
+        else:
+            grads[k] = jax.vmap(jax.grad(_observer_loss), (0, 0, None, None))(
+                p[k], masks, inputs[k], intents
+            )
+    return grads
+
+
+def _energy_held_out(p: dict, masks, energy_views, intents) -> dict:
+    """Accuracy of the energy readers on held-out episodes: (A,) ceilings (own sender),
+    (1 + S,) observers (their senders)."""
+    acc = accuracy(A.receiver_logits, p["energy"], energy_views, intents)  # (1 + S, A)
+    own = jax.vmap(lambda r, v, i: jnp.mean(jnp.argmax(A.receiver_logits(r, v), -1) == i))
+    return {
+        "best_response_energy": own(p["best_response_energy"], energy_views, intents),
+        "energy": jnp.sum(acc * masks, -1) / jnp.sum(masks, -1),
+    }
+
+
+def _keep_better(best: dict, score: dict, p: dict, acc: dict) -> tuple[dict, dict]:
+    """Each energy reader's parameters and score, replaced where ``acc`` beats ``score``."""
+    better = {k: acc[k] > score[k] for k in ENERGY_READERS}
+    best = {
+        k: jax.tree_util.tree_map(
+            lambda b, x, w=better[k]: jnp.where(w.reshape((-1,) + (1,) * (x.ndim - 1)), x, b),
+            best[k],
+            p[k],
+        )
+        for k in ENERGY_READERS
+    }
+    return best, {k: jnp.maximum(score[k], acc[k]) for k in ENERGY_READERS}
+
+
 def fit_receivers(task: M.Task, groups: Groups, n_seeds: int, sizes: Sizes, key: jax.Array) -> dict:
     """Trains the evaluation's own receivers on fresh episodes, all in one scan:
     'best_response' (A,) one trajectory receiver per sender and 'best_response_energy' (A,)
     one reading Phi / Phi_unit alone (the ceilings of the trajectory and the energy figures);
     'trajectory' and 'energy' (1 + S,) observers: one trained on the pool's senders, then one
-    per population."""
+    per population. The energy readers then replay their episodes (`REPLAY_EPOCHS`), each kept
+    at its best epoch on held-out episodes."""
     sample = sampler(task, groups, sizes.batch)
-    n_method = groups.sizes[0]
-    p_pop = n_method // n_seeds
-    h, n = task.config.hidden_size, task.n_intents
-    masks = np.zeros((1 + n_seeds, groups.total), np.float32)  # (observers, senders)
-    masks[0, n_method:] = 1.0
-    for s in range(n_seeds):
-        masks[1 + s, s * p_pop : (s + 1) * p_pop] = 1.0
+    masks = _observer_masks(groups, n_seeds)
     k_br, k_obs, k_data = jax.random.split(key, 3)
-    params = {
-        "best_response": fresh_receivers(task, jax.random.split(k_br, groups.total), h),
-        "trajectory": fresh_receivers(task, jax.random.split(k_obs, len(masks)), h),
-        "energy": jax.vmap(lambda k: A.receiver_init(k, 1, n, h))(
-            jax.random.split(jax.random.fold_in(k_obs, 1), len(masks))
-        ),
-        "best_response_energy": jax.vmap(lambda k: A.receiver_init(k, 1, n, h))(
-            jax.random.split(jax.random.fold_in(k_br, 1), groups.total)
-        ),
-    }
+    params = _fresh_evaluation_receivers(task, groups, len(masks), k_br, k_obs)
     optimizer = optax.adam(3e-3)
     masks = jnp.asarray(masks)
-
-    def ce(p, view, intents):  # view (B, D) of one sender
-        return jnp.mean(GL.cross_entropy(A.receiver_logits(p, view), intents))
-
-    def observer_loss(p, mask, views, intents):  # views (A, B, D)
-        per_sender = jax.vmap(ce, (None, 0, 0))(p, views, intents)
-        return jnp.sum(per_sender * mask) / jnp.sum(mask)
 
     def step(carry, k):
         p, s = carry
         views, energy_views, intents, _ = sample(k)
-        grads = {
-            "best_response": jax.vmap(jax.grad(ce))(p["best_response"], views, intents),
-            "best_response_energy": jax.vmap(jax.grad(ce))(
-                p["best_response_energy"], energy_views, intents
-            ),
-            "trajectory": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
-                p["trajectory"], masks, views, intents
-            ),
-            "energy": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
-                p["energy"], masks, energy_views, intents
-            ),
-        }
+        grads = _receiver_grads(p, masks, views, energy_views, intents, tuple(params))
         updates, s = _update(optimizer, grads, s, p)
         return (optax.apply_updates(p, updates), s), (energy_views, intents)
-
-    energy_kinds = ("best_response_energy", "energy")
 
     def replay(carry, batch):
         """One more step of the receivers that read the energy alone, on a stored batch."""
         p, s = carry
         energy_views, intents = batch
-        grads = {
-            "best_response_energy": jax.vmap(jax.grad(ce))(
-                p["best_response_energy"], energy_views, intents
-            ),
-            "energy": jax.vmap(jax.grad(observer_loss), (0, 0, None, None))(
-                p["energy"], masks, energy_views, intents
-            ),
-        }
-        sub = {k: p[k] for k in energy_kinds}
-        updates, new = _update(optimizer, grads, {k: s[k] for k in energy_kinds}, sub)
+        grads = _receiver_grads(p, masks, None, energy_views, intents, ENERGY_READERS)
+        sub = {k: p[k] for k in ENERGY_READERS}
+        updates, new = _update(optimizer, grads, {k: s[k] for k in ENERGY_READERS}, sub)
         return (dict(p, **optax.apply_updates(sub, updates)), dict(s, **new)), None
-
-    def held_out(p, energy_views, intents):
-        """Accuracy on the held-out episodes: (A,) ceilings (own sender), (1 + S,) observers
-        (their senders)."""
-        acc = accuracy(A.receiver_logits, p["energy"], energy_views, intents)  # (1 + S, A)
-        own = jax.vmap(lambda r, v, i: jnp.mean(jnp.argmax(A.receiver_logits(r, v), -1) == i))
-        return {
-            "best_response_energy": own(p["best_response_energy"], energy_views, intents),
-            "energy": jnp.sum(acc * masks, -1) / jnp.sum(masks, -1),
-        }
-
-    def keep_better(best, score, p, acc):
-        better = {k: acc[k] > score[k] for k in energy_kinds}
-        best = {
-            k: jax.tree_util.tree_map(
-                lambda b, x, w=better[k]: jnp.where(w.reshape((-1,) + (1,) * (x.ndim - 1)), x, b),
-                best[k],
-                p[k],
-            )
-            for k in energy_kinds
-        }
-        return best, {k: jnp.maximum(score[k], acc[k]) for k in energy_kinds}
 
     def fit(carry):
         carry, stored = jax.lax.scan(step, carry, keys)
-        val_views, val_energy, val_intents, _ = sample(k_val)
-        del val_views
-        best = {k: carry[0][k] for k in energy_kinds}
-        score = held_out(carry[0], val_energy, val_intents)
+        _, val_energy, val_intents, _ = sample(k_val)
+        best = {k: carry[0][k] for k in ENERGY_READERS}
+        score = _energy_held_out(carry[0], masks, val_energy, val_intents)
 
         def epoch(state, k):
             carry, best, score = state
@@ -230,9 +254,8 @@ def fit_receivers(task: M.Task, groups: Groups, n_seeds: int, sizes: Sizes, key:
             carry, _ = jax.lax.scan(
                 replay, carry, jax.tree_util.tree_map(lambda x: x[order], stored)
             )
-            best, score = keep_better(
-                best, score, carry[0], held_out(carry[0], val_energy, val_intents)
-            )
+            acc = _energy_held_out(carry[0], masks, val_energy, val_intents)
+            best, score = _keep_better(best, score, carry[0], acc)
             return (carry, best, score), None
 
         (carry, best, _), _ = jax.lax.scan(
