@@ -232,6 +232,9 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "spearman": round(float(ev["energy"]["spearman_mean"]), 3),
         "pairs_spearman_ge_0.9": int(np.sum(np.asarray(ev["energy"]["spearman"]) >= 0.9)),
         "energy_per_intent": np.round(energy.mean(axis=0), 2).tolist(),
+        # per pair: who reads whom (sender i, receiver j) and each pair's own energies
+        "accuracy_matrix": np.round(np.asarray(ev["accuracy_matrix"], float), 3).tolist(),
+        "energy_per_pair": np.round(energy, 2).tolist(),
     }
 
 
