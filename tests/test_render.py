@@ -137,8 +137,9 @@ def _chromium() -> str:
     return path
 
 
-def _headless(profile: Path, *args: str) -> subprocess.CompletedProcess:
-    """Headless Chromium as the machine's notes start it (no network, a fresh profile)."""
+def _headless(profile: Path, *args: str, budget_ms: int = 5000) -> subprocess.CompletedProcess:
+    """Headless Chromium as the machine's notes start it (no network, a fresh profile), given
+    ``budget_ms`` of virtual time to settle."""
     return subprocess.run(
         [
             _chromium(),
@@ -152,7 +153,7 @@ def _headless(profile: Path, *args: str) -> subprocess.CompletedProcess:
             "--disable-sync",
             f"--user-data-dir={profile}",
             "--autoplay-policy=no-user-gesture-required",
-            "--virtual-time-budget=5000",
+            f"--virtual-time-budget={budget_ms}",
             *args,
         ],
         capture_output=True,
@@ -162,13 +163,24 @@ def _headless(profile: Path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
+# Writes the video's state once a frame is decoded and it plays (the decoder runs in real time,
+# so on a loaded machine that can take a while), or after 15 s of virtual time whatever it is.
 VIDEO_PROBE = """<script>
-setTimeout(() => {
+(() => {
   const v = document.querySelector('video');
-  document.body.setAttribute('data-video', JSON.stringify({
-    src: v.currentSrc, duration: v.duration, ready: v.readyState, width: v.videoWidth,
-    played: v.played.length, error: v.error && v.error.code}));
-}, 1500);
+  let done = false;
+  const write = () => {
+    if (done) return;
+    done = true;
+    document.body.setAttribute('data-video', JSON.stringify({
+      src: v.currentSrc, duration: v.duration, ready: v.readyState, width: v.videoWidth,
+      played: v.played.length, error: v.error && v.error.code}));
+  };
+  const check = () => { if (v.readyState >= 2 && v.played.length >= 1) write(); };
+  v.addEventListener('timeupdate', check);
+  setInterval(check, 100);
+  setTimeout(write, 15000);
+})();
 </script>"""
 
 
@@ -211,7 +223,8 @@ def test_report_opens_in_headless_chromium(tiny_evaluated, tmp_path, capsys):
     # the page's gesture video plays: its first source (VP9 WebM) is decoded, frames and all
     probe = index.with_name("probe.html")
     probe.write_text(page.replace("</body>", VIDEO_PROBE + "</body>"))
-    dom = _headless(tmp_path / "profile2", "--dump-dom", probe.resolve().as_uri()).stdout
+    uri = probe.resolve().as_uri()
+    dom = _headless(tmp_path / "profile2", "--dump-dom", uri, budget_ms=20000).stdout
     probe.unlink()
     found = re.search(r'data-video="([^"]*)"', dom)
     assert found, dom[-2000:]
