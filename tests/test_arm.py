@@ -98,6 +98,26 @@ def test_energy_from_simulator_forces(arm, torques, mjx_traj):
     assert float(E.energy_scale(arm, T, K)) >= torque_sq
 
 
+def test_negative_torque_cost_weighs_negative_forces_by_hand(arm, mjx_traj):
+    """sum (max(tau, 0)^2 + c min(tau, 0)^2) dt on hand-built forces (T = 1, k = 2, nu = 2),
+    and on the MJX rollout the split of the even energy into its two signs."""
+    forces = jnp.array([[[1.0, -2.0], [-3.0, 0.5]]])  # (T, k, nu) N m
+    hand = A.Trajectory(*[None] * 5, forces, jnp.zeros_like(forces), None)
+    even = (1 + 4 + 9 + 0.25) * 0.01
+    assert_allclose(float(E.energy(hand, 0.01, "torque_sq")), even, rtol=1e-6)
+    assert_allclose(
+        float(E.energy(hand, 0.01, "torque_sq", negative_cost=3.0)),
+        (1 + 3 * 4 + 3 * 9 + 0.25) * 0.01,
+        rtol=1e-6,
+    )
+    f = np.asarray(mjx_traj.actuator_force)
+    neg = float(np.sum(np.minimum(f, 0) ** 2) * arm.timestep)
+    pos = float(np.sum(np.maximum(f, 0) ** 2) * arm.timestep)
+    assert neg > 0 and pos > 0  # both signs are there
+    got = float(E.energy(mjx_traj, arm.timestep, "torque_sq", negative_cost=2.5))
+    assert_allclose(got, pos + 2.5 * neg, rtol=1e-5)
+
+
 def test_kinematic_energy_against_c_mujoco_and_a_closed_form(arm, torques, mjx_traj, tmp_path):
     """The paper's eq. 2, sum_t sum_i (I_i (omega_t,i - omega_t-1,i))^2 from rest: by hand on a
     two-step trajectory; on the MJX rollout, equal to the sum over C MuJoCo's joint velocities

@@ -177,6 +177,10 @@ def test_bad_rules_are_refused_with_the_fix():
     C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "positions"})  # unused there
     with pytest.raises(C.ConfigError, match="sigma_rot=0"):  # the invariant view reads rotations
         C.from_dict({"energy_unit": "visible", "sigma_rot": 0, "view": "mirror_invariant"})
+    with pytest.raises(C.ConfigError, match="negative_torque_cost=0.0: must be > 0"):
+        C.from_dict({"negative_torque_cost": 0})
+    with pytest.raises(C.ConfigError, match="negative_torque_cost=2.0 with energy_kind='work'"):
+        C.from_dict({"negative_torque_cost": 2.0, "energy_kind": "work"})
     with pytest.raises(C.ConfigError, match="view='camera'"):
         C.from_dict({"view": "camera"})
 

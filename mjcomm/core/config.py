@@ -80,6 +80,14 @@ class Config:
         "Phi: 'torque_sq' (sum tau^2 dt), 'work' (sum |tau omega| dt) or 'kinematic' (the "
         "paper's sum (I d omega)^2 over policy steps, I the rest pose's dof inertia).",
     )
+    negative_torque_cost: float = _f(
+        1.0,
+        "Beyond the paper: 'torque_sq' charges a negative actuator force this many times a "
+        "positive one, Phi = sum (max(tau, 0)^2 + c min(tau, 0)^2) dt (1: the even energy), as "
+        "for a motor that spends more pushing one way, so that a gesture and its mirror images "
+        "or its sign-flip cost differently. energy_unit='visible' prices it as c = 1 (a lower "
+        "bound of its own price).",
+    )
     energy_unit: str = _f(
         "full_torque",
         "Phi_unit of the energy penalty: 'full_torque' (full torque on every actuator for the "
@@ -428,6 +436,15 @@ def validate(cfg: Config) -> None:
     need(
         cfg.energy_kind in ENERGY_KINDS,
         f"energy_kind={cfg.energy_kind!r}: use one of {ENERGY_KINDS}",
+    )
+    need(
+        cfg.negative_torque_cost > 0,
+        f"negative_torque_cost={cfg.negative_torque_cost}: must be > 0 (1: the even energy)",
+    )
+    need(
+        cfg.negative_torque_cost == 1.0 or cfg.energy_kind == "torque_sq",
+        f"negative_torque_cost={cfg.negative_torque_cost} with energy_kind={cfg.energy_kind!r}: "
+        "it weighs the torques of 'torque_sq' only; set energy_kind='torque_sq' or 1",
     )
     need(
         cfg.energy_unit in ENERGY_UNITS,

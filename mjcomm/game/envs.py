@@ -163,7 +163,11 @@ class GestureEnv:
             d_phi = kinematic_step_energy(state.data.qvel, out.qvel, arm.dof_inertia)
         else:
             d_phi = step_energy(
-                out.actuator_force[None], out.actuator_velocity[None], arm.timestep, c.energy_kind
+                out.actuator_force[None],
+                out.actuator_velocity[None],
+                arm.timestep,
+                c.energy_kind,
+                c.negative_torque_cost,
             )
         data = EnvData(out.qpos, out.qvel, t + 1)
         done = data.t >= c.horizon

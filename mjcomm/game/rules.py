@@ -456,7 +456,9 @@ def play(
             disturbance=push,
             start=start,
         )
-        return traj, energy(traj, arm.timestep, c.energy_kind, arm.dof_inertia)
+        return traj, energy(
+            traj, arm.timestep, c.energy_kind, arm.dof_inertia, c.negative_torque_cost
+        )
 
     # every episode starts at rest; the start state goes in batched (see `rollout`)
     rest = arm.rest_data()

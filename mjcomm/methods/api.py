@@ -40,8 +40,13 @@ RULE_KEYS = (
     "energy_weight",
     "receiver_input",
     "view",
+    "negative_torque_cost",
 )
 """The `Config` keys that are a task's rules; every other key is a method's own business."""
+
+LATER_RULE_KEYS = ("negative_torque_cost",)
+"""Rule keys added after the suites were defined: a task's rules (`rules_of`) name one only
+when it is set away from its default, so that every earlier suite's hash and pool stay valid."""
 
 
 class MethodError(ValueError):
@@ -291,5 +296,11 @@ def check_agents(agents: Any, task: Task, n_pairs: int, spec: str) -> Agents:
 
 
 def rules_of(config: Config) -> dict:
-    """The `RULE_KEYS` values of ``config``."""
-    return {k: getattr(config, k) for k in RULE_KEYS}
+    """The `RULE_KEYS` values of ``config`` (a `LATER_RULE_KEYS` key only away from its
+    default)."""
+    default = Config()
+    return {
+        k: getattr(config, k)
+        for k in RULE_KEYS
+        if k not in LATER_RULE_KEYS or getattr(config, k) != getattr(default, k)
+    }

@@ -25,7 +25,11 @@ sees, whatever moved the arm."""
 
 
 def energy(
-    traj: Trajectory, timestep: float, kind: str = "torque_sq", inertia: np.ndarray | None = None
+    traj: Trajectory,
+    timestep: float,
+    kind: str = "torque_sq",
+    inertia: np.ndarray | None = None,
+    negative_cost: float = 1.0,
 ) -> jax.Array:
     """The energy Phi(tau) of a trajectory that started at rest (see `ENERGY_KINDS`).
 
@@ -36,6 +40,8 @@ def energy(
             ``work`` (sum |tau * omega| dt, J) or ``kinematic`` (sum (I d omega)^2, (N m s)^2,
             from the joint velocities after each policy step).
         inertia: (nv,) `Arm.dof_inertia`; needed for ``kinematic`` only.
+        negative_cost: ``torque_sq`` only: a negative actuator force costs this many times a
+            positive one (1: the even energy).
 
     Returns:
         Array of shape traj's leading axes (a scalar for one episode).
@@ -47,7 +53,7 @@ def energy(
             [jnp.zeros_like(traj.qvel[..., :1, :]), traj.qvel[..., :-1, :]], axis=-2
         )
         return jnp.sum(kinematic_step_energy(before, traj.qvel, inertia), axis=-1)
-    return step_energy(traj.actuator_force, traj.actuator_velocity, timestep, kind)
+    return step_energy(traj.actuator_force, traj.actuator_velocity, timestep, kind, negative_cost)
 
 
 def kinematic_step_energy(
@@ -59,12 +65,19 @@ def kinematic_step_energy(
 
 
 def step_energy(
-    actuator_force: jax.Array, actuator_velocity: jax.Array, timestep: float, kind: str
+    actuator_force: jax.Array,
+    actuator_velocity: jax.Array,
+    timestep: float,
+    kind: str,
+    negative_cost: float = 1.0,
 ) -> jax.Array:
     """Phi of the physics steps in ``actuator_force`` and ``actuator_velocity`` (..., T, k, nu),
-    summed over the last three axes (see `energy`; ``torque_sq`` and ``work`` only)."""
+    summed over the last three axes (see `energy`; ``torque_sq`` and ``work`` only;
+    ``negative_cost`` as there)."""
     if kind == "torque_sq":
         per_step = actuator_force**2
+        if negative_cost != 1.0:
+            per_step = jnp.where(actuator_force < 0, negative_cost * per_step, per_step)
     elif kind == "work":
         per_step = jnp.abs(actuator_force * actuator_velocity)
     else:
