@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjcomm.cli.common import trained_runs_args
+from mjcomm.core import checkpoint as ckpt
 from mjcomm.core.intents import sample_intents
 from mjcomm.game import agents
 from mjcomm.game import loss as GL
@@ -113,10 +114,12 @@ def main(argv: list[str] | None = None) -> None:
         except ValueError as e:  # an arm whose mirror images are no symmetry (ArmError)
             sys.exit(f"mirror_cp: {d}: {e}")
         s = summary(matrices)
-        out["runs"][d.name] = dict(s, matrices=np.round(matrices, 3).tolist())
-        print(f"{d.name}: CP {s['cp']:.3f} as trained, {s['cp_aligned']:.3f} with the pairs in")
+        out["runs"][str(d)] = dict(s, matrices=np.round(matrices, 3).tolist())
+        print(f"{d}: CP {s['cp']:.3f} as trained, {s['cp_aligned']:.3f} with the pairs in")
         print(f"  the mirror images {', '.join(s['images'])}")
     if args.out:
+        out["command"] = " ".join(["python eval/mirror_cp.py", *(argv or sys.argv[1:])])
+        out["provenance"] = ckpt.provenance()
         args.out.write_text(json.dumps(out, indent=1) + "\n")
 
 
