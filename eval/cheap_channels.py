@@ -85,7 +85,8 @@ def main(argv: list[str] | None = None) -> None:
 
     variants, per_actuator, checks = [], {}, {}
     for name, arm in arms.items():
-        for kind, view in itertools.product(KINDS, P.VIEWS):
+        # (the mirror-invariant view is priced as the paper's: price.PRICE_VIEW)
+        for kind, view in itertools.product(KINDS, P.LINEAR_VIEWS):
             unit = E.energy_scale(arm, T, k, kind)
             price = P.message_price(
                 arm, T, k, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action, view, energy_kind=kind

@@ -61,7 +61,7 @@ def test_the_view_gain_is_the_games_own_view_of_a_small_gesture(arm):
     half = 0.5 * (arm.ctrl_high - arm.ctrl_low)
     m, d = arm.mj_model, mujoco.MjData(arm.mj_model)
     scale = np.asarray([sp] * 3 + [sr] * 3)
-    for view in P.VIEWS:
+    for view in P.LINEAR_VIEWS:
         cfg = C.Config(horizon=T, substeps=k, sigma_pos=sp, sigma_rot=sr, view=view)
         game = G.make_game(arm, cfg)
         gain = P.view_gain(arm, T, k, sp, sr, view)
@@ -233,7 +233,7 @@ def test_the_cheap_channels_recipe_reports_the_library_price(tmp_path):
     cfg = C.Config()
     rows = {row["view"]: row for row in result["variants"] if row["energy_kind"] == "torque_sq"}
     kinematic = [row for row in result["variants"] if row["energy_kind"] == "kinematic"]
-    assert [row["view"] for row in kinematic] == list(P.VIEWS)
+    assert [row["view"] for row in kinematic] == list(P.LINEAR_VIEWS)
     price = P.message_price(
         arm, cfg.horizon, cfg.substeps, cfg.sigma_pos, cfg.sigma_rot, cfg.sigma_action
     )
