@@ -5,7 +5,8 @@
 #   bash eval/gpu_runs.sh reproduce   # stage 1: `mjcomm reproduce` (everything), SIGTERM at 510 s, then --resume
 #   bash eval/gpu_runs.sh bench       # stage 2: `mjcomm bench` at the paper's shape
 #   bash eval/gpu_runs.sh rules       # the energy issue's GPU confirmation: the rules study at
-#                                     # --scale gpu, N = 2, 5, 10 (ARM=arm4_notwist, VIEW=positions)
+#                                     # --scale gpu, N = 2, 5, 10, 10 pairs per population
+#                                     # (ARM=arm4_notwist, VIEW=positions, PAIRS=...)
 #   bash eval/gpu_runs.sh pool        # stages 3-4: the zs-v2 pool at SCALE (default 0.05; not
 #                                     # resumable: one call must fit it), then
 #   bash eval/gpu_runs.sh baselines   # every built-in method on zs-v2 against it (resumes)
@@ -39,7 +40,9 @@ case "$stage" in
   rules)
     arm=${ARM:-arm4}; view=${VIEW:-positions_rotations}
     out="$root/rules_${arm}_${view}"
-    args=(--study rules --scale gpu --n-intents 2 5 10 --out "$out" --set "arm=$arm" --set "view=$view")
+    # 10 pairs per population: at the CPU scale one pair in 6 took the others' mirror image
+    args=(--study rules --scale gpu --n-intents 2 5 10 --out "$out" --set "arm=$arm" --set "view=$view"
+          --set "population_size=${PAIRS:-10}")
     [ -d "$out" ] && args+=(--resume)
     timeout -s TERM -k 30 "$limit" python eval/grounding.py "${args[@]}" 2>&1 | tee -a "$root/rules_console.txt"
     rc=${PIPESTATUS[0]}
