@@ -142,11 +142,14 @@ def view_channels(view: str) -> int:
 def vertical_axis(arm: Arm) -> np.ndarray:
     """(2,) the horizontal position (x, y, metres) of the first articulated body's frame at the
     reference pose: the vertical line through it is the axis the arm's mirror images and turns
-    keep (for the bundled arms, the mount's)."""
-    m = arm.mj_model
-    d = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, d)
-    return np.array(d.xpos[arm.joint_body_ids[0], :2])
+    keep (for the bundled arms, the mount's). Computed once per arm (`observe` asks for it on
+    every call)."""
+    if "vertical_axis" not in arm._cache:
+        m = arm.mj_model
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        arm._cache["vertical_axis"] = np.array(d.xpos[arm.joint_body_ids[0], :2])
+    return arm._cache["vertical_axis"]
 
 
 def _norm(x: jax.Array) -> jax.Array:
