@@ -86,4 +86,10 @@
     <motor name="j4_x" joint="j4_x" ctrlrange="-1.5 1.5"/>
     <motor name="j4_y" joint="j4_y" ctrlrange="-1.5 1.5"/>
   </actuator>
+  <keyframe>
+    <!-- start_pose="raised": bent out of every vertical plane (so it has no mirror image) and
+         held against gravity by the motors; a zero command then holds it (see Config.start_pose).
+         The pose is j1_x 0.2, j2_y 0.3, j3_x -0.25, j4_y 0.2 rad. -->
+    <key name="raised" qpos="0.2 0  0 0.3  -0.25 0  0 0.2"/>
+  </keyframe>
 </mujoco>

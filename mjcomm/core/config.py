@@ -88,6 +88,16 @@ class Config:
         "or its sign-flip cost differently. energy_unit='visible' prices it as c = 1 (a lower "
         "bound of its own price).",
     )
+    start_pose: str = _f(
+        "rest",
+        "Beyond the paper: the pose every episode starts from, at rest: 'rest' (hanging "
+        "straight down, the equilibrium of zero torque) or a keyframe of the arm's MJCF "
+        "('raised' on the bundled arms: bent out of every vertical plane, so it has no mirror "
+        "image). The motors hold it: a zero command exerts the torque that balances gravity "
+        "there (the squash is centred on it, within the same ctrlrange), so sum tau^2 dt is odd "
+        "in a gesture about it and lowering the arm is cheaper than raising it. Needs "
+        "other_play='none'; energy_unit='visible' prices gestures at rest.",
+    )
     energy_unit: str = _f(
         "full_torque",
         "Phi_unit of the energy penalty: 'full_torque' (full torque on every actuator for the "
@@ -445,6 +455,11 @@ def validate(cfg: Config) -> None:
         cfg.negative_torque_cost == 1.0 or cfg.energy_kind == "torque_sq",
         f"negative_torque_cost={cfg.negative_torque_cost} with energy_kind={cfg.energy_kind!r}: "
         "it weighs the torques of 'torque_sq' only; set energy_kind='torque_sq' or 1",
+    )
+    need(
+        cfg.start_pose == "rest" or cfg.other_play == "none",
+        f"start_pose={cfg.start_pose!r} with other_play={cfg.other_play!r}: a held pose has no "
+        "mirror image for other-play to draw; set other_play='none' or start_pose='rest'",
     )
     need(
         cfg.energy_unit in ENERGY_UNITS,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Params = dict
 
@@ -61,6 +62,13 @@ def squash(action: jax.Array, ctrl_low: jax.Array, ctrl_high: jax.Array) -> jax.
     mid = 0.5 * (ctrl_high + ctrl_low)
     half = 0.5 * (ctrl_high - ctrl_low)
     return mid + half * jnp.tanh(action)
+
+
+def unsquash(torque: np.ndarray, ctrl_low: np.ndarray, ctrl_high: np.ndarray) -> np.ndarray:
+    """The pre-squash command (nu,) whose `squash` is ``torque`` (strictly inside the range)."""
+    mid = 0.5 * (np.asarray(ctrl_high) + np.asarray(ctrl_low))
+    half = 0.5 * (np.asarray(ctrl_high) - np.asarray(ctrl_low))
+    return np.arctanh((np.asarray(torque) - mid) / half)
 
 
 def receiver_init(key: jax.Array, input_size: int, n_intents: int, hidden: int) -> Params:

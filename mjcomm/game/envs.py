@@ -83,7 +83,6 @@ class GestureEnv:
         game = G.make_game(load_arm(self.config.arm), self.config)
         object.__setattr__(self, "game", game)
         d0, physics = rollout_physics(game.arm, None, remat=False, linalg=self.config.linalg)
-        object.__setattr__(self, "_d0", d0)
         object.__setattr__(
             self, "_step", policy_step_fn(game.arm, physics, d0, self.config.substeps)
         )
@@ -127,9 +126,9 @@ class GestureEnv:
         """An episode of ``intent`` under the given action noise (T, nu) and disturbance (T, nv)
         (see `mjcomm.game.rules.ActionNoise`), the view's noise from ``view_key``."""
         c, arm = self.config, self.game.arm
-        d0 = self._d0
+        qpos, qvel = G.start_state(self.game)
         intent = jnp.asarray(intent, jnp.int32)
-        data = EnvData(d0.qpos, d0.qvel, jnp.zeros((), jnp.int32))
+        data = EnvData(qpos, qvel, jnp.zeros((), jnp.int32))
         n_joints = arm.n_joints
         info = {
             "intent": intent,
@@ -152,12 +151,15 @@ class GestureEnv:
         return agents.sender_observation(data.qpos, data.qvel, progress, onehot)
 
     def step(self, state: State, action: jax.Array) -> State:
-        """One policy step: ``squash(action + noise_command[t])`` on the motors for k physics
-        steps, with ``noise_disturbance[t]`` on the joints."""
+        """One policy step: ``squash(action + noise_command[t])`` (offset by the held start
+        pose's `mjcomm.game.rules.command_bias`) on the motors for k physics steps, with
+        ``noise_disturbance[t]`` on the joints."""
         game, c, arm = self.game, self.config, self.game.arm
         info, t = state.info, state.data.t
         low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
-        ctrl = agents.squash(action + info["noise_command"][t], low, high)
+        bias = G.command_bias(game)
+        command = info["noise_command"][t] if bias is None else info["noise_command"][t] + bias
+        ctrl = agents.squash(action + command, low, high)
         out = self._step(state.data.qpos, state.data.qvel, ctrl, info["noise_disturbance"][t])
         if c.energy_kind == "kinematic":
             d_phi = kinematic_step_energy(state.data.qvel, out.qvel, arm.dof_inertia)

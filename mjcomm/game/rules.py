@@ -267,6 +267,13 @@ def make_game(arm: Arm, config: Config, configs: list[Config] | None = None) -> 
     disturbs = any(c.action_noise == "disturbance" for c in configs)
     if disturbs:
         arm.actuator_moment()  # raises ArmError for an arm whose actuators cannot be disturbed
+    poses = {c.start_pose for c in configs}
+    if len(poses) > 1:
+        raise ConfigError(
+            f"start_pose differs between the runs of one grid ({sorted(poses)}): it is a rule of "
+            "the whole game; run each pose as its own grid"
+        )
+    arm.start_pose(config.start_pose)  # raises ArmError for an unknown or unholdable pose
     mirrors = any(c.other_play == "mirror" for c in configs)
     if mirrors:
         arm.mirror_signs()  # raises ArmError for an arm whose mirror images are no symmetry
@@ -399,6 +406,28 @@ def action_noise(
     return ActionNoise(in_command, (eps * scale) @ moment)
 
 
+def start_state(game: Game) -> tuple[jax.Array, jax.Array]:
+    """(qpos (nq,), qvel (nv,)) every episode of the game starts from: the arm still at
+    ``config.start_pose`` (`mjcomm.physics.arm.Arm.start_pose`)."""
+    arm = game.arm
+    rest = arm.rest_data()
+    if game.config.start_pose == "rest":
+        return rest.qpos, rest.qvel
+    qpos, _ = arm.start_pose(game.config.start_pose)
+    return jnp.asarray(qpos, rest.qpos.dtype), jnp.zeros_like(rest.qvel)
+
+
+def command_bias(game: Game) -> np.ndarray | None:
+    """(nu,) the pre-squash command that exerts the torque holding ``config.start_pose``
+    (`agents.unsquash` of `mjcomm.physics.arm.Arm.start_pose`'s hold), which every command is
+    offset by, so that a zero command holds the pose; None at rest (no offset)."""
+    if game.config.start_pose == "rest":
+        return None
+    arm = game.arm
+    _, hold = arm.start_pose(game.config.start_pose)
+    return np.asarray(agents.unsquash(hold, arm.ctrl_low, arm.ctrl_high), np.float32)
+
+
 def sender_controller(
     game: Game,
     sender: Any,
@@ -409,7 +438,8 @@ def sender_controller(
 ) -> Callable[[jax.Array, jax.Array, jax.Array], jax.Array]:
     """The `mjcomm.physics.arm.Controller` of one episode: ``policy`` with parameters ``sender``
     reads (qpos, qvel, progress t / T, one-hot ``intent``) and its action plus ``command_noise[t]``
-    ((T, nu), before the bound) is squashed into the actuators' ctrlrange (N m).
+    ((T, nu), before the bound) plus the `command_bias` of a held start pose is squashed into
+    the actuators' ctrlrange (N m).
 
     With ``mirror`` ((nv,) signs, a row of `mjcomm.physics.arm.Arm.mirror_signs`) the sender
     acts as its mirror image g: it reads g(qpos, qvel) and its action is mapped by g, so the
@@ -417,6 +447,9 @@ def sender_controller(
     c, arm = game.config, game.arm
     low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
     onehot = jax.nn.one_hot(intent, game.n_intents)
+    bias = command_bias(game)
+    if bias is not None:
+        command_noise = command_noise + bias
     if mirror is not None:
         to_actuators = jnp.asarray(np.abs(arm.actuator_moment()) > 0, mirror.dtype)  # (nu, nv)
         mirror_u = to_actuators @ mirror
@@ -463,10 +496,10 @@ def play(
             traj, arm.timestep, c.energy_kind, arm.dof_inertia, c.negative_torque_cost
         )
 
-    # every episode starts at rest; the start state goes in batched (see `rollout`)
-    rest = arm.rest_data()
+    # every episode starts still at the start pose; the start state goes in batched (`rollout`)
+    qpos, qvel = start_state(game)
     n = intents.shape[0]
-    start = (jnp.broadcast_to(rest.qpos, (n, arm.nq)), jnp.broadcast_to(rest.qvel, (n, arm.nv)))
+    start = (jnp.broadcast_to(qpos, (n, arm.nq)), jnp.broadcast_to(qvel, (n, arm.nv)))
     traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance, start, mirrors)
     return Episodes(intents, traj, phi)
 

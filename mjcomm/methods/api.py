@@ -41,10 +41,11 @@ RULE_KEYS = (
     "receiver_input",
     "view",
     "negative_torque_cost",
+    "start_pose",
 )
 """The `Config` keys that are a task's rules; every other key is a method's own business."""
 
-LATER_RULE_KEYS = ("negative_torque_cost",)
+LATER_RULE_KEYS = ("negative_torque_cost", "start_pose")
 """Rule keys added after the suites were defined: a task's rules (`rules_of`) name one only
 when it is set away from its default, so that every earlier suite's hash and pool stay valid."""
 

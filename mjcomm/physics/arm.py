@@ -170,6 +170,53 @@ class Arm:
             signs[:, m.jnt_dofadr[j]] = reflections[:, k] * np.prod(reflections, axis=1)
         return signs
 
+    def start_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The pose an episode starts from and the actuator forces that hold it still.
+
+        Args:
+            name: 'rest' (qpos0: the arm hanging at its equilibrium of zero torque) or the name
+                of a keyframe of the arm's MJCF (``<key name=... qpos=...>``).
+
+        Returns:
+            qpos (nq,) and hold (nu,), N m: the actuator forces that balance gravity at that
+            pose at rest (qfrc_bias = moment^T hold, solved in C MuJoCo), zero for 'rest'.
+
+        Raises:
+            ArmError: an unknown keyframe, a pose the actuators cannot hold (a degree of freedom
+                without a motor) or one whose holding force leaves an actuator's ctrlrange.
+        """
+        key = ("start_pose", name)
+        if key in self._cache:
+            return self._cache[key]
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        if name != "rest":
+            keys = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_KEY, k) for k in range(m.nkey)]
+            if name not in keys:
+                raise ArmError(
+                    f"start_pose={name!r}: the arm {self.path!r} has no such keyframe; use "
+                    f"'rest' or one of {keys}"
+                )
+            mujoco.mj_resetDataKeyframe(m, d, keys.index(name))
+            d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        moment = self.actuator_moment()
+        hold, *_ = np.linalg.lstsq(moment.T, d.qfrc_bias, rcond=None)
+        if name == "rest":
+            hold = np.zeros(m.nu)
+        elif np.abs(moment.T @ hold - d.qfrc_bias).max() > 1e-9:
+            raise ArmError(
+                f"start_pose={name!r}: gravity pulls a degree of freedom that no motor drives, "
+                "so the motors cannot hold the pose; use a pose the actuators can hold"
+            )
+        elif np.any(hold <= self.ctrl_low) or np.any(hold >= self.ctrl_high):
+            raise ArmError(
+                f"start_pose={name!r}: holding it takes {np.round(hold, 3).tolist()} N m, "
+                "outside the actuators' ctrlrange; use a lower pose"
+            )
+        self._cache[key] = (d.qpos.copy(), hold)
+        return self._cache[key]
+
     def init_data(self) -> mjx.Data:
         """The reference pose (qpos0, at rest) as MJX data with kinematics computed."""
         return mjx.kinematics(self.model, mjx.make_data(self.model))

@@ -3,9 +3,10 @@
 The states drawn are the ones MJX produced for that sender and intent: `gesture_states` rolls
 every chosen sender out once per chosen intent (action noise from a fixed key, as in training)
 and keeps qpos after every physics step, so a clip plays at the physics rate (T * k frames plus
-the rest pose). Clips shorter than `MIN_FRAMES` are resampled by linear interpolation of qpos
-(exact for the hinge joints of the bundled arm). Frames are drawn with MuJoCo's offscreen
-renderer (``MUJOCO_GL=egl``, or ``osmesa``; see `mjcomm`), which is closed explicitly.
+the start pose, `mjcomm.core.config.Config.start_pose`). Clips shorter than `MIN_FRAMES` are
+resampled by linear interpolation of qpos (exact for the hinge joints of the bundled arm).
+Frames are drawn with MuJoCo's offscreen renderer (``MUJOCO_GL=egl``, or ``osmesa``; see
+`mjcomm`), which is closed explicitly.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def gesture_states(
             config (`start_gestures`); None: ``game``'s own.
 
     Returns:
-        qpos (S, I, 1 + T * k, nq): the rest pose, then qpos after every physics step;
+        qpos (S, I, 1 + T * k, nq): the start pose, then qpos after every physics step;
         energy (S, I): Phi of each episode.
     """
     n_chosen = jax.tree_util.tree_leaves(sender)[0].shape[0]
@@ -80,8 +81,9 @@ def gesture_states(
     rec = E.record(game, padded, intents, noise, program)
     sub = np.asarray(rec.substep_qpos[:n_chosen], np.float64)  # (S, I, T, k, nq)
     flat = sub.reshape(*sub.shape[:2], -1, sub.shape[-1])
-    rest = np.broadcast_to(game.arm.mj_model.qpos0, (*flat.shape[:2], 1, flat.shape[-1]))
-    return np.concatenate([rest, flat], axis=2), np.asarray(rec.energy[:n_chosen], np.float64)
+    start, _ = game.arm.start_pose(game.config.start_pose)
+    start = np.broadcast_to(start, (*flat.shape[:2], 1, flat.shape[-1]))
+    return np.concatenate([start, flat], axis=2), np.asarray(rec.energy[:n_chosen], np.float64)
 
 
 def resample(qpos: np.ndarray, n_frames: int) -> np.ndarray:
@@ -341,7 +343,7 @@ def render_population(
         "grid_size": [int(grid.shape[2]), int(grid.shape[1])],
         "energy": phi.tolist(),
         "files": files,
-        "notes": "Each clip shows the rest pose, then qpos after every physics step of one "
+        "notes": "Each clip shows the start pose, then qpos after every physics step of one "
         "episode MJX simulated for that sender and intent (action noise from the render key); "
         "clips with fewer than 30 states are linearly interpolated to 30 frames.",
     }
