@@ -220,6 +220,7 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "energy_weight": cfg.energy_weight,
         "energy_unit": cfg.energy_unit,
         "negative_torque_cost": cfg.negative_torque_cost,
+        "start_pose": cfg.start_pose,
         "penalty_unit": summary.get("energy_unit"),
         "arm": cfg.arm,
         "view": cfg.view,
