@@ -253,3 +253,37 @@ def test_mirror_signs_refuse_an_arm_off_the_vertical_axis(tmp_path):
     with pytest.raises(A.ArmError, match="off the vertical axis.*use other_play='none'"):
         A.load_arm(str(path)).mirror_signs()
     assert A.load_arm("arm4_notwist").mirror_signs().shape == (4, 8)
+
+
+def test_a_held_start_pose_stays_still_in_c_mujoco_and_has_no_mirror_image(arm):
+    """The 'raised' keyframe held by `Arm.start_pose`'s torque stays still in plain C MuJoCo
+    (and falls without it); no mirror image or half turn of it is the pose itself."""
+    qpos, hold = arm.start_pose("raised")
+    m = arm.mj_model
+    for ctrl, still in ((hold, True), (np.zeros(m.nu), False)):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("raised").id)
+        d.ctrl[:] = ctrl
+        for _ in range(T * K):
+            mujoco.mj_step(m, d)
+        moved = np.abs(d.qpos - qpos).max()
+        assert (moved < 1e-9) if still else (moved > 1e-2)
+    for signs in arm.mirror_signs()[1:]:
+        assert np.abs(signs * qpos - qpos).max() > 0.1
+    rest, no_hold = arm.start_pose("rest")
+    assert_allclose(rest, m.qpos0, atol=0)
+    assert_allclose(no_hold, 0.0, atol=0)
+
+
+def test_start_poses_the_motors_cannot_hold_are_refused(arm, tmp_path):
+    with pytest.raises(A.ArmError, match="start_pose='up': .* no such keyframe; use 'rest' or"):
+        arm.start_pose("up")
+    text = (A.bundled_arm_path("arm4")).read_text()
+    flat = tmp_path / "flat.xml"
+    flat.write_text(text.replace('qpos="0.2 0 0 ', 'qpos="1.5 0 0 '))
+    with pytest.raises(A.ArmError, match="holding it takes .* outside the actuators' ctrlrange"):
+        A.load_arm(str(flat)).start_pose("raised")
+    loose = tmp_path / "loose.xml"
+    loose.write_text(text.replace('<motor name="j1_z" joint="j1_z" ctrlrange="-4 4"/>', ""))
+    with pytest.raises(A.ArmError, match="no motor drives, so the motors cannot hold the pose"):
+        A.load_arm(str(loose)).start_pose("raised")

@@ -372,14 +372,20 @@ def test_benchmark_compare_gives_paired_differences_and_refuses_other_suites(tmp
 
 
 def test_a_later_rule_key_enters_the_rules_only_away_from_its_default():
-    """negative_torque_cost came after the suites: at its default the rules (and so every
-    suite's hash and pool) are as before; set, it is a rule no method may override."""
+    """negative_torque_cost and start_pose came after the suites: at their defaults the rules
+    (and so every suite's hash and pool) are as before; set, each is a rule no method may
+    override."""
     from mjcomm.core.config import Config
     from mjcomm.methods.gradient import GradientMethod
 
     assert "negative_torque_cost" not in M.rules_of(Config())
+    assert "start_pose" not in M.rules_of(Config())
     assert M.rules_of(Config(negative_torque_cost=4.0))["negative_torque_cost"] == 4.0
-    assert B.suite_hash("zs-v1") == "9c03ce81ec0596fe"  # as before the key existed
+    assert M.rules_of(Config(start_pose="raised"))["start_pose"] == "raised"
+    assert B.suite_hash("zs-v1") == "9c03ce81ec0596fe"  # as before the keys existed
+    assert B.suite_hash("zs-v2") == "1a96401cadd44755"
     task = B.suite_tasks("zs-smoke", 0.01)[0]
     with pytest.raises(M.MethodError, match="negative_torque_cost"):
         GradientMethod(overrides={"negative_torque_cost": 2.0}).config(task, 3)
+    with pytest.raises(M.MethodError, match="start_pose"):
+        GradientMethod(overrides={"start_pose": "raised"}).config(task, 3)

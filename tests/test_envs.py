@@ -82,3 +82,20 @@ def test_reset_draws_from_the_task_distribution_and_registry_errors():
         envs.load("nope")
     with pytest.raises(ConfigError, match="n_intents"):
         envs.load("gesture", {"n_intents": 1})
+
+
+def test_the_environment_starts_at_the_held_start_pose():
+    """start_pose='raised': reset puts the arm at the keyframe, and a zero action (no noise)
+    holds it there for a step, as `mjcomm.game.rules.play` does."""
+    env = envs.load("gesture", {"start_pose": "raised", "hidden_size": 16})
+    arm = env.game.arm
+    qpos, hold = arm.start_pose("raised")
+    c = env.config
+    state = env.reset_with_noise(
+        0, jnp.zeros((c.horizon, arm.nu)), jnp.zeros((c.horizon, arm.nv)), jax.random.PRNGKey(0)
+    )
+    np.testing.assert_allclose(np.asarray(state.data.qpos), qpos, atol=1e-7)
+    state = jax.jit(env.step)(state, jnp.zeros(arm.nu))
+    assert np.abs(np.asarray(state.data.qpos) - qpos).max() < 1e-5
+    seconds = c.substeps * arm.timestep
+    np.testing.assert_allclose(float(state.metrics["energy"]), seconds * np.sum(hold**2), rtol=1e-5)

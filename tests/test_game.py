@@ -266,11 +266,46 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
         ({"other_play": "rotations"}, "other_play='rotations': use one of"),
         ({"curriculum_credit": "oldest"}, "curriculum_credit='oldest': use one of"),
         ({"curriculum_credit": "newest"}, "with intent_curriculum='none': a newest intent"),
+        (
+            {"start_pose": "raised", "other_play": "mirror"},
+            "start_pose='raised' with other_play='mirror': a held pose has no mirror image",
+        ),
     ],
 )
 def test_bad_noise_or_curriculum_names_the_value(change, message):
     with pytest.raises(C.ConfigError, match=message):
         C.from_dict(change)
+
+
+def test_a_zero_command_holds_the_start_pose_and_its_energy_is_odd_in_the_gesture(arm):
+    """start_pose='raised': every episode starts still at the keyframe and a zero command
+    exerts the holding torque h, so the arm stays (C MuJoCo's balance of gravity) and
+    Phi = T k dt |h|^2; a constant command +-a on top exerts squash(unsquash(h) +- a), and Phi
+    is that closed form, different for +a and -a (odd about the pose, even about rest)."""
+    cfg = C.Config(**SMALL, start_pose="raised", sigma_action=0.0)
+    game = G.make_game(arm, cfg)
+    qpos, hold = arm.start_pose("raised")
+    intents = jnp.arange(2, dtype=jnp.int32)
+    key = jax.random.PRNGKey(3)
+    seconds = cfg.horizon * cfg.substeps * arm.timestep
+    # one program: the policy's command u is an argument
+    run = jax.jit(lambda u: G.generate(game, None, intents, key, policy=lambda s, obs: u))
+    held = run(jnp.zeros(arm.nu))
+    assert np.abs(np.asarray(held.trajectory.qpos) - qpos).max() < 1e-5
+    assert_allclose(np.asarray(held.energy), seconds * np.sum(hold**2), rtol=1e-5)
+    a = np.linspace(-0.3, 0.3, arm.nu).astype(np.float32)
+    low, high = arm.ctrl_low, arm.ctrl_high
+    phis = []
+    for sign in (1.0, -1.0):
+        ep = run(jnp.asarray(sign * a))
+        tau = 0.5 * (high + low) + 0.5 * (high - low) * np.tanh(np.arctanh(hold / high) + sign * a)
+        assert_allclose(np.asarray(ep.trajectory.actuator_force)[0, 0, 0], tau, rtol=1e-5)
+        assert_allclose(np.asarray(ep.energy), seconds * np.sum(tau**2), rtol=1e-5)
+        phis.append(float(ep.energy[0]))
+    assert abs(phis[0] - phis[1]) > 0.1 * seconds
+    rest = G.make_game(arm, cfg.replace(start_pose="rest"))
+    assert G.command_bias(rest) is None
+    assert_allclose(np.asarray(G.start_state(rest)[0]), arm.mj_model.qpos0, atol=0)
 
 
 def test_mirror_invariant_view_by_hand():
