@@ -183,6 +183,9 @@ def test_bad_rules_are_refused_with_the_fix():
         C.from_dict({"negative_torque_cost": 2.0, "energy_kind": "work"})
     with pytest.raises(C.ConfigError, match="view='camera'"):
         C.from_dict({"view": "camera"})
+    # every view is priced, and linear views price themselves
+    assert set(P.PRICE_VIEW) == set(P.VIEWS) and set(P.LINEAR_VIEWS) <= set(P.VIEWS)
+    assert all(P.PRICE_VIEW[v] == v for v in P.LINEAR_VIEWS)
 
 
 def test_a_half_turn_about_the_vertical_pairs_every_gesture_with_one_of_equal_price(arm):

@@ -26,7 +26,7 @@ from mjcomm.core.intents import (
 from mjcomm.game import agents
 from mjcomm.physics.arm import Arm, Trajectory, rollout
 from mjcomm.physics.energy import energy, energy_scale
-from mjcomm.physics.price import message_price
+from mjcomm.physics.price import VIEW_CHANNELS, message_price
 
 
 class Condition(NamedTuple):
@@ -113,8 +113,8 @@ class Game:
     holds: bool = False
 
     def observation_size(self, kind: str) -> int:
-        """Size of an observation of one kind: T*J*C for 'trajectory' (C = `VIEW_CHANNELS` per
-        body), 1 for 'energy'."""
+        """Size of an observation of one kind: T*J*C for 'trajectory' (C channels per body,
+        `mjcomm.physics.price.VIEW_CHANNELS`), 1 for 'energy'."""
         if kind == "trajectory":
             return self.config.horizon * self.arm.n_joints * view_channels(self.config.view)
         return 1
@@ -128,10 +128,6 @@ class Game:
         """The game's own condition broadcast to (P,) (P = population_size when None)."""
         n = n_pairs or self.config.population_size
         return stack_conditions([self.condition()] * n)
-
-
-VIEW_CHANNELS = {"positions_rotations": 6, "positions": 3, "mirror_invariant": 4}
-"""Channels a trajectory view shows of each body per policy step (see `observe`)."""
 
 
 def view_channels(view: str) -> int:

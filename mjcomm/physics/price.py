@@ -37,14 +37,18 @@ import numpy as np
 
 from mjcomm.physics.arm import Arm
 
-LINEAR_VIEWS = ("positions_rotations", "positions")
-"""The views that are linear in the gesture near rest, so that `view_gain` applies."""
+VIEW_CHANNELS = {"positions_rotations": 6, "positions": 3, "mirror_invariant": 4}
+"""The trajectory views and the channels each shows of a body per policy step (the one list of
+views: `mjcomm.game.rules.observe` makes them)."""
 
-VIEWS = (*LINEAR_VIEWS, "mirror_invariant")
+VIEWS = tuple(VIEW_CHANNELS)
 """What a trajectory view shows of each articulated body: its position and rotation vector (the
 paper's view), its position alone (what a camera sees of a symmetric link), or only what the arm's
 mirror images and turns about the vertical share (`mjcomm.game.rules.mirror_invariant_view`:
 reach, height and the unsigned horizontal and vertical parts of the rotation vector)."""
+
+LINEAR_VIEWS = ("positions_rotations", "positions")
+"""The views that are linear in the gesture near rest, so that `view_gain` applies."""
 
 PRICE_VIEW = {
     "positions_rotations": "positions_rotations",
