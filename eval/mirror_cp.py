@@ -39,6 +39,11 @@ IMAGES = ("identity", "x -> -x", "y -> -y", "half turn")
 def mirror_matrices(run_dir: Path, episodes: int, seed: int = 0) -> np.ndarray:
     """(4, P, P) accuracy of sender i acting as mirror image g, read by receiver j."""
     game, params = R.load_population(run_dir)
+    if game.config.start_pose != "rest":
+        raise ValueError(
+            f"it starts at start_pose={game.config.start_pose!r}, which has no mirror image: "
+            "a sender's mirror images move the arm as the physics allows only from rest"
+        )
     cond = game.condition()
     signs = game.arm.mirror_signs()  # (4, nv)
     _check_group(signs)
@@ -111,7 +116,7 @@ def main(argv: list[str] | None = None) -> None:
     for d in args.runs:
         try:
             matrices = mirror_matrices(d, args.episodes)
-        except ValueError as e:  # an arm whose mirror images are no symmetry (ArmError)
+        except ValueError as e:  # mirror images are no symmetry (ArmError, a held start pose)
             sys.exit(f"mirror_cp: {d}: {e}")
         s = summary(matrices)
         out["runs"][str(d)] = dict(s, matrices=np.round(matrices, 3).tolist())

@@ -30,3 +30,17 @@ def test_a_pair_on_the_mirror_code_is_aligned_by_its_reflection():
     # pairs 1 and 2 both reflected: pair 2 joins pair 0's code and pair 1 leaves it
     both = mirror_cp.aligned(matrices, np.array([0, 1, 1]))
     np.testing.assert_array_equal(both, [[1, 0, 1], [0, 1, 0], [1, 0, 1]])
+
+
+def test_a_run_from_a_held_start_pose_is_refused(arm, monkeypatch, tmp_path):
+    """Mirror images are symmetries only from rest: a run of start_pose='raised' is refused
+    with the reason, before anything is rolled out."""
+    import pytest
+
+    from mjcomm.core.config import Config
+    from mjcomm.game import rules as G
+
+    game = G.make_game(arm, Config(start_pose="raised"))
+    monkeypatch.setattr(mirror_cp.R, "load_population", lambda d: (game, None))
+    with pytest.raises(ValueError, match="start_pose='raised', which has no mirror image"):
+        mirror_cp.mirror_matrices(tmp_path, 8)
