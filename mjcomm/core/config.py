@@ -431,147 +431,142 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
     return from_dict(values)
 
 
+CHOICES = {
+    "distribution": DISTRIBUTIONS,
+    "energy_kind": ENERGY_KINDS,
+    "energy_unit": ENERGY_UNITS,
+    "view": VIEWS,
+    "linalg": LINALG_KINDS,
+    "action_noise": ACTION_NOISES,
+    "intent_curriculum": INTENT_CURRICULA,
+    "curriculum_credit": CURRICULUM_CREDITS,
+    "intent_weighting": INTENT_WEIGHTINGS,
+    "other_play": OTHER_PLAYS,
+    "intent_assignment": INTENT_ASSIGNMENTS,
+    "receiver_input": RECEIVER_INPUTS,
+}
+"""The keys whose value is one of a few names, and those names (`validate` checks them)."""
+
+POSITIVE_INTEGERS = (
+    "horizon",
+    "substeps",
+    "hidden_size",
+    "population_size",
+    "batch_size",
+    "iterations",
+    "log_every",
+    "eval_batch_size",
+    "observer_batch_size",
+)
+"""The keys that must be positive integers."""
+
+NON_NEGATIVE_NUMBERS = ("energy_weight", "sigma_action", "sigma_pos", "sigma_rot", "zipf_exponent")
+"""The keys that must be finite numbers >= 0."""
+
+
+def _need(ok: bool, msg: str) -> None:
+    if not ok:
+        raise ConfigError(msg)
+
+
 def validate(cfg: Config) -> None:
-    """Raises ConfigError naming the first bad value and its fix."""
+    """Raises ConfigError naming the first bad value and its fix: each key alone (its choices,
+    its sign), then the rules' combinations, then training's."""
+    _need(cfg.n_intents >= 2, f"n_intents={cfg.n_intents}: need at least 2 intents")
+    for name, choices in CHOICES.items():
+        value = getattr(cfg, name)
+        _need(value in choices, f"{name}={value!r}: use one of {choices}")
+    for name in POSITIVE_INTEGERS:
+        value = getattr(cfg, name)
+        _need(value > 0, f"{name}={value}: must be a positive integer")
+    for name in NON_NEGATIVE_NUMBERS:
+        value = getattr(cfg, name)
+        _need(math.isfinite(value), f"{name}={value}: must be a finite number")
+        _need(value >= 0, f"{name}={value}: must be >= 0")
+    _validate_rules(cfg)
+    _validate_training(cfg)
 
-    def need(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
 
-    need(cfg.n_intents >= 2, f"n_intents={cfg.n_intents}: need at least 2 intents")
-    need(
-        cfg.distribution in DISTRIBUTIONS,
-        f"distribution={cfg.distribution!r}: use one of {DISTRIBUTIONS}",
-    )
-    need(
-        cfg.energy_kind in ENERGY_KINDS,
-        f"energy_kind={cfg.energy_kind!r}: use one of {ENERGY_KINDS}",
-    )
-    need(
+def _validate_rules(cfg: Config) -> None:
+    """The combinations of rule keys (the energy, its unit, the start pose)."""
+    _need(
         cfg.negative_torque_cost > 0,
         f"negative_torque_cost={cfg.negative_torque_cost}: must be > 0 (1: the even energy)",
     )
-    need(
+    _need(
         cfg.negative_torque_cost == 1.0 or cfg.energy_kind == "torque_sq",
         f"negative_torque_cost={cfg.negative_torque_cost} with energy_kind={cfg.energy_kind!r}: "
         "it weighs the torques of 'torque_sq' only; set energy_kind='torque_sq' or 1",
     )
-    need(
+    _need(
         cfg.start_pose == "rest" or cfg.other_play == "none",
         f"start_pose={cfg.start_pose!r} with other_play={cfg.other_play!r}: a held pose has no "
         "mirror image for other-play to draw; set other_play='none' or start_pose='rest'",
     )
-    need(
-        cfg.energy_unit in ENERGY_UNITS,
-        f"energy_unit={cfg.energy_unit!r}: use one of {ENERGY_UNITS}",
+    if cfg.energy_unit != "visible":
+        return
+    _need(
+        cfg.energy_kind in ("torque_sq", "kinematic"),
+        f"energy_unit='visible' with energy_kind={cfg.energy_kind!r}: the price of a visible "
+        "message is defined for 'torque_sq' and 'kinematic'; set one of them or "
+        "energy_unit='full_torque'",
     )
-    need(cfg.view in VIEWS, f"view={cfg.view!r}: use one of {VIEWS}")
-    need(cfg.linalg in LINALG_KINDS, f"linalg={cfg.linalg!r}: use one of {LINALG_KINDS}")
-    need(
+    for name in ("sigma_pos",) + (("sigma_rot",) if cfg.view != "positions" else ()):
+        _need(
+            getattr(cfg, name) > 0,
+            f"energy_unit='visible' with {name}=0: a noise-free view makes every gesture "
+            f"visible at no cost; give {name} a positive value or use "
+            "energy_unit='full_torque'",
+        )
+
+
+def _validate_training(cfg: Config) -> None:
+    """The combinations of training, evaluation and compute keys."""
+    _need(
         cfg.remat or cfg.linalg != "fused_batch_last",
         "remat=false with linalg='fused_batch_last': that linalg always recomputes the step in "
         "reverse mode; set remat=true or another linalg",
     )
-    need(
-        cfg.action_noise in ACTION_NOISES,
-        f"action_noise={cfg.action_noise!r}: use one of {ACTION_NOISES}",
-    )
-    need(
-        cfg.intent_curriculum in INTENT_CURRICULA,
-        f"intent_curriculum={cfg.intent_curriculum!r}: use one of {INTENT_CURRICULA}",
-    )
-    need(
-        cfg.curriculum_credit in CURRICULUM_CREDITS,
-        f"curriculum_credit={cfg.curriculum_credit!r}: use one of {CURRICULUM_CREDITS}",
-    )
-    need(
+    _need(
         cfg.curriculum_credit == "all" or cfg.intent_curriculum != "none",
         f"curriculum_credit={cfg.curriculum_credit!r} with intent_curriculum='none': a newest "
         "intent exists only in a curriculum; set intent_curriculum='frequency' or "
         "curriculum_credit='all'",
     )
-    need(
-        cfg.intent_weighting in INTENT_WEIGHTINGS,
-        f"intent_weighting={cfg.intent_weighting!r}: use one of {INTENT_WEIGHTINGS}",
-    )
-    need(
-        cfg.other_play in OTHER_PLAYS,
-        f"other_play={cfg.other_play!r}: use one of {OTHER_PLAYS}",
-    )
-    need(
-        cfg.intent_assignment in INTENT_ASSIGNMENTS,
-        f"intent_assignment={cfg.intent_assignment!r}: use one of {INTENT_ASSIGNMENTS}",
-    )
-    need(
+    _need(
         cfg.intent_assignment == "learned"
         or (cfg.assignment_every > 0 and cfg.assignment_every % cfg.log_every == 0),
         f"assignment_every={cfg.assignment_every} is not a positive multiple of "
         f"log_every={cfg.log_every}: change one so that log_every divides it",
     )
-    need(
-        cfg.receiver_input in RECEIVER_INPUTS,
-        f"receiver_input={cfg.receiver_input!r}: use one of {RECEIVER_INPUTS}",
-    )
-    for name in (
-        "horizon",
-        "substeps",
-        "hidden_size",
-        "population_size",
-        "batch_size",
-        "iterations",
-        "log_every",
-        "eval_batch_size",
-        "observer_batch_size",
-    ):
-        value = getattr(cfg, name)
-        need(value > 0, f"{name}={value}: must be a positive integer")
-    for name in ("energy_weight", "sigma_action", "sigma_pos", "sigma_rot", "zipf_exponent"):
-        value = getattr(cfg, name)
-        need(math.isfinite(value), f"{name}={value}: must be a finite number")
-        need(value >= 0, f"{name}={value}: must be >= 0")
-    if cfg.energy_unit == "visible":
-        need(
-            cfg.energy_kind in ("torque_sq", "kinematic"),
-            f"energy_unit='visible' with energy_kind={cfg.energy_kind!r}: the price of a visible "
-            "message is defined for 'torque_sq' and 'kinematic'; set one of them or "
-            "energy_unit='full_torque'",
-        )
-        noise = ("sigma_pos",) + (("sigma_rot",) if cfg.view != "positions" else ())
-        for name in noise:
-            need(
-                getattr(cfg, name) > 0,
-                f"energy_unit='visible' with {name}=0: a noise-free view makes every gesture "
-                f"visible at no cost; give {name} a positive value or use "
-                "energy_unit='full_torque'",
-            )
-    need(
+    _need(
         cfg.observer_iterations >= 0,
         f"observer_iterations={cfg.observer_iterations}: must be >= 0 (0: the paper's default)",
     )
-    need(
+    _need(
         cfg.observer_folds >= 2,
         f"observer_folds={cfg.observer_folds}: need at least 2 folds (5 is the paper's 80/20)",
     )
-    need(math.isfinite(cfg.learning_rate), f"learning_rate={cfg.learning_rate}: must be finite")
-    need(cfg.learning_rate > 0, f"learning_rate={cfg.learning_rate}: must be > 0")
-    need(
+    _need(math.isfinite(cfg.learning_rate), f"learning_rate={cfg.learning_rate}: must be finite")
+    _need(cfg.learning_rate > 0, f"learning_rate={cfg.learning_rate}: must be > 0")
+    _need(
         cfg.curriculum_iterations >= 0,
         f"curriculum_iterations={cfg.curriculum_iterations}: must be >= 0 (0 turns it off)",
     )
-    need(cfg.devices >= 0, f"devices={cfg.devices}: use 0 (all devices) or a positive count")
-    need(
+    _need(cfg.devices >= 0, f"devices={cfg.devices}: use 0 (all devices) or a positive count")
+    _need(
         cfg.population_size % cfg.devices == 0 if cfg.devices else True,
         f"devices={cfg.devices} does not divide population_size={cfg.population_size}: "
         "choose a count that divides it (or devices=0)",
     )
-    need(
+    _need(
         cfg.checkpoint_every >= 0 and cfg.checkpoint_every % cfg.log_every == 0,
         f"checkpoint_every={cfg.checkpoint_every}: must be 0 or a positive multiple of "
         f"log_every={cfg.log_every}",
     )
     for name in ("iterations", "curriculum_iterations"):
         value = getattr(cfg, name)
-        need(
+        _need(
             value % cfg.log_every == 0,
             f"{name}={value} is not a multiple of log_every={cfg.log_every}: "
             "change one so that log_every divides it",
