@@ -189,22 +189,22 @@ class Arm:
         if key in self._cache:
             return self._cache[key]
         m = self.mj_model
+        if name == "rest":  # no hold: any actuator transmission will do
+            self._cache[key] = (np.array(m.qpos0), np.zeros(m.nu))
+            return self._cache[key]
+        keys = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_KEY, k) for k in range(m.nkey)]
+        if name not in keys:
+            raise ArmError(
+                f"start_pose={name!r}: the arm {self.path!r} has no such keyframe; use "
+                f"'rest' or one of {keys}"
+            )
         d = mujoco.MjData(m)
-        if name != "rest":
-            keys = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_KEY, k) for k in range(m.nkey)]
-            if name not in keys:
-                raise ArmError(
-                    f"start_pose={name!r}: the arm {self.path!r} has no such keyframe; use "
-                    f"'rest' or one of {keys}"
-                )
-            mujoco.mj_resetDataKeyframe(m, d, keys.index(name))
-            d.qvel[:] = 0.0
+        mujoco.mj_resetDataKeyframe(m, d, keys.index(name))
+        d.qvel[:] = 0.0
         mujoco.mj_forward(m, d)
         moment = self.actuator_moment()
         hold, *_ = np.linalg.lstsq(moment.T, d.qfrc_bias, rcond=None)
-        if name == "rest":
-            hold = np.zeros(m.nu)
-        elif np.abs(moment.T @ hold - d.qfrc_bias).max() > 1e-9:
+        if np.abs(moment.T @ hold - d.qfrc_bias).max() > 1e-9:
             raise ArmError(
                 f"start_pose={name!r}: gravity pulls a degree of freedom that no motor drives, "
                 "so the motors cannot hold the pose; use a pose the actuators can hold"
