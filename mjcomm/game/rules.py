@@ -405,11 +405,8 @@ def action_noise(
 def start_state(game: Game) -> tuple[jax.Array, jax.Array]:
     """(qpos (nq,), qvel (nv,)) every episode of the game starts from: the arm still at
     ``config.start_pose`` (`mjcomm.physics.arm.Arm.start_pose`)."""
-    arm = game.arm
-    rest = arm.rest_data()
-    if game.config.start_pose == "rest":
-        return rest.qpos, rest.qvel
-    qpos, _ = arm.start_pose(game.config.start_pose)
+    rest = game.arm.rest_data()  # for the float width
+    qpos, _ = game.arm.start_pose(game.config.start_pose)  # qpos0 for 'rest'
     return jnp.asarray(qpos, rest.qpos.dtype), jnp.zeros_like(rest.qvel)
 
 
