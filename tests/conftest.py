@@ -15,13 +15,25 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 REPO = Path(__file__).resolve().parents[1]
+ARM1 = REPO / "tests" / "assets" / "arm1.xml"
 
 
 @pytest.fixture(scope="session")
 def arm():
+    """The bundled arm4, for tests of the physics itself (C MuJoCo, gradients, energy, price)."""
     from mjcomm.physics.arm import load_arm
 
     return load_arm("arm4")
+
+
+@pytest.fixture(scope="session")
+def test_arm():
+    """The one-link test arm (tests/assets/arm1.xml), for tests of what the game composes around
+    the physics (draws, masks, noise, weights): its programs compile in a fraction of arm4's
+    time."""
+    from mjcomm.physics.arm import load_arm
+
+    return load_arm(ARM1)
 
 
 TINY = REPO / "tests" / "tiny.toml"

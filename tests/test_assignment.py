@@ -13,10 +13,7 @@ from mjcomm.core.intents import intent_probs
 from mjcomm.game import assignment as A
 from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
-from mjcomm.physics.arm import load_arm
 from mjcomm.training import population as Pop
-
-from .conftest import TINY
 
 
 def _perm(costs, n, first, k):
@@ -39,24 +36,18 @@ def test_sorted_assignment_gives_the_more_frequent_intent_the_cheaper_message():
     assert np.asarray(perm).tolist() == [1, 2, 0]
 
 
-@pytest.fixture(scope="module")
-def arm():
-    """The test arm (one link on two hinges): the relabelling is not physics under test."""
-    return load_arm(C.load_config(TINY).arm)
-
-
-def test_relabel_moves_each_message_with_its_intent_exactly(arm):
+def test_relabel_moves_each_message_with_its_intent_exactly(test_arm):  # not physics under test
     """After relabel(perm), intent i's episode is the old pair's episode of intent perm[i]
     under the same noise (trajectory and energy up to float rounding: the one-hot row sits at
     another place in the first layer's sum), and the receiver's logit i is its old logit
     perm[i]; Adam's moments are permuted as the parameters are."""
     cfg = C.Config(horizon=2, substeps=2, hidden_size=16, batch_size=8, n_intents=4)
-    game = G.make_game(arm, cfg)
+    game = G.make_game(test_arm, cfg)
     cond = game.condition()
     params = G.init_pair(game, jax.random.PRNGKey(0))
     params = params._replace(sender=jax.tree_util.tree_map(lambda x: x * 5.0, params.sender))
     perm = jnp.asarray([2, 0, 3, 1], jnp.int32)
-    offset = arm.nq + arm.nv + 1
+    offset = test_arm.nq + test_arm.nv + 1
     new = A.relabel(params, perm, offset)
     intents = jnp.asarray([0, 1, 2, 3, 0, 1, 2, 3], jnp.int32)
     key = jax.random.PRNGKey(3)
@@ -93,17 +84,17 @@ def test_relabel_moves_each_message_with_its_intent_exactly(arm):
         assert_allclose(np.asarray(got), np.asarray(want))
 
 
-def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(arm):
+def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(test_arm):
     """A pair whose message for intent 0 drives the motors hard (its one-hot row is large) and
     whose receiver reads nothing (equal cross-entropies): sort_pair moves that message to the
     rarest intent and the cheapest to intent 0."""
     cfg = C.Config(
         horizon=2, substeps=2, hidden_size=16, batch_size=8, n_intents=3, energy_weight=1.0
     )
-    game = G.make_game(arm, cfg)
+    game = G.make_game(test_arm, cfg)
     cond = game.condition()
     params = G.init_pair(game, jax.random.PRNGKey(0))
-    offset = arm.nq + arm.nv + 1
+    offset = test_arm.nq + test_arm.nv + 1
     first = params.sender["layers"][0]
     first["w"] = first["w"].at[offset].multiply(50.0)
     params.sender["layers"][-1]["w"] = params.sender["layers"][-1]["w"] * 20.0

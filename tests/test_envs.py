@@ -11,6 +11,11 @@ from mjcomm.core.config import ConfigError
 from mjcomm.game import agents, envs
 from mjcomm.game import rules as G
 
+from .conftest import ARM1
+
+# the test arm: what is under test is the environment around the physics, not the body
+TEST_ARM = {"arm": str(ARM1)}
+
 
 def _episodes(env, sender, intents, noise, receiver=None):
     def one(intent, command, disturbance):
@@ -31,7 +36,7 @@ def _episodes(env, sender, intents, noise, receiver=None):
     [("disturbance", "torque_sq"), ("command", "torque_sq"), ("disturbance", "kinematic")],
 )
 def test_episode_equals_play_under_the_same_noise(action_noise, energy_kind):
-    over = {"action_noise": action_noise, "energy_kind": energy_kind, "hidden_size": 32}
+    over = {**TEST_ARM, "action_noise": action_noise, "energy_kind": energy_kind, "hidden_size": 32}
     env = envs.load("gesture-n5", over)
     game = env.game
     sender = G.init_pair(game, jax.random.PRNGKey(0)).sender
@@ -57,7 +62,7 @@ def test_episode_equals_play_under_the_same_noise(action_noise, energy_kind):
 
 
 def test_terminal_reward_is_the_receivers_log_probability():
-    env = envs.load("gesture-n2", {"hidden_size": 16})
+    env = envs.load("gesture-n2", {**TEST_ARM, "hidden_size": 16})
     game = env.game
     pair = G.init_pair(game, jax.random.PRNGKey(2))
     intents = jnp.array([0, 1], jnp.int32)
@@ -74,7 +79,7 @@ def test_terminal_reward_is_the_receivers_log_probability():
 
 
 def test_reset_draws_from_the_task_distribution_and_registry_errors():
-    env = envs.load("gesture-n5", {"hidden_size": 16})
+    env = envs.load("gesture-n5", {**TEST_ARM, "hidden_size": 16})
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 4000))
     counts = np.bincount(np.asarray(states.info["intent"]), minlength=5) / 4000
     np.testing.assert_allclose(counts, env.game.probs, atol=0.03)

@@ -10,26 +10,23 @@ from mjcomm.core import config as C
 from mjcomm.core.intents import intent_probs
 from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
-from mjcomm.physics.arm import load_arm
-
-from .conftest import REPO
 
 SMALL = dict(horizon=2, substeps=2, hidden_size=16, batch_size=512, n_intents=5, iterations=100)
 
 
 def zero_sender(game):
-    """A sender whose command is 0 (the middle of arm4's symmetric range) whatever it sees."""
+    """A sender whose command is 0 (the middle of a symmetric ctrlrange) whatever it sees."""
     params = G.init_pair(game, jax.random.PRNGKey(0))
     return jax.tree_util.tree_map(jnp.zeros_like, params.sender)
 
 
-def test_disturbance_noise_moves_the_arm_but_the_energy_charges_only_the_command(arm):
+def test_disturbance_noise_moves_the_arm_but_the_energy_charges_only_the_command(test_arm):
     """With action_noise='disturbance' a zero command pays exactly zero energy, yet the arm moves
     as under the joint torques half * eps (the same draws as the command-noise game); with
     'command' the motors exert the noise and the energy charges it."""
     cfg = C.Config(**SMALL, sigma_action=0.3, action_noise="command")
-    push_game = G.make_game(arm, cfg.replace(action_noise="disturbance"))
-    cmd_game = G.make_game(arm, cfg)
+    push_game = G.make_game(test_arm, cfg.replace(action_noise="disturbance"))
+    cmd_game = G.make_game(test_arm, cfg)
     intents = jnp.arange(5, dtype=jnp.int32)
     key = jax.random.PRNGKey(7)
     pushed = jax.jit(lambda s: G.generate(push_game, s, intents, key))(zero_sender(push_game))
@@ -37,24 +34,24 @@ def test_disturbance_noise_moves_the_arm_but_the_energy_charges_only_the_command
     assert_allclose(np.asarray(pushed.energy), 0.0, atol=0.0)
     assert_allclose(np.asarray(pushed.trajectory.actuator_force), 0.0, atol=0.0)
     assert np.abs(np.asarray(pushed.trajectory.qpos)).max() > 0.05  # the disturbance moved it
-    assert np.all(np.asarray(charged.energy) > 1.0)
+    assert np.all(np.asarray(charged.energy) > 0.1)  # the command noise is charged
     # closed form of the charged energy: the motors exert half * tanh(eps) for every substep
-    assert_allclose(arm.ctrl_low, -arm.ctrl_high)  # arm4's ranges are symmetric: mid = 0
-    half = arm.ctrl_high
-    eps = np.asarray(0.3 * jax.random.normal(key, (5, cfg.horizon, arm.nu)), np.float64)
-    floor = np.sum((half * np.tanh(eps)) ** 2, axis=(1, 2)) * cfg.substeps * arm.timestep
+    assert_allclose(test_arm.ctrl_low, -test_arm.ctrl_high)  # symmetric ranges: mid = 0
+    half = test_arm.ctrl_high
+    eps = np.asarray(0.3 * jax.random.normal(key, (5, cfg.horizon, test_arm.nu)), np.float64)
+    floor = np.sum((half * np.tanh(eps)) ** 2, axis=(1, 2)) * cfg.substeps * test_arm.timestep
     assert_allclose(np.asarray(charged.energy), floor, rtol=1e-4)
     # the same eps as a joint force (half * eps) moves the arm nearly as the command does
     gap = np.abs(np.asarray(pushed.trajectory.qpos) - np.asarray(charged.trajectory.qpos)).max()
     assert gap < 0.2 * np.abs(np.asarray(pushed.trajectory.qpos)).max()
 
 
-def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm):
+def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(test_arm):
     """N = 5 over 100 protocol iterations: 5 stages of 20. At step 25 (stage 2) only intents 0
     and 1 are drawn, in the ratio 2 : 1, and a receiver that would answer intent 4 can answer
     only 0 or 1; the torque curriculum and 'none' use every intent."""
     cfg = C.Config(**SMALL, intent_curriculum="frequency", energy_weight=0.0)
-    game = G.make_game(arm, cfg)
+    game = G.make_game(test_arm, cfg)
     cond = game.condition()
     for step, k in {0: 1, 19: 1, 20: 2, 39: 2, 40: 3, 79: 4, 80: 5, 99: 5, 150: 5}.items():
         assert int(GL.active_intents(cond, step)) == k, step
@@ -83,13 +80,13 @@ def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(arm)
     assert_allclose(intent_probs(5)[:2] / intent_probs(5)[:2].sum(), [2 / 3, 1 / 3])
 
 
-def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(arm):
+def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(test_arm):
     """intent_curriculum='rarest_first', N = 5 over 100 iterations: the same 5 stages of 20,
     on the k rarest intents. At step 25 (stage 2) only intents 3 and 4 are drawn, in the Zipf
     ratio 1/4 : 1/5 = 5 : 4, and a receiver that would answer intent 0 can answer only 3 or 4;
     at step 80 every intent is in."""
     cfg = C.Config(**SMALL, intent_curriculum="rarest_first", energy_weight=0.0)
-    game = G.make_game(arm, cfg)
+    game = G.make_game(test_arm, cfg)
     cond = game.condition()
     windows = {0: (4, 1), 19: (4, 1), 20: (3, 2), 40: (2, 3), 79: (1, 4), 80: (0, 5), 150: (0, 5)}
     for step, window in windows.items():
@@ -111,7 +108,7 @@ def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(arm):
     assert tuple(int(x) for x in GL.active_window(freq, 25)) == (0, 2)
 
 
-def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entropy(arm):
+def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entropy(test_arm):
     """curriculum_credit='newest', N = 5 over 100 iterations (stages of 20): at step 25 (the
     first half of stage 2) the sender's gradient is that of the cross-entropy of intent 1's
     episodes alone (a reference loss that zeroes the others' terms), the receiver's is what
@@ -134,14 +131,14 @@ def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entro
         assert (int(got[0]), bool(got[1])) == (newest, arriving), step
     assert int(arrival(jnp.asarray(25), 100, 5, True)[0]) == 3  # rarest first: N - k
 
-    # the test arm, compiled once for both conditions and steps (they are traced arguments)
+    # compiled once for both conditions and steps (they are traced arguments)
     cfg = C.Config(
         **dict(SMALL, horizon=2, substeps=1, batch_size=64),
         intent_curriculum="frequency",
         energy_weight=0.0,
     )
     newest = cfg.replace(curriculum_credit="newest")
-    game = G.make_game(load_arm(REPO / "tests" / "assets" / "arm1.xml"), cfg, [cfg, newest])
+    game = G.make_game(test_arm, cfg, [cfg, newest])
     held = game.condition(newest)
     every = game.condition()
     params = G.init_pair(game, jax.random.PRNGKey(1))
@@ -168,7 +165,7 @@ def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entro
     assert_allclose(flat(late_held.sender), flat(late_all.sender), rtol=0, atol=0)
 
 
-def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_under_zipf(arm):
+def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_under_zipf(test_arm):
     """intent_weighting='balanced' at curriculum stage 2 of N = 5, p = (2/3, 1/3) there:
     intents 0 and 1 are drawn 1 : 1 (not 2 : 1); the penalty is lambda * (n0 * 4/3 * Phi0 +
     n1 * 2/3 * Phi1) / (B * Phi_unit), the batch's estimate of E_p[Phi]; and the cross-entropy
@@ -184,7 +181,7 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     assert_allclose(np.asarray(weight), 1.0, rtol=1e-6)
 
     cfg = C.Config(**SMALL, intent_curriculum="frequency", energy_weight=2.0, sigma_action=0.3)
-    game = G.make_game(arm, cfg.replace(intent_weighting="balanced"))
+    game = G.make_game(test_arm, cfg.replace(intent_weighting="balanced"))
     params = G.init_pair(game, jax.random.PRNGKey(1))
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
@@ -203,7 +200,7 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     assert_allclose(penalty, 2.0 * expected / float(game.condition().energy_unit), rtol=1e-4)
     # the same draws under 'prior' come 2 : 1, the tie reads 1/2, 1/2 and the penalty is
     # lambda * mean(Phi) / Phi_unit
-    prior = G.make_game(arm, cfg)
+    prior = G.make_game(test_arm, cfg)
     total, m = jax.jit(lambda p, c, k: GL.pair_loss(prior, p, c, k, False, 25))(
         params, prior.condition(), key
     )
@@ -211,7 +208,8 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     assert_allclose(float(m["cross_entropy"]), np.log(2), rtol=1e-5)
     unit = float(prior.condition().energy_unit)
     penalty = float(total) - float(m["cross_entropy"])
-    assert_allclose(penalty, 2.0 * float(m["energy"]) / unit, rtol=1e-5)
+    # float32: the penalty is the total less a cross-entropy 500 times its size
+    assert_allclose(penalty, 2.0 * float(m["energy"]) / unit, rtol=1e-4)
 
 
 def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
