@@ -292,58 +292,26 @@ def drive(
         TrainingStoppedError: ``stop`` answered True; the checkpoint of that iteration is kept.
         TrainingDivergedError: non-finite loss or gradient; the last good checkpoint is kept.
     """
-    from tqdm import tqdm
-
     from mjcomm.core import sharding as S
     from mjcomm.training import population as Pop
 
-    primary = S.is_primary()
-    p_run = runs[0].config.population_size
-    logs = (
-        [MetricsLog(r.out, keep_through=start if start or resumed else None) for r in runs]
-        if primary
-        else []
-    )
-    last: list[dict] = [{} for _ in runs]
     conditions = training.conditions
     if conditions is None:
         conditions = training.game.conditions(training.keys.shape[0])
     total = int(np.max(Pop.run_lengths(conditions)))  # as `population.train` counts its chunks
-    bar = tqdm(
-        total=total, initial=start, desc=desc, unit="it", disable=not progress, dynamic_ncols=True
+    rec = _Recorder(
+        runs, start, resumed, total, progress, desc, checkpoint_dir, chash, on_checkpoint
     )
-    t0 = time.time()
-    clock: list[tuple[int, float]] = []
-
-    def callback(iteration, population_metrics):
-        for r, run in enumerate(runs):
-            split = run_metrics(population_metrics, r, p_run, run.config.n_intents)
-            if split is not None:
-                last[r] = metrics_record(split[0], iteration, split[1])
-                if primary:
-                    logs[r].write(last[r])
-        _show_progress(bar, population_metrics, runs[0].config.log_every)
-        clock.append((iteration, time.time()))
-
-    def checkpoint_fn(iteration, st):
-        host = S.to_host(st)  # every process takes part in gathering a multi-host state
-        if primary:
-            ckpt.save_checkpoint(
-                checkpoint_dir, iteration, host, {"config_hash": chash, "total": total}
-            )
-            if on_checkpoint is not None:
-                on_checkpoint(f"iteration {iteration}/{total}, {time.time() - t0:.0f} s")
-
     try:
         state = Pop.train(
             training.game,
             training.keys,
-            callback,
+            rec.callback,
             training.trainer,
             conditions=training.conditions,
             state=state,
             start_iteration=start,
-            checkpoint_fn=checkpoint_fn,
+            checkpoint_fn=rec.checkpoint,
             checkpoint_every=checkpoint_every,
             eval_keys=training.eval_keys,
             mesh=S.population_mesh(n_devices),
@@ -354,12 +322,27 @@ def drive(
     except Pop.Stopped as e:
         raise TrainingStoppedError.at(what, e.iteration, total, checkpoint_dir) from None
     except Pop.NonFiniteError as e:
-        raise _diverged(what, e, checkpoint_dir, primary) from None
+        raise _diverged(what, e, checkpoint_dir, rec.primary) from None
     finally:
-        bar.close()
-        for log in logs:
-            log.close()
-    train_seconds = time.time() - t0
+        rec.close()
+    return _finish(training, runs, state, rec, start, resumed, n_devices, summary_extra)
+
+
+def _finish(
+    training: Training,
+    runs: list[RunSlot],
+    state: Any,
+    rec: _Recorder,
+    start: int,
+    resumed: bool,
+    n_devices: int,
+    summary_extra: Callable[[int], dict] | None,
+) -> dict:
+    """After `drive`'s training: the accuracy matrices, each run's population and summary.json,
+    and the timings `drive` returns."""
+    from mjcomm.core import sharding as S
+
+    train_seconds = time.time() - rec.t0
     matrices = np.asarray(
         S.to_host(training.trainer.evaluate(state.params, state.condition, training.eval_keys))
     )
@@ -370,19 +353,79 @@ def drive(
             run,
             matrices[r],
             params,
-            last[r],
+            rec.last[r],
             G.penalty_unit(training.game.arm, run.config),
             train_seconds,
             n_devices,
             resumed_from,
             summary_extra(r) if summary_extra else {},
-            primary,
+            rec.primary,
         )
         for r, run in enumerate(runs)
     ]
-    timing = _timing(total - start, train_seconds, t0, clock)
+    timing = _timing(rec.total - start, train_seconds, rec.t0, rec.clock)
     timing["final_params"], timing["summaries"] = params, summaries
     return timing
+
+
+class _Recorder:
+    """What `drive` keeps while the population trains: each run's metrics.jsonl (primary
+    process only) and last record, the progress bar, the chunks' clock, the checkpoints."""
+
+    def __init__(
+        self,
+        runs: list[RunSlot],
+        start: int,
+        resumed: bool,
+        total: int,
+        progress: bool,
+        desc: str,
+        checkpoint_dir: Path,
+        chash: str,
+        on_checkpoint: Callable[[str], None] | None,
+    ):
+        from tqdm import tqdm
+
+        from mjcomm.core import sharding as S
+
+        self.runs, self.total = runs, total
+        self.primary = S.is_primary()
+        keep = start if start or resumed else None
+        self.logs = [MetricsLog(r.out, keep_through=keep) for r in runs] if self.primary else []
+        self.last: list[dict] = [{} for _ in runs]
+        self.bar = tqdm(
+            total=total, initial=start, desc=desc, unit="it", disable=not progress,
+            dynamic_ncols=True,
+        )  # fmt: skip
+        self.t0 = time.time()
+        self.clock: list[tuple[int, float]] = []  # (iteration, time) after each chunk
+        self.where, self.chash, self.announce = checkpoint_dir, chash, on_checkpoint
+
+    def callback(self, iteration: int, population_metrics: dict) -> None:
+        p_run = self.runs[0].config.population_size
+        for r, run in enumerate(self.runs):
+            split = run_metrics(population_metrics, r, p_run, run.config.n_intents)
+            if split is not None:
+                self.last[r] = metrics_record(split[0], iteration, split[1])
+                if self.primary:
+                    self.logs[r].write(self.last[r])
+        _show_progress(self.bar, population_metrics, self.runs[0].config.log_every)
+        self.clock.append((iteration, time.time()))
+
+    def checkpoint(self, iteration: int, state: Any) -> None:
+        from mjcomm.core import sharding as S
+
+        host = S.to_host(state)  # every process takes part in gathering a multi-host state
+        if self.primary:
+            meta = {"config_hash": self.chash, "total": self.total}
+            ckpt.save_checkpoint(self.where, iteration, host, meta)
+            if self.announce is not None:
+                self.announce(f"iteration {iteration}/{self.total}, {time.time() - self.t0:.0f} s")
+
+    def close(self) -> None:
+        self.bar.close()
+        for log in self.logs:
+            log.close()
 
 
 def _show_progress(bar: Any, population_metrics: dict, iterations: int) -> None:
