@@ -145,8 +145,7 @@ class Evaluation:
         configs: list,
         keys: jax.Array,
     ):
-        c = game.config
-        p_run, n_runs = c.population_size, len(configs)
+        p_run = game.config.population_size
         self.game, self.configs, self.seconds = game, list(configs), {}
         self._done = False
         params_like = abstract(params_like)
@@ -155,7 +154,16 @@ class Evaluation:
         sub = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
         self._k_cp, k_obs, k_init, self._k_shuf, self._k_phi = (sub[:, i] for i in range(5))
 
-        # the external observer: every run's folds and both kinds, on shared episodes
+        self._setup_observer(k_init, k_obs)
+        self._build_programs()
+        self._start(params_like)
+
+    def _setup_observer(self, k_init: jax.Array, k_obs: jax.Array) -> None:
+        """The external observer's folds, masks, iterations, initial state and keys: every
+        run's folds and both kinds, on shared episodes."""
+        game, configs = self.game, self.configs
+        c = game.config
+        p_run, n_runs = c.population_size, len(configs)
         self.folds = [observer_folds(p_run, cfg.observer_folds, cfg.seed) for cfg in configs]
         n_folds = len(self.folds[0])
         if any(len(f) != n_folds for f in self.folds):
@@ -193,7 +201,12 @@ class Evaluation:
         self._per_block = per_block = max(1, c.eval_batch_size // obs_batch)
         self._blocks = -(-(int(self.iters.max()) + 1) // per_block)  # draws 0 .. max iterations
 
-        # every program is traced here and compiled on a worker thread (mjcomm.core.programs)
+    def _build_programs(self) -> None:
+        """Every program, traced when started and compiled on a worker thread
+        (`mjcomm.core.programs`)."""
+        game, configs = self.game, self.configs
+        c = game.config
+        p_run, per_block, obs_batch = c.population_size, self._per_block, self._obs_batch
         self._matrices = E.accuracy_matrices_program(game)
         self._shuffled = E.accuracy_matrices_program(game, shuffled=True)
         self._episodes = E.episodes_program(game)
@@ -229,7 +242,6 @@ class Evaluation:
             )
             for n in length_groups(self.n_intents)
         }
-        self._start(params_like)
 
     def _start(self, params_like: G.PairParams) -> None:
         """Traces every program for the placeholders and starts its compile."""
