@@ -352,20 +352,7 @@ def train(
     elif mesh is not None:
         state = S.shard(state, mesh)
     fold = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(0, None)))
-    # with ``traced``, the first chunk traces here and compiles on a thread; the training-time
-    # evaluation and what ``traced`` starts trace beside that compile, then compile beside it
-    # (without it, the jitted step keeps its own cache across calls of train)
-    step = trainer.step
-    if traced is not None and hasattr(step, "lower") and start_iteration < total:
-        step = AheadOfTime(step)
-        step.start(state)
-    if eval_keys is not None and start_iteration < total and hasattr(trainer.evaluate, "start"):
-        args = (state.params, state.condition, fold(eval_keys, 0))
-        # unsharded, lowered for placeholders as `mjcomm.evaluation.metrics.Evaluation` lowers it:
-        # the final evaluation then reuses its tracing and its compile (a compilation-cache hit)
-        trainer.evaluate.start(*(args if mesh is not None and mesh.size > 1 else abstract(args)))
-    if traced is not None:
-        traced()
+    step = _start_programs(trainer, state, eval_keys, mesh, traced, start_iteration < total, fold)
     armed = stop.armed() if isinstance(stop, SignalStop) else contextlib.nullcontext()
     with armed:
         for done in range(start_iteration, total, c.log_every):
@@ -373,11 +360,7 @@ def train(
             if started is not None and done == start_iteration:
                 started()
             metrics = S.to_host(metrics)
-            if not np.all(metrics["finite"]):
-                bad = np.flatnonzero(~np.asarray(metrics["finite"]))
-                first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
-                phase = "curriculum" if metrics["curriculum"][bad[0]] else "protocol"
-                raise NonFiniteError(first, phase, bad.tolist())
+            _raise_if_nonfinite(metrics, done)
             done += c.log_every
             protocol = np.asarray(metrics["active"]) & ~np.asarray(metrics["curriculum"])
             if eval_keys is not None and np.any(protocol):
@@ -393,6 +376,42 @@ def train(
                     checkpoint_fn(done, state)
                 raise Stopped(done)
     return state
+
+
+def _start_programs(
+    trainer: Trainer,
+    state: PopulationState,
+    eval_keys: jax.Array | None,
+    mesh: Any,
+    traced: Callable[[], Any] | None,
+    to_train: bool,
+    fold: Callable,
+) -> Callable:
+    """`train`'s chunk step, and the training-time evaluation's compile started: with
+    ``traced``, the first chunk traces here and compiles on a thread; the evaluation and what
+    ``traced`` starts trace beside that compile, then compile beside it (without it, the jitted
+    step keeps its own cache across calls of train)."""
+    step = trainer.step
+    if traced is not None and hasattr(step, "lower") and to_train:
+        step = AheadOfTime(step)
+        step.start(state)
+    if eval_keys is not None and to_train and hasattr(trainer.evaluate, "start"):
+        args = (state.params, state.condition, fold(eval_keys, 0))
+        # unsharded, lowered for placeholders as `mjcomm.evaluation.metrics.Evaluation` lowers it:
+        # the final evaluation then reuses its tracing and its compile (a compilation-cache hit)
+        trainer.evaluate.start(*(args if mesh is not None and mesh.size > 1 else abstract(args)))
+    if traced is not None:
+        traced()
+    return step
+
+
+def _raise_if_nonfinite(metrics: dict, done: int) -> None:
+    """Raises `NonFiniteError` for the first bad iteration of the chunk after ``done``."""
+    if not np.all(metrics["finite"]):
+        bad = np.flatnonzero(~np.asarray(metrics["finite"]))
+        first = done + int(np.min(np.asarray(metrics["first_nonfinite"])[bad])) + 1
+        phase = "curriculum" if metrics["curriculum"][bad[0]] else "protocol"
+        raise NonFiniteError(first, phase, bad.tolist())
 
 
 def make_train(
