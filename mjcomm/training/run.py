@@ -115,20 +115,7 @@ def train_run(
     out = Path(out)
     start, state = 0, None
     if resume:
-        if config is not None:
-            raise RunDirError("--resume takes the config from DIR/config.json: drop --config/--set")
-        if not is_run(out):
-            raise RunDirError(f"--resume {str(out)!r}: not an mjcomm run (no config.json)")
-        if (out / "summary.json").is_file():
-            raise RunDirError(
-                f"--resume {str(out)!r}: the run is complete (summary.json exists); "
-                "pass --force to train it again"
-            )
-        config = read_config(out)
-        stored = json.loads((out / "config.json").read_text())
-        for pattern in (".*.tmp", ".*.npz") if S.is_primary() else ():
-            for f in out.glob(pattern):  # temporary files of a killed process
-                f.unlink(missing_ok=True)
+        config, stored = _resumable(out, config)
     else:
         arm_path = A.resolve_arm_path(config.arm)
         if "/" in config.arm or config.arm.endswith(".xml"):
@@ -139,26 +126,10 @@ def train_run(
     trainer = trainer or Pop.make_trainer(game)
     keys = Pop.pair_keys(config.seed, config.population_size)
     chash = ckpt.config_hash(config.to_dict())
-    if resume:  # hashed as the record holds it, which may predate fields added since
-        chash = ckpt.config_hash(C.as_recorded(config.to_dict(), stored["config"]))
-        if stored.get("config_hash") != chash:
-            raise ckpt.CheckpointError(
-                f"{str(out / 'config.json')!r}: config_hash does not match its config; "
-                "the record was edited: restore it or retrain with --force"
-            )
-        start, state = load_matching_checkpoint(
-            out,
-            state_like(trainer, keys, game.conditions()),
-            chash,
-            f"{str(out / ckpt.CHECKPOINT)!r} was written by another config than config.json: "
-            "retrain with --force",
+    if resume:
+        chash, start, state = _resume_from(
+            out, config, stored, state_like(trainer, keys, game.conditions())
         )
-        record = dict(stored)
-        record.setdefault("resumed", []).append(
-            {"from_iteration": start, "time": time.time(), "provenance": ckpt.provenance()}
-        )
-        if primary:
-            ckpt.atomic_write_json(out / "config.json", record)
     elif primary:
         out = prepare_out_dir(out, force, resume_hint=True)
         write_record(out, config)
@@ -180,6 +151,58 @@ def train_run(
         traced=None if beside_training is None else lambda: beside_training(game),
     )
     return done["summaries"][0]
+
+
+def _resumable(out: Path, config: C.Config | None) -> tuple[C.Config, dict]:
+    """The config of the unfinished run ``out`` and its config.json record, after removing a
+    killed process's temporary files; refuses a config passed beside --resume, a folder that
+    is not a run, and a complete run."""
+    from mjcomm.core import sharding as S
+
+    if config is not None:
+        raise RunDirError("--resume takes the config from DIR/config.json: drop --config/--set")
+    if not is_run(out):
+        raise RunDirError(f"--resume {str(out)!r}: not an mjcomm run (no config.json)")
+    if (out / "summary.json").is_file():
+        raise RunDirError(
+            f"--resume {str(out)!r}: the run is complete (summary.json exists); "
+            "pass --force to train it again"
+        )
+    config = read_config(out)
+    stored = json.loads((out / "config.json").read_text())
+    for pattern in (".*.tmp", ".*.npz") if S.is_primary() else ():
+        for f in out.glob(pattern):  # temporary files of a killed process
+            f.unlink(missing_ok=True)
+    return config, stored
+
+
+def _resume_from(out: Path, config: C.Config, stored: dict, like: Any) -> tuple[str, int, Any]:
+    """(config hash, iteration, state) to resume the run ``out`` from, its checkpoint checked
+    against config.json's hash (``like``: the state's shapes); the resumption is recorded in
+    config.json."""
+    from mjcomm.core import sharding as S
+
+    # hashed as the record holds it, which may predate fields added since
+    chash = ckpt.config_hash(C.as_recorded(config.to_dict(), stored["config"]))
+    if stored.get("config_hash") != chash:
+        raise ckpt.CheckpointError(
+            f"{str(out / 'config.json')!r}: config_hash does not match its config; "
+            "the record was edited: restore it or retrain with --force"
+        )
+    start, state = load_matching_checkpoint(
+        out,
+        like,
+        chash,
+        f"{str(out / ckpt.CHECKPOINT)!r} was written by another config than config.json: "
+        "retrain with --force",
+    )
+    record = dict(stored)
+    record.setdefault("resumed", []).append(
+        {"from_iteration": start, "time": time.time(), "provenance": ckpt.provenance()}
+    )
+    if S.is_primary():
+        ckpt.atomic_write_json(out / "config.json", record)
+    return chash, start, state
 
 
 def _finish_run(
