@@ -193,25 +193,7 @@ def train_grid(
     grid = grid or Grid(configs)
     grid_dir = Path(grid_dir)
     primary = S.is_primary()
-    record = _record(grid)
-    hashed = record["configs"]
-    earlier: dict = {}
-    if (grid_dir / "grid.json").is_file():  # a grid.json of an earlier version may lack fields
-        earlier = json.loads((grid_dir / "grid.json").read_text()).get("configs", {})
-        hashed = {n: C.as_recorded(c, earlier.get(n, c)) for n, c in hashed.items()}
-    chash = ckpt.config_hash(hashed)
-    differences = grid_differences(earlier, hashed)
-    start, state = R.load_matching_checkpoint(
-        grid_dir,
-        grid.state_like(),
-        chash,
-        f"{str(grid_dir)!r} holds the checkpoint of another grid"
-        + (f" ({differences})" if differences else "")
-        + ": use a new --out or --force",
-    )
-    if primary and state is None:
-        grid_dir.mkdir(parents=True, exist_ok=True)
-        ckpt.atomic_write_json(grid_dir / "grid.json", record)
+    chash, start, state = _grid_checkpoint(grid, grid_dir)
     for name, cfg in zip(grid.names, grid.configs, strict=True):
         out = Path(run_dirs[name])
         if primary and start == 0:
@@ -250,6 +232,34 @@ def train_grid(
     timing.pop("summaries")
     grid.timing = timing
     return grid
+
+
+def _grid_checkpoint(grid: Grid, grid_dir: Path) -> tuple[str, int, Any]:
+    """(config hash, iteration, state) the grid goes on from: ``grid_dir``'s checkpoint if it
+    is this grid's (0, None when there is none; then grid.json is written), refused with the
+    configs' differences if it is another grid's."""
+    from mjcomm.core import sharding as S
+
+    record = _record(grid)
+    hashed = record["configs"]
+    earlier: dict = {}
+    if (grid_dir / "grid.json").is_file():  # recorded before a field existed: hashed as it was
+        earlier = json.loads((grid_dir / "grid.json").read_text()).get("configs", {})
+        hashed = {n: C.as_recorded(c, earlier.get(n, c)) for n, c in hashed.items()}
+    chash = ckpt.config_hash(hashed)
+    differences = grid_differences(earlier, hashed)
+    start, state = R.load_matching_checkpoint(
+        grid_dir,
+        grid.state_like(),
+        chash,
+        f"{str(grid_dir)!r} holds the checkpoint of another grid"
+        + (f" ({differences})" if differences else "")
+        + ": use a new --out or --force",
+    )
+    if S.is_primary() and state is None:
+        grid_dir.mkdir(parents=True, exist_ok=True)
+        ckpt.atomic_write_json(grid_dir / "grid.json", record)
+    return chash, start, state
 
 
 def evaluate_grid(
