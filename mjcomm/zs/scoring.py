@@ -366,38 +366,14 @@ def score_task(
     best = m["best_response"]  # (A,)
     best_energy = m["best_response_energy"]  # (A,): the ceiling of what Phi alone tells
     within = m["receivers"]["method"]  # (R = method receivers, A senders)
-    pool_r = np.concatenate([m["receivers"][g.name] for g in pool], axis=0)  # (M, A)
+    m["pool_receivers"] = np.concatenate([m["receivers"][g.name] for g in pool], axis=0)  # (M, A)
     pool_idx = np.arange(n_method, groups.total)
     raw = {k: [] for k in METRICS}
     norm = {k: [] for k in NORMALISED}
     rank = np.arange(task.n_intents)
     for s in range(n_seeds):
         idx = np.arange(s * p_pop, (s + 1) * p_pop)
-        block = within[np.ix_(idx, idx)].T  # (senders, receivers)
-        nblock = normalised(block, best[idx][:, None], maj)
-        off = ~np.eye(p_pop, dtype=bool)
-        to_pool = pool_r[:, idx].T  # (senders, M)
-        from_pool = within[np.ix_(idx, pool_idx)].T  # (M senders, receivers)
-        figures = {
-            "sp": (np.diag(block).mean(), _nanmean(np.diag(nblock))),
-            "cp": (cp_mean(block), _nanmean(nblock[off])),
-            "cp_to_pool": (to_pool.mean(), _nanmean(normalised(to_pool, best[idx][:, None], maj))),
-            "cp_from_pool": (
-                from_pool.mean(),
-                _nanmean(normalised(from_pool, best[pool_idx][:, None], maj)),
-            ),
-        }
-        for kind, ceiling in (("trajectory", best), ("energy", best_energy)):
-            on_method = m["observer"][kind][0, idx]
-            on_pool = m["observer"][kind][1 + s, pool_idx]
-            figures[f"observer_{kind}_on_method"] = (
-                on_method.mean(),
-                _nanmean(normalised(on_method, ceiling[idx], maj)),
-            )
-            figures[f"observer_{kind}_on_pool"] = (
-                on_pool.mean(),
-                _nanmean(normalised(on_pool, ceiling[pool_idx], maj)),
-            )
+        figures = _population_figures(m, idx, pool_idx, s, maj)
         for k, (r, q) in figures.items():
             raw[k].append(float(r))
             norm[k].append(float(q))
@@ -432,3 +408,37 @@ def score_task(
         "pool_sp": dict(zip([g.name for g in pool], pool_sp, strict=True)),
         "energy_per_intent_method": np.nanmean(m["energy"][:n_method], axis=0).tolist(),
     }
+
+
+def _population_figures(m: dict, idx: np.ndarray, pool_idx: np.ndarray, s: int, maj: float):
+    """{figure: (raw, normalised)} of the method's population ``s`` (its pairs ``idx``; the
+    pool's agents ``pool_idx``) from `measure`'s ``m``: SP, CP, CP to and from the pool, and
+    each observer on the method's and on the pool's senders."""
+    best, best_energy = m["best_response"], m["best_response_energy"]
+    within = m["receivers"]["method"]  # (method receivers, A senders)
+    block = within[np.ix_(idx, idx)].T  # (senders, receivers)
+    nblock = normalised(block, best[idx][:, None], maj)
+    off = ~np.eye(len(idx), dtype=bool)
+    to_pool = m["pool_receivers"][:, idx].T  # (senders, M)
+    from_pool = within[np.ix_(idx, pool_idx)].T  # (M senders, receivers)
+    figures = {
+        "sp": (np.diag(block).mean(), _nanmean(np.diag(nblock))),
+        "cp": (cp_mean(block), _nanmean(nblock[off])),
+        "cp_to_pool": (to_pool.mean(), _nanmean(normalised(to_pool, best[idx][:, None], maj))),
+        "cp_from_pool": (
+            from_pool.mean(),
+            _nanmean(normalised(from_pool, best[pool_idx][:, None], maj)),
+        ),
+    }
+    for kind, ceiling in (("trajectory", best), ("energy", best_energy)):
+        on_method = m["observer"][kind][0, idx]
+        on_pool = m["observer"][kind][1 + s, pool_idx]
+        figures[f"observer_{kind}_on_method"] = (
+            on_method.mean(),
+            _nanmean(normalised(on_method, ceiling[idx], maj)),
+        )
+        figures[f"observer_{kind}_on_pool"] = (
+            on_pool.mean(),
+            _nanmean(normalised(on_pool, ceiling[pool_idx], maj)),
+        )
+    return figures
