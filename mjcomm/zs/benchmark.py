@@ -164,6 +164,42 @@ def run_benchmark(
     pool = PL.load_pool(pool_dir, tasks)
     sizes = sizes or Sizes.at(scale, SUITES[suite])
     say = progress or (lambda line: None)
+    results = _header(suite, scale, seeds, seed, method_spec, method, pool_dir, pool, sizes)
+    if resume:
+        results = _resumed(Path(out), results)
+    for i, task in enumerate(tasks):
+        if task.name in results["tasks"]:
+            say(f"{task.name}: scored already (--resume)")
+            continue
+        results["tasks"][task.name], results["seconds"][task.name] = _run_task(
+            task, i, method, method_spec, seeds, seed, pool, sizes, say
+        )
+        headline = results["tasks"][task.name]["metrics"]
+        say(
+            f"{task.name}: SP {headline['sp']['iqm']:.3f}, CP {headline['cp']['iqm']:.3f},"
+            f" CP to pool {headline['cp_to_pool']['iqm']:.3f}"
+        )
+        results["complete"] = len(results["tasks"]) == len(tasks)
+        write_results(Path(out), results)
+    results["complete"] = True
+    write_results(Path(out), results)  # also when a resumed run found every task scored
+    return results
+
+
+def _header(
+    suite: str,
+    scale: float,
+    seeds: int,
+    seed: int,
+    method_spec: str,
+    method: Any,
+    pool_dir: Path,
+    pool: PL.Pool,
+    sizes: Sizes,
+) -> dict:
+    """results.json before any task is scored: what was run against what, and where."""
+    from mjcomm.core.checkpoint import provenance
+
     results = {
         "schema_version": SCHEMA_VERSION,
         "suite": suite,
@@ -181,49 +217,40 @@ def run_benchmark(
         "complete": False,
         "tasks": {},
         "seconds": {},
+        "provenance": provenance(),
     }
-    from mjcomm.core.checkpoint import provenance
-
-    results["provenance"] = provenance()
-    if resume:
-        results = _resumed(Path(out), results)
-    for i, task in enumerate(tasks):
-        if task.name in results["tasks"]:
-            say(f"{task.name}: scored already (--resume)")
-            continue
-        n_pairs = seeds * task.population_size
-        say(f"{task.name}: training {method.name}, {seeds} x {task.population_size} pairs")
-        t0 = time.perf_counter()
-        agents = M.check_agents(
-            method.train(task, method_keys(seed, seeds, task.population_size, i)),
-            task,
-            n_pairs,
-            method_spec,
-        )
-        jax.block_until_ready(agents.sender_params)
-        t1 = time.perf_counter()
-        say(
-            f"{task.name}: scoring against the pool"
-            f" ({results['pool']['members'][task.name]} agents)"
-        )
-        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i), 0)
-        results["tasks"][task.name] = score_task(
-            task, agents, pool.tasks[task.name], seeds, sizes, key
-        )
-        results["seconds"][task.name] = {
-            "train": round(t1 - t0, 1),
-            "score": round(time.perf_counter() - t1, 1),
-        }
-        headline = results["tasks"][task.name]["metrics"]
-        say(
-            f"{task.name}: SP {headline['sp']['iqm']:.3f}, CP {headline['cp']['iqm']:.3f},"
-            f" CP to pool {headline['cp_to_pool']['iqm']:.3f}"
-        )
-        results["complete"] = len(results["tasks"]) == len(tasks)
-        write_results(Path(out), results)
-    results["complete"] = True
-    write_results(Path(out), results)  # also when a resumed run found every task scored
     return results
+
+
+def _run_task(
+    task: M.Task,
+    i: int,
+    method: Any,
+    method_spec: str,
+    seeds: int,
+    seed: int,
+    pool: PL.Pool,
+    sizes: Sizes,
+    say: Callable[[str], None],
+) -> tuple[dict, dict]:
+    """(figures, seconds) of task ``i``: the method's ``seeds`` populations trained from their
+    own keys, checked, and scored against the pool."""
+    n_pairs = seeds * task.population_size
+    say(f"{task.name}: training {method.name}, {seeds} x {task.population_size} pairs")
+    t0 = time.perf_counter()
+    agents = M.check_agents(
+        method.train(task, method_keys(seed, seeds, task.population_size, i)),
+        task,
+        n_pairs,
+        method_spec,
+    )
+    jax.block_until_ready(agents.sender_params)
+    t1 = time.perf_counter()
+    members = sum(g.agents.size for g in pool.tasks[task.name])
+    say(f"{task.name}: scoring against the pool ({members} agents)")
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i), 0)
+    figures = score_task(task, agents, pool.tasks[task.name], seeds, sizes, key)
+    return figures, {"train": round(t1 - t0, 1), "score": round(time.perf_counter() - t1, 1)}
 
 
 SAME_RUN = ("suite", "suite_hash", "scale", "seeds", "seed", "method", "sizes")
