@@ -119,3 +119,50 @@ def test_the_library_does_not_import_its_recipes():
             elif isinstance(node, ast.ImportFrom):
                 names = [node.module or ""]
             assert not any(n.split(".")[0] in ("train", "eval") for n in names), path.name
+
+
+MAX_FUNCTION_LINES = 60
+"""The longest function body, in lines, its docstring aside (issue: "no function over about
+60, unless a comment says why")."""
+
+
+def _long_functions(source: str) -> list[tuple[str, int]]:
+    """(name, body lines less the docstring) of every function in ``source`` over
+    `MAX_FUNCTION_LINES` without a ``# long: REASON`` comment between its ``def`` and the
+    third line of its body."""
+    lines = source.splitlines()
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue
+        first = node.body[0]
+        has_doc = isinstance(first, ast.Expr) and isinstance(
+            getattr(first, "value", None), ast.Constant
+        )
+        body_start = node.body[1].lineno if has_doc and len(node.body) > 1 else first.lineno
+        length = node.end_lineno - body_start + 1
+        if has_doc and len(node.body) == 1:
+            length = 0
+        head = lines[node.lineno - 1 : body_start + 2]
+        reason = any(line.strip().startswith("# long: ") for line in head)
+        if length > MAX_FUNCTION_LINES and not reason:
+            out.append((node.name, length))
+    return out
+
+
+def test_no_function_is_long_unless_a_comment_says_why():
+    long = {
+        str(path.relative_to(REPO)): found
+        for path in (REPO / "mjcomm").rglob("*.py")
+        if (found := _long_functions(path.read_text()))
+    }
+    assert not long, long
+
+
+def test_the_length_check_counts_the_body_and_reads_the_reason():
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES + 1))
+    doc = '    """A docstring\n    of two lines."""\n'
+    assert _long_functions("def f():\n" + doc + body) == [("f", MAX_FUNCTION_LINES + 1)]
+    assert _long_functions("def f():\n" + doc + body[body.index("\n") + 1 :]) == []
+    why = "    # long: one table of rows, read top to bottom\n"
+    assert _long_functions("def f():\n" + doc + why + body) == []

@@ -190,6 +190,8 @@ def measure(
     the top operations of one traced training iteration and forward rollout; without
     ``train``, the forward rollouts alone; without ``reference``, no plain reference training
     step, `plain_train_step`)."""
+    # long: its phases (compile, time, the stock and plain references) share the programs
+    # and timers of one measurement
     import mujoco
 
     from mjcomm.game import rules as G

@@ -51,6 +51,7 @@ def _bytes_text(b: dict | None) -> str:
 
 
 def format_table(r: dict) -> str:
+    # long: one table, a row per figure, read top to bottom
     rows = [
         ("device", f"{r['device']} ({r['backend']})"),
         (

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -270,6 +271,7 @@ def import_runs(out: Path, plan: list[tuple[str, Path]], log=print) -> dict:
 def _run_grid(configs: dict[str, C.Config], out: Path, progress: bool, log, stop=None) -> dict:
     """Trains (or resumes) the unfinished runs of one grid together, then evaluates every run
     without an eval.json together; returns the timings."""
+    # long: one grid's train-then-evaluate with its resume points, in the order they run
     import hashlib
 
     from mjcomm.training import grid as Gr
@@ -373,17 +375,7 @@ def reproduce(
     configs = experiment_configs(names, scale, overrides or [])
     out = Path(out)
     primary = S.is_primary()  # every process trains and evaluates; only process 0 writes
-    used = out.is_dir() and any(out.iterdir())
-    if used and not resume and not force:
-        raise R.RunDirError(
-            f"--out {str(out)!r} already holds files: pass --resume to continue that "
-            "reproduction or --force to start over"
-        )
-    if used and force and not resume and not is_reproduction(out):
-        raise R.RunDirError(
-            f"--out {str(out)!r} holds files but no reproduction (no {LOG_NAME} or "
-            "reproduce.json): --force deletes only a reproduction's folder; choose a new --out"
-        )
+    used = _check_out(out, resume, force)
     # every check before anything is written or removed
     plan = plan_imports(out, configs, list(runs_from or []), fresh=not resume)
     # a resumed OUT written before the invocation log was kept
@@ -391,8 +383,6 @@ def reproduce(
     imported: dict = {}
     if primary:
         if used and not resume:
-            import shutil
-
             shutil.rmtree(out)
         (out / "runs").mkdir(parents=True, exist_ok=True)
         imported = import_runs(out, plan, log)
@@ -438,6 +428,23 @@ def reproduce(
     ckpt.atomic_write_bytes(out / "tables.md", markdown.encode())
     ckpt.atomic_write_bytes(out / "index.html", _page(markdown, result).encode())
     return result
+
+
+def _check_out(out: Path, resume: bool, force: bool) -> bool:
+    """Whether ``out`` already holds files; refuses it unless --resume goes on from it or it
+    is a reproduction that --force may delete (nothing else is ever deleted)."""
+    used = out.is_dir() and any(out.iterdir())
+    if used and not resume and not force:
+        raise R.RunDirError(
+            f"--out {str(out)!r} already holds files: pass --resume to continue that "
+            "reproduction or --force to start over"
+        )
+    if used and force and not resume and not is_reproduction(out):
+        raise R.RunDirError(
+            f"--out {str(out)!r} holds files but no reproduction (no {LOG_NAME} or "
+            "reproduce.json): --force deletes only a reproduction's folder; choose a new --out"
+        )
+    return used
 
 
 def _reproduce(

@@ -128,6 +128,7 @@ def _beyond_markdown(rows: list[dict]) -> list[str]:
 
 def format_markdown(result: dict) -> str:
     """The tables as Markdown, every mjcomm figure beside the paper's (quoted, labelled)."""
+    # long: the report's tables in reading order, each a few rows of Markdown
     from mjcomm.evaluation import paper
 
     lines = [

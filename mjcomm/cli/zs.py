@@ -122,6 +122,7 @@ def _add_benchmark(sub) -> None:
 
 def _add_bench(sub) -> None:
     """The ``mjcomm bench`` subcommand."""
+    # long: the argparse declarations of one subcommand, one per option
     from mjcomm.physics.linalg import LINALG_KINDS
 
     p = sub.add_parser(

@@ -158,6 +158,8 @@ def batch_last(fn: Callable) -> Callable:
     """``fn`` (a pytree of arrays in, a pytree of arrays out; closing over no traced value)
     that, under `jax.vmap`, runs for the whole batch with the batch as every intermediate's
     last axis; its reverse mode recomputes ``fn``."""
+    # long: the closures of one custom_vmap rule (trace once, move the batch last, recompute in
+    # reverse) share its cache of traced jaxprs
     traces: dict = {}
 
     def trace(flat_example: list, treedef) -> tuple:

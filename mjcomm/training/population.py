@@ -82,6 +82,8 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
     ``init_params(key, condition) -> PairParams`` draws one pair (default: `G.init_pair` with
     the game's config); `mjcomm.training.grid` passes one that draws each run at its own shapes.
     """
+    # long: the closures of one trainer (init, iteration, sort, chunk, step) share its game and
+    # optimiser, as PureJaxRL's make_train keeps them
     c = game.config
     optimizer = optax.adam(c.learning_rate)
     init_params = init_params or (lambda key, condition: G.init_pair(game, key))

@@ -309,26 +309,9 @@ def render_population(
                 stem = f"pair{p}_intent{i}"
                 encoder.submit(out, stem, clip)
                 files += [f"{stem}{suffix}" for suffix in VIDEO_CODECS] + [f"{stem}.gif"]
-            strip_rows = []
-            for i in intents:
-                thirty = np.stack(
-                    [
-                        cells[(p, i)][j]
-                        for j in np.round(np.linspace(0, n_frames - 1, 30)).astype(int)
-                    ]
-                )
-                picks = [label(thirty[j - 1], f"intent {i} frame {j}") for j in STRIP_FRAMES]
-                strip_rows.append(np.concatenate(picks, axis=1))
-            write_png(out / f"strip_pair{p}.png", np.concatenate(strip_rows, axis=0))
+            write_png(out / f"strip_pair{p}.png", _strip(cells, p, intents, n_frames))
             files.append(f"strip_pair{p}.png")
-    grid = []
-    for t in range(n_frames):
-        rows = []
-        for p in pairs:
-            row = [label(_shrink(cells[(p, i)][t], 2), f"p{p} i{i}") for i in intents]
-            rows.append(np.concatenate(row, axis=1))
-        grid.append(np.concatenate(rows, axis=0))
-    grid = np.stack(grid)
+    grid = _grid(cells, pairs, intents, n_frames)
     with encoder:
         encoder.submit(out, "grid", grid)
     files += [f"grid{suffix}" for suffix in VIDEO_CODECS] + ["grid.gif"]
@@ -349,3 +332,28 @@ def render_population(
     }
     ckpt.atomic_write_json(out / "render.json", manifest)
     return manifest
+
+
+def _strip(cells: dict, p: int, intents: list[int], n_frames: int) -> np.ndarray:
+    """(H * intents, W * len(STRIP_FRAMES), 3) pair ``p``'s strip: a row per intent of the
+    frames `STRIP_FRAMES` of its clip resampled to 30."""
+    rows = []
+    for i in intents:
+        thirty = np.stack(
+            [cells[(p, i)][j] for j in np.round(np.linspace(0, n_frames - 1, 30)).astype(int)]
+        )
+        picks = [label(thirty[j - 1], f"intent {i} frame {j}") for j in STRIP_FRAMES]
+        rows.append(np.concatenate(picks, axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+def _grid(cells: dict, pairs: list[int], intents: list[int], n_frames: int) -> np.ndarray:
+    """(frames, H/2 * pairs, W/2 * intents, 3) every clip at half size, a row per pair."""
+    grid = []
+    for t in range(n_frames):
+        rows = []
+        for p in pairs:
+            row = [label(_shrink(cells[(p, i)][t], 2), f"p{p} i{i}") for i in intents]
+            rows.append(np.concatenate(row, axis=1))
+        grid.append(np.concatenate(rows, axis=0))
+    return np.stack(grid)

@@ -118,6 +118,7 @@ def write_report(
     Raises:
         RunDirError: not a run, an unfinished run, or an existing report without ``force``.
     """
+    # long: the report's parts (figures, clips, page) in the order they are written
     from mjcomm.viz import render
 
     run_dir = Path(run_dir)
@@ -186,6 +187,7 @@ def write_report(
 
 
 def _page(run_dir, record, summary, ev, config, figures, clips) -> str:
+    # long: the HTML page, top to bottom
     name = html.escape(run_dir.name)
     prov = record.get("provenance", {})
     curr = config["curriculum_iterations"]
