@@ -366,14 +366,14 @@ def score_task(
     best = m["best_response"]  # (A,)
     best_energy = m["best_response_energy"]  # (A,): the ceiling of what Phi alone tells
     within = m["receivers"]["method"]  # (R = method receivers, A senders)
-    m["pool_receivers"] = np.concatenate([m["receivers"][g.name] for g in pool], axis=0)  # (M, A)
+    pool_r = np.concatenate([m["receivers"][g.name] for g in pool], axis=0)  # (M, A)
     pool_idx = np.arange(n_method, groups.total)
     raw = {k: [] for k in METRICS}
     norm = {k: [] for k in NORMALISED}
     rank = np.arange(task.n_intents)
     for s in range(n_seeds):
         idx = np.arange(s * p_pop, (s + 1) * p_pop)
-        figures = _population_figures(m, idx, pool_idx, s, maj)
+        figures = _population_figures(m, pool_r, idx, pool_idx, s, maj)
         for k, (r, q) in figures.items():
             raw[k].append(float(r))
             norm[k].append(float(q))
@@ -410,16 +410,19 @@ def score_task(
     }
 
 
-def _population_figures(m: dict, idx: np.ndarray, pool_idx: np.ndarray, s: int, maj: float):
+def _population_figures(
+    m: dict, pool_r: np.ndarray, idx: np.ndarray, pool_idx: np.ndarray, s: int, maj: float
+) -> dict:
     """{figure: (raw, normalised)} of the method's population ``s`` (its pairs ``idx``; the
-    pool's agents ``pool_idx``) from `measure`'s ``m``: SP, CP, CP to and from the pool, and
-    each observer on the method's and on the pool's senders."""
+    pool's agents ``pool_idx``) from `measure`'s ``m`` and the pool's receivers ``pool_r``
+    (M, A): SP, CP, CP to and from the pool, and each observer on the method's and on the
+    pool's senders."""
     best, best_energy = m["best_response"], m["best_response_energy"]
     within = m["receivers"]["method"]  # (method receivers, A senders)
     block = within[np.ix_(idx, idx)].T  # (senders, receivers)
     nblock = normalised(block, best[idx][:, None], maj)
     off = ~np.eye(len(idx), dtype=bool)
-    to_pool = m["pool_receivers"][:, idx].T  # (senders, M)
+    to_pool = pool_r[:, idx].T  # (senders, M)
     from_pool = within[np.ix_(idx, pool_idx)].T  # (M senders, receivers)
     figures = {
         "sp": (np.diag(block).mean(), _nanmean(np.diag(nblock))),
