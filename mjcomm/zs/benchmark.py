@@ -171,8 +171,9 @@ def run_benchmark(
         if task.name in results["tasks"]:
             say(f"{task.name}: scored already (--resume)")
             continue
+        members = results["pool"]["members"][task.name]
         results["tasks"][task.name], results["seconds"][task.name] = _run_task(
-            task, i, method, method_spec, seeds, seed, pool, sizes, say
+            task, i, method, method_spec, seeds, seed, pool, members, sizes, say
         )
         headline = results["tasks"][task.name]["metrics"]
         say(
@@ -230,11 +231,13 @@ def _run_task(
     seeds: int,
     seed: int,
     pool: PL.Pool,
+    members: int,
     sizes: Sizes,
     say: Callable[[str], None],
 ) -> tuple[dict, dict]:
     """(figures, seconds) of task ``i``: the method's ``seeds`` populations trained from their
-    own keys, checked, and scored against the pool."""
+    own keys, checked, and scored against the pool (``members`` agents on this task, as
+    results.json's header counts them)."""
     n_pairs = seeds * task.population_size
     say(f"{task.name}: training {method.name}, {seeds} x {task.population_size} pairs")
     t0 = time.perf_counter()
@@ -246,7 +249,6 @@ def _run_task(
     )
     jax.block_until_ready(agents.sender_params)
     t1 = time.perf_counter()
-    members = sum(g.agents.size for g in pool.tasks[task.name])
     say(f"{task.name}: scoring against the pool ({members} agents)")
     key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i), 0)
     figures = score_task(task, agents, pool.tasks[task.name], seeds, sizes, key)
