@@ -220,6 +220,11 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     assert m["causal_shuffled_sp"]["iqm"] < maj + 0.05  # shuffled messages: the prior alone
     assert abs(t["pool_sp"]["blind"] - maj) < 0.03  # a sender blind to its intent: majority
     assert t["pool_sp"]["scripted"] > maj + 0.2
+    # the rules counted the Codebook's receiver episodes: within the budget, and all of it
+    spent = results["episodes"]["n2"]
+    assert spent["pairs"] == 2 * 3 and 0 < spent["used"] <= spent["pairs"] * spent["budget"]
+    assert "sender episodes per pair used" in proc.stderr + proc.stdout
+    assert "Sender episodes per pair:" in (out / "results.md").read_text()
     assert "| SP |" in (out / "results.md").read_text()
     assert "<table>" in (out / "index.html").read_text()
     with pytest.raises(jsonschema.ValidationError):

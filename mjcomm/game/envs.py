@@ -1,4 +1,4 @@
-"""A functional environment of the sender's gesture episode, MuJoCo Playground style.
+"""A functional environment of the sender's gesture episode, MuJoCo Playground's interface.
 
 ``env = mjcomm.game.envs.load("gesture", config_overrides={"n_intents": 5})``; then pure, jit- and
 vmap-able ``state = env.reset(rng)`` and ``state = env.step(state, action)``. An episode is T
@@ -9,40 +9,47 @@ episode through it is the rollout the rules make.
 
 Reward: ``-lambda * dPhi / Phi_unit`` at every step (dPhi: the step's energy from the actuator
 forces), plus, at the last step, the receiver's log-probability of the true intent given the
-noisy view, when ``reset`` was given a receiver's parameters (`GestureEnv.receiver`); without
-one the communication term is zero and ``info['view']`` carries the view for a learner to use.
+noisy view, when ``reset`` was given a receiver's parameters or the environment holds a frozen
+receiver (``GestureEnv(config, receiver_params=...)``); without either the communication term
+is zero and ``info['view']`` carries the view for a learner to use.
+
+The interface is MuJoCo Playground's ``MjxEnv`` (``reset``, ``step``, ``observation_size``,
+``action_size``, ``mj_model``, ``mjx_model``, ``dt``, ``n_substeps``, ``unwrapped``) and its
+``State`` carries an `mjx.Data` with ``replace``, so Brax's training wrappers and agents take it
+(`mjcomm.methods.ppo`). mujoco_playground itself is not imported: importing its ``mjx_env``
+clones a repository over the network.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
 
 from mjcomm.core import config as C
 from mjcomm.core.intents import sample_intents
-from mjcomm.game import agents
+from mjcomm.game import agents, budget
 from mjcomm.game import rules as G
 from mjcomm.physics.arm import Trajectory, load_arm, policy_step_fn, rollout_physics
 from mjcomm.physics.energy import kinematic_step_energy, step_energy
 
 
-class EnvData(NamedTuple):
-    """The physical state: qpos (nq,), qvel (nv,), t () int32 policy steps done."""
-
-    qpos: jax.Array
-    qvel: jax.Array
-    t: jax.Array
-
-
-class State(NamedTuple):
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
     """The environment's state (Playground's fields; no batch axis, vmap for a batch).
 
     Attributes:
-        data: `EnvData`.
+        data: `mjx.Data` after the last policy step: qpos (nq,), qvel (nv,), ctrl (nu,) the
+            squashed command, qfrc_applied (nv,) the disturbance, actuator_force (nu,) of
+            the last physics step, time (s) = t k dt, and the
+            kinematics (xpos, xquat, ...) of the current pose; the dynamics' intermediates (mass
+            matrix, ...) are the rest pose's (call `mjx.forward` for them).
         obs: (nq + nv + 1 + N,) the sender's observation (`mjcomm.game.agents.sender_observation`).
         reward: () the last step's reward.
         done: () 1.0 after the last policy step, else 0.0.
@@ -53,12 +60,17 @@ class State(NamedTuple):
             noisy trajectory view (zeros before the end); 'view_key'; 'receiver_params'}.
     """
 
-    data: EnvData
+    data: mjx.Data
     obs: jax.Array
     reward: jax.Array
     done: jax.Array
     metrics: dict
     info: dict
+
+    def replace(self, **fields) -> State:
+        """A copy with ``fields`` replaced (as flax's ``struct.dataclass``, which Brax's
+        wrappers call)."""
+        return dataclasses.replace(self, **fields)
 
 
 def default_config() -> C.Config:
@@ -74,18 +86,52 @@ class GestureEnv:
         config: the rules (see `mjcomm.methods.RULE_KEYS`).
         receiver: ``receiver(params, view) -> logits (N,)`` for the terminal reward (default:
             mjcomm's MLP receiver).
+        receiver_params: a frozen receiver's parameters, used when ``reset`` is given none
+            (None: no communication reward unless ``reset`` gives one).
     """
 
     config: C.Config
     receiver: Callable[[Any, jax.Array], jax.Array] = agents.receiver_logits
+    receiver_params: Any = None
 
     def __post_init__(self):
         game = G.make_game(load_arm(self.config.arm), self.config)
         object.__setattr__(self, "game", game)
         d0, physics = rollout_physics(game.arm, None, remat=False, linalg=self.config.linalg)
+        object.__setattr__(self, "_d0", d0)
         object.__setattr__(
             self, "_step", policy_step_fn(game.arm, physics, d0, self.config.substeps)
         )
+
+    @property
+    def unwrapped(self) -> GestureEnv:
+        """The environment itself (wrappers return the one they wrap)."""
+        return self
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        """The arm's C model."""
+        return self.game.arm.mj_model
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        """The arm's MJX model (impl='jax')."""
+        return self.game.arm.model
+
+    @property
+    def xml_path(self) -> str:
+        """The arm's MJCF file."""
+        return str(self.game.arm.path)
+
+    @property
+    def n_substeps(self) -> int:
+        """k, physics steps per policy step."""
+        return self.config.substeps
+
+    @property
+    def dt(self) -> float:
+        """Seconds per policy step: k times the physics timestep."""
+        return self.config.substeps * self.game.arm.timestep
 
     @property
     def observation_size(self) -> int:
@@ -128,7 +174,7 @@ class GestureEnv:
         c, arm = self.config, self.game.arm
         qpos, qvel = G.start_state(self.game)
         intent = jnp.asarray(intent, jnp.int32)
-        data = EnvData(qpos, qvel, jnp.zeros((), jnp.int32))
+        data = self._data(qpos, qvel, jnp.zeros((), jnp.int32))
         n_joints = arm.n_joints
         info = {
             "intent": intent,
@@ -145,8 +191,19 @@ class GestureEnv:
             data, self._obs(data, intent), zero, zero, {"energy": zero, "log_prob": zero}, info
         )
 
-    def _obs(self, data: EnvData, intent: jax.Array) -> jax.Array:
-        progress = data.t.astype(data.qpos.dtype) / self.config.horizon
+    def _data(self, qpos, qvel, t, **fields) -> mjx.Data:
+        """The state's `mjx.Data`: the rest pose's with ``qpos``, ``qvel``, the time of ``t``
+        policy steps, ``fields`` and the kinematics of ``qpos``."""
+        m = self.game.arm.model
+        time = (t * self.dt).astype(qpos.dtype)
+        return mjx.kinematics(m, self._d0.replace(qpos=qpos, qvel=qvel, time=time, **fields))
+
+    def _t(self, data: mjx.Data) -> jax.Array:
+        """() int32 policy steps done, from ``data.time``."""
+        return jnp.round(data.time / self.dt).astype(jnp.int32)
+
+    def _obs(self, data: mjx.Data, intent: jax.Array) -> jax.Array:
+        progress = self._t(data).astype(data.qpos.dtype) / self.config.horizon
         onehot = jax.nn.one_hot(intent, self.config.n_intents)
         return agents.sender_observation(data.qpos, data.qvel, progress, onehot)
 
@@ -155,7 +212,7 @@ class GestureEnv:
         pose's `mjcomm.game.rules.command_bias`) on the motors for k physics steps, with
         ``noise_disturbance[t]`` on the joints."""
         game, c, arm = self.game, self.config, self.game.arm
-        info, t = state.info, state.data.t
+        info, t = state.info, self._t(state.data)
         low, high = jnp.asarray(arm.ctrl_low), jnp.asarray(arm.ctrl_high)
         bias = G.command_bias(game)
         command = info["noise_command"][t] if bias is None else info["noise_command"][t] + bias
@@ -171,8 +228,15 @@ class GestureEnv:
                 c.energy_kind,
                 c.negative_torque_cost,
             )
-        data = EnvData(out.qpos, out.qvel, t + 1)
-        done = data.t >= c.horizon
+        data = self._data(
+            out.qpos,
+            out.qvel,
+            t + 1,
+            ctrl=ctrl,
+            qfrc_applied=info["noise_disturbance"][t],
+            actuator_force=out.actuator_force[-1],
+        )
+        done = t + 1 >= c.horizon
         info = dict(
             info,
             joint_pos=info["joint_pos"].at[t].set(out.joint_pos),
@@ -181,14 +245,18 @@ class GestureEnv:
         view = self.view(info["joint_pos"], info["joint_rot"], info["view_key"])
         info["view"] = jnp.where(done, view, info["view"])
         log_prob = jnp.zeros(())
-        if info["receiver_params"] is not None:
-            logits = self.receiver(info["receiver_params"], view)
+        receiver = info["receiver_params"]
+        receiver = self.receiver_params if receiver is None else receiver
+        if receiver is not None:
+            logits = self.receiver(receiver, view)
             log_prob = jnp.where(done, jax.nn.log_softmax(logits)[info["intent"]], 0.0)
         reward = log_prob - c.energy_weight * d_phi / game.energy_unit
+        obs = self._obs(data, info["intent"])
+        if budget.counting():  # the benchmark's budget: an episode at its first step
+            zero = budget.tally(reward, started=t == 0)
+            reward, obs = budget.add_zeros((reward, obs), zero)
         metrics = {"energy": state.metrics["energy"] + d_phi, "log_prob": log_prob}
-        return State(
-            data, self._obs(data, info["intent"]), reward, done.astype(jnp.float32), metrics, info
-        )
+        return State(data, obs, reward, done.astype(jnp.float32), metrics, info)
 
     def view(self, joint_pos: jax.Array, joint_rot: jax.Array, key: jax.Array) -> jax.Array:
         """The receiver's noisy trajectory view (T*J*6,) of poses (T, J, 3), as

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from mjcomm.core.intents import sample_intents
 from mjcomm.core.programs import AheadOfTime, abstract
-from mjcomm.game import agents
+from mjcomm.game import agents, budget
 from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 
@@ -326,6 +326,17 @@ class AccuracyMatrices(StagedProgram):
 
 
 _MATRICES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def forget_programs() -> None:
+    """Drops every game's compiled episode and accuracy programs (`episodes_program`,
+    `accuracy_matrices_program`): the next call traces them anew (`mjcomm.game.budget`)."""
+    with _LOCK:
+        _EPISODES_PROGRAMS.clear()
+        _MATRICES.clear()
+
+
+budget.forget_on_entry(forget_programs)
 
 
 def accuracy_matrices_program(game: G.Game, shuffled: bool = False) -> AccuracyMatrices:

@@ -23,7 +23,7 @@ from mjcomm.core.config import Config, ConfigError
 from mjcomm.core.intents import (
     intent_probs,
 )
-from mjcomm.game import agents
+from mjcomm.game import agents, budget
 from mjcomm.physics.arm import Arm, Trajectory, rollout
 from mjcomm.physics.energy import energy, energy_scale
 from mjcomm.physics.price import VIEW_CHANNELS, message_price
@@ -494,6 +494,9 @@ def play(
     n = intents.shape[0]
     start = (jnp.broadcast_to(qpos, (n, arm.nq)), jnp.broadcast_to(qvel, (n, arm.nv)))
     traj, phi = jax.vmap(one)(intents, noise.command, noise.disturbance, start, mirrors)
+    if budget.counting():  # the benchmark's budget: B episodes played (`mjcomm.game.budget`)
+        # the zeros reach every output, so the count stays whatever the caller reads
+        traj, phi = budget.add_zeros((traj, phi), budget.tally(phi))
     return Episodes(intents, traj, phi)
 
 

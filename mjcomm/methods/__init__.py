@@ -11,7 +11,12 @@ Methods are found by registered name (`registered`) or by ``package.module:attr`
 ``path/to/file.py:attr`` (`load`), so external code plugs in without editing mjcomm.
 """
 
-from mjcomm.methods import baselines, gradient, reinforce  # the built-ins register when imported
+from mjcomm.methods import (  # the built-ins register when imported
+    baselines,
+    gradient,
+    ppo,
+    reinforce,
+)
 from mjcomm.methods.api import (
     METHODS,
     RULE_KEYS,
@@ -25,6 +30,7 @@ from mjcomm.methods.api import (
     register,
     registered,
     rules_of,
+    train_within_budget,
 )
 
 __all__ = [
@@ -40,7 +46,9 @@ __all__ = [
     "load",
     "check_agents",
     "rules_of",
+    "train_within_budget",
     "baselines",
     "gradient",
+    "ppo",
     "reinforce",
 ]

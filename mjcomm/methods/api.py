@@ -17,6 +17,7 @@ import numpy as np
 
 from mjcomm.core.config import Config
 from mjcomm.core.intents import intent_probs, majority_baseline
+from mjcomm.game import budget
 from mjcomm.game import rules as G
 from mjcomm.physics.arm import load_arm
 
@@ -294,6 +295,39 @@ def check_agents(agents: Any, task: Task, n_pairs: int, spec: str) -> Agents:
                 f" expected ({d_out},)"
             )
     return agents
+
+
+def train_within_budget(
+    method: Method, task: Task, keys: jax.Array, spec: str
+) -> tuple[Agents, int]:
+    """``method.train(task, keys)`` with every sender episode it rolls out counted by the rules
+    (`mjcomm.game.budget.count_episodes`), its result checked (`check_agents`).
+
+    Args:
+        method: the method.
+        task: the task; its budget is ``task.episodes`` sender episodes per pair.
+        keys: (P, 2) PRNG keys, one per pair.
+        spec: the method as the user named it (for messages).
+
+    Returns:
+        The trained `Agents` and the sender episodes used by all P pairs together.
+
+    Raises:
+        MethodError: a broken interface (`check_agents`), or more episodes than P x
+            ``task.episodes``, naming the budget and the use.
+    """
+    n_pairs = int(keys.shape[0])
+    with budget.count_episodes() as count:
+        agents = check_agents(method.train(task, keys), task, n_pairs, spec)
+        jax.block_until_ready((agents.sender_params, agents.receiver_params))
+    allowed = n_pairs * task.episodes
+    if count.episodes > allowed:
+        raise MethodError(
+            f"method {spec!r} rolled out {count.episodes} sender episodes for {n_pairs} pairs on"
+            f" task {task.name} ({count.episodes / n_pairs:.0f} per pair), over its budget of"
+            f" {task.episodes} per pair (task.episodes): train within it"
+        )
+    return agents, count.episodes
 
 
 def rules_of(config: Config) -> dict:

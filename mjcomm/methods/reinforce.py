@@ -1,9 +1,10 @@
 """REINFORCE: a model-free sender trained through `mjcomm.game.envs`, its receiver by supervised
 learning on the sender's episodes.
 
-A compact JAX implementation rather than a library's (Brax's PPO wants its own environment
-and network types, rlax/distrax would add two dependencies for a Gaussian log-density and a
-discounted sum): the whole update is the 30 lines below, one pure function vmapped over pairs.
+A compact JAX implementation, one pure function vmapped over pairs, where Brax's PPO
+(`mjcomm.methods.ppo`, the other model-free baseline) trains one pair per call and compiles
+anew for each; rlax/distrax would add two dependencies for a Gaussian log-density and a
+discounted sum.
 Policy: Gaussian around the MLP sender's action with a fixed std; return: the environment's
 reward summed from each step on (log p_receiver(intent | view) at the end minus lambda *
 dPhi / Phi_unit per step); baseline: the batch's mean return at each step. The physics is

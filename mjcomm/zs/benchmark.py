@@ -172,9 +172,11 @@ def run_benchmark(
             say(f"{task.name}: scored already (--resume)")
             continue
         members = results["pool"]["members"][task.name]
-        results["tasks"][task.name], results["seconds"][task.name] = _run_task(
+        figures, seconds, episodes = _run_task(
             task, i, method, method_spec, seeds, seed, pool, members, sizes, say
         )
+        results["tasks"][task.name], results["seconds"][task.name] = figures, seconds
+        results.setdefault("episodes", {})[task.name] = episodes
         headline = results["tasks"][task.name]["metrics"]
         say(
             f"{task.name}: SP {headline['sp']['iqm']:.3f}, CP {headline['cp']['iqm']:.3f},"
@@ -218,6 +220,7 @@ def _header(
         "complete": False,
         "tasks": {},
         "seconds": {},
+        "episodes": {},
         "provenance": provenance(),
     }
     return results
@@ -234,25 +237,23 @@ def _run_task(
     members: int,
     sizes: Sizes,
     say: Callable[[str], None],
-) -> tuple[dict, dict]:
-    """(figures, seconds) of task ``i``: the method's ``seeds`` populations trained from their
-    own keys, checked, and scored against the pool (``members`` agents on this task, as
-    results.json's header counts them)."""
+) -> tuple[dict, dict, dict]:
+    """(figures, seconds, episodes) of task ``i``: the method's ``seeds`` populations trained
+    from their own keys within the budget (`mjcomm.methods.train_within_budget`), checked, and
+    scored against the pool (``members`` agents on this task, as results.json's header counts
+    them). ``episodes``: the budget per pair, the sender episodes used by all pairs, the pairs."""
     n_pairs = seeds * task.population_size
     say(f"{task.name}: training {method.name}, {seeds} x {task.population_size} pairs")
     t0 = time.perf_counter()
-    agents = M.check_agents(
-        method.train(task, method_keys(seed, seeds, task.population_size, i)),
-        task,
-        n_pairs,
-        method_spec,
-    )
-    jax.block_until_ready(agents.sender_params)
+    keys = method_keys(seed, seeds, task.population_size, i)
+    agents, used = M.train_within_budget(method, task, keys, method_spec)
+    say(f"{task.name}: {used / n_pairs:.0f} of {task.episodes} sender episodes per pair used")
     t1 = time.perf_counter()
     say(f"{task.name}: scoring against the pool ({members} agents)")
     key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i), 0)
     figures = score_task(task, agents, pool.tasks[task.name], seeds, sizes, key)
-    return figures, {"train": round(t1 - t0, 1), "score": round(time.perf_counter() - t1, 1)}
+    seconds = {"train": round(t1 - t0, 1), "score": round(time.perf_counter() - t1, 1)}
+    return figures, seconds, {"budget": task.episodes, "used": used, "pairs": n_pairs}
 
 
 SAME_RUN = ("suite", "suite_hash", "scale", "seeds", "seed", "method", "sizes")
@@ -272,7 +273,12 @@ def _resumed(out: Path, fresh: dict) -> dict:
             )
     if earlier["pool"]["hash"] != fresh["pool"]["hash"]:
         raise BenchmarkError(f"--resume: {str(out)!r} was scored against another pool")
-    resumed = dict(fresh, tasks=earlier["tasks"], seconds=earlier.get("seconds", {}))
+    resumed = dict(
+        fresh,
+        tasks=earlier["tasks"],
+        seconds=earlier.get("seconds", {}),
+        episodes=earlier.get("episodes", {}),
+    )
     resumed["provenance"] = earlier["provenance"]
     resumed["resumed"] = earlier.get("resumed", []) + [fresh["provenance"]]
     return resumed

@@ -90,9 +90,18 @@ def results_markdown(results: dict) -> str:
             f" (reading the trajectory); {t.get('best_response_energy_method', float('nan')):.3f}"
             f" and {t.get('best_response_energy_pool', float('nan')):.3f} (reading the energy:"
             " the energy observers' ceiling)."
-            f" Seconds: train {r['seconds'][name]['train']}, score {r['seconds'][name]['score']}.",
+            f" Seconds: train {r['seconds'][name]['train']}, score {r['seconds'][name]['score']}."
+            + _episodes_line(r.get("episodes", {}).get(name)),
         ]
     return "\n".join(lines) + "\n"
+
+
+def _episodes_line(episodes: dict | None) -> str:
+    """The budget sentence of a task's section ('' for results written before the count)."""
+    if episodes is None:
+        return ""
+    used = episodes["used"] / episodes["pairs"]
+    return f" Sender episodes per pair: {used:.0f} used of a budget of {episodes['budget']}."
 
 
 def results_html(results: dict) -> str:
