@@ -1,7 +1,8 @@
-"""The baselines table: every built-in method through `mjcomm benchmark`, one after the other.
+"""The baselines table: built-in methods through `mjcomm benchmark`, one after the other.
 
     python eval/benchmark_baselines.py --out eval/results/benchmark/cpu --scale 0.002 [--seeds 5]
         [--methods random scripted paper paper_nocurr frequency reinforce] [--suite zs-v1]
+        (also `mirror`, and `ppo` with Brax installed: each compiles per pair and round)
         [--pool DIR] [--resume]
 
 Each method's results go to OUT/<method>/ (results.json, results.md, index.html); OUT/table.md
