@@ -46,10 +46,10 @@ class State:
 
     Attributes:
         data: `mjx.Data` after the last policy step: qpos (nq,), qvel (nv,), ctrl (nu,) the
-            squashed command, qfrc_applied (nv,) the disturbance, actuator_force (nu,) of
-            the last physics step, time (s) = t k dt, and the
-            kinematics (xpos, xquat, ...) of the current pose; the dynamics' intermediates (mass
-            matrix, ...) are the rest pose's (call `mjx.forward` for them).
+            squashed command, qfrc_applied (nv,) the disturbance, actuator_force (nu,) of the
+            last physics step, time (s) = t k dt, and the kinematics (xpos, xquat, ...) of the
+            current pose; the dynamics' intermediates (mass matrix, ...) are the rest pose's
+            (call `mjx.forward` for them).
         obs: (nq + nv + 1 + N,) the sender's observation (`mjcomm.game.agents.sender_observation`).
         reward: () the last step's reward.
         done: () 1.0 after the last policy step, else 0.0.
