@@ -174,7 +174,8 @@ class GestureEnv:
         c, arm = self.config, self.game.arm
         qpos, qvel = G.start_state(self.game)
         intent = jnp.asarray(intent, jnp.int32)
-        data = self._data(qpos, qvel, jnp.zeros((), jnp.int32))
+        time = self._time(jnp.zeros((), jnp.int32), qpos)
+        data = mjx.kinematics(arm.model, self._d0.replace(qpos=qpos, qvel=qvel, time=time))
         n_joints = arm.n_joints
         info = {
             "intent": intent,
@@ -191,12 +192,9 @@ class GestureEnv:
             data, self._obs(data, intent), zero, zero, {"energy": zero, "log_prob": zero}, info
         )
 
-    def _data(self, qpos, qvel, t, **fields) -> mjx.Data:
-        """The state's `mjx.Data`: the rest pose's with ``qpos``, ``qvel``, the time of ``t``
-        policy steps, ``fields`` and the kinematics of ``qpos``."""
-        m = self.game.arm.model
-        time = (t * self.dt).astype(qpos.dtype)
-        return mjx.kinematics(m, self._d0.replace(qpos=qpos, qvel=qvel, time=time, **fields))
+    def _time(self, t: jax.Array, like: jax.Array) -> jax.Array:
+        """() seconds of ``t`` policy steps, in the dtype of ``like``."""
+        return (t * self.dt).astype(like.dtype)
 
     def _t(self, data: mjx.Data) -> jax.Array:
         """() int32 policy steps done, from ``data.time``."""
@@ -228,10 +226,8 @@ class GestureEnv:
                 c.energy_kind,
                 c.negative_torque_cost,
             )
-        data = self._data(
-            out.qpos,
-            out.qvel,
-            t + 1,
+        data = out.data.replace(  # the policy step's kinematics of the new state
+            time=self._time(t + 1, out.qpos),
             ctrl=ctrl,
             qfrc_applied=info["noise_disturbance"][t],
             actuator_force=out.actuator_force[-1],

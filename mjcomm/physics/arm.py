@@ -407,6 +407,8 @@ class PolicyStep(NamedTuple):
         joint_pos: (J, 3) and joint_rot: (J, 3) world poses after the step (see `Trajectory`).
         actuator_force: (k, nu) and actuator_velocity: (k, nu) at each physics step.
         substep_qpos: (k, nq) qpos after each physics step.
+        data: the `mjx.Data` of the kinematics of the new state (qpos, qvel, xpos, xquat, ...),
+            the one the poses are read from (`mjcomm.game.envs` carries it in its state).
     """
 
     qpos: jax.Array
@@ -416,6 +418,7 @@ class PolicyStep(NamedTuple):
     actuator_force: jax.Array
     actuator_velocity: jax.Array
     substep_qpos: jax.Array
+    data: mjx.Data
 
 
 def policy_step_fn(arm: Arm, physics: Callable, d0: mjx.Data, substeps: int) -> Callable:
@@ -444,6 +447,7 @@ def policy_step_fn(arm: Arm, physics: Callable, d0: mjx.Data, substeps: int) -> 
             force,
             velocity,
             sub_qpos,
+            d,
         )
 
     return step
