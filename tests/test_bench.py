@@ -92,7 +92,14 @@ def test_training_is_timed_against_both_references():
 
 
 def test_forward_only_times_the_rollouts_against_stock_mjx():
-    r = bench.measure(1, 2, 1, 1, iterations=1, sequential=False, linalg="unrolled", train=False)
+    """The forward-only measurement's figures and table (on the test arm: the plumbing is
+    under test here, not the physics)."""
+    from mjcomm.core import config as C
+
+    arm = C.load_config(TINY).arm
+    r = bench.measure(
+        1, 2, 1, 1, iterations=1, sequential=False, linalg="unrolled", train=False, arm_name=arm
+    )
     assert "train_iteration_s" not in r and "compile_s" not in r
     assert r["forward_steps_per_s"] > 0 and r["stock_forward_steps_per_s"] > 0
     ratio = r["stock_forward_steps_per_s"] / r["forward_steps_per_s"]
