@@ -163,23 +163,21 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
 
 def test_baseline_pairs_are_independent_and_each_comes_from_its_own_key(task):
     """Pair i's parameters and training data derive from keys[i] alone: two keys give two
-    different pairs, and the pair of keys[1] is the same at place 1 beside the pair of keys[0]
-    as at place 0 beside the pair of another key (a population of the pool's shape, so that
-    its programs are the pool's: this file compiles one fit for the scripted sender)."""
-    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    different pairs, and pair 1 trained beside pair 0 equals pair 1 trained alone."""
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
     for method in (ScriptedSender(),):  # `random` fits its receivers the same way
-        both = method.train(task, keys[:2])
-        moved = method.train(task, keys[jnp.array([1, 2])])
+        both = method.train(task, keys)
+        alone = method.train(task, keys[1:])
         r_both = jax.tree_util.tree_leaves(both.receiver_params)
-        r_moved = jax.tree_util.tree_leaves(moved.receiver_params)
-        for a, b in zip(r_both, r_moved, strict=True):
-            # equal up to float32 rounding (~1e-5); other data or another init differ by ~0.1
+        r_alone = jax.tree_util.tree_leaves(alone.receiver_params)
+        for a, b in zip(r_both, r_alone, strict=True):
+            # equal up to float32 rounding, which the batch shape changes and Adam carries
+            # (~1e-5); other data or another init differ by ~0.1
             np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b[0]), rtol=1e-3, atol=1e-4)
         assert not np.allclose(np.asarray(r_both[0][0]), np.asarray(r_both[0][1]))
-        assert not np.allclose(np.asarray(r_moved[0][0]), np.asarray(r_moved[0][1]))
         s_both = jax.tree_util.tree_leaves(both.sender_params)
-        s_moved = jax.tree_util.tree_leaves(moved.sender_params)
-        for a, b in zip(s_both, s_moved, strict=True):
+        s_alone = jax.tree_util.tree_leaves(alone.sender_params)
+        for a, b in zip(s_both, s_alone, strict=True):
             np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b[0]), rtol=1e-6)
 
 
