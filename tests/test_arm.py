@@ -10,6 +10,8 @@ from numpy.testing import assert_allclose
 from mjcomm.physics import arm as A
 from mjcomm.physics import energy as E
 
+from .conftest import check_jit
+
 T, K = 4, 6
 
 
@@ -50,7 +52,7 @@ def torques(arm):
 
 @pytest.fixture(scope="module")
 def mjx_traj(arm, torques):
-    return jax.device_get(jax.jit(lambda t: A.rollout_torques(arm, t, K))(jnp.asarray(torques)))
+    return jax.device_get(check_jit(lambda t: A.rollout_torques(arm, t, K))(jnp.asarray(torques)))
 
 
 def test_rollout_matches_c_mujoco(arm, torques, mjx_traj):
@@ -79,7 +81,7 @@ def test_disturbed_rollout_matches_c_mujoco_and_leaves_the_actuator_forces_alone
     def roll(t, p):
         return A.rollout(arm, lambda i, q, v: t[i], T, K, disturbance=p)
 
-    traj = jax.device_get(jax.jit(roll)(jnp.asarray(torques), jnp.asarray(push)))
+    traj = jax.device_get(check_jit(roll)(jnp.asarray(torques), jnp.asarray(push)))
     ref = c_reference(arm.mj_model, arm.joint_body_ids, torques, K, disturbance=push)
     assert_allclose(traj.qpos, ref["qpos"], atol=2e-4)
     assert_allclose(traj.qvel, ref["qvel"], atol=2e-3)

@@ -15,6 +15,8 @@ from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.training import population as Pop
 
+from .conftest import check_jit
+
 
 def _perm(costs, n, first, k):
     probs = jnp.asarray(intent_probs(n), jnp.float32)
@@ -51,7 +53,7 @@ def test_relabel_moves_each_message_with_its_intent_exactly(test_arm):  # not ph
     new = A.relabel(params, perm, offset)
     intents = jnp.asarray([0, 1, 2, 3, 0, 1, 2, 3], jnp.int32)
     key = jax.random.PRNGKey(3)
-    gen = jax.jit(lambda s, i: G.generate(game, s, i, key, cond))
+    gen = check_jit(lambda s, i: G.generate(game, s, i, key, cond))
     old_ep, new_ep = gen(params.sender, perm[intents]), gen(new.sender, intents)
     assert_allclose(np.asarray(new_ep.energy), np.asarray(old_ep.energy), rtol=1e-5)
     assert_allclose(
@@ -110,7 +112,7 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(test_arm):
         game, params, cond, key, *GL.active_window(cond, step), energy_only=True
     )
     assert_allclose(np.asarray(costs - energy), np.log(3), rtol=1e-5)
-    _, _, perm = jax.jit(lambda p, o: A.sort_pair(game, p, o, cond, key, step))(params, opt_state)
+    _, _, perm = check_jit(lambda p, o: A.sort_pair(game, p, o, cond, key, step))(params, opt_state)
     perm = np.asarray(perm)
     assert perm[2] == 0 and perm[0] == int(jnp.argmin(costs))
     assert sorted(perm.tolist()) == [0, 1, 2]

@@ -6,7 +6,7 @@ import pytest
 
 from mjcomm.cli import perf as bench
 
-from .conftest import TINY, mjcomm_cli
+from .conftest import TINY, check_jit, mjcomm_cli
 
 
 def _trace(with_device: bool) -> dict:
@@ -130,10 +130,10 @@ def test_plain_reference_loss_is_mjcomms_loss():
     def theirs(p):
         return GL.pair_loss(game, p, game.condition(), key)[0]
 
-    ours, g_ours = jax.jit(jax.value_and_grad(lambda p: bench.plain_pair_loss(game, p, key)))(
+    ours, g_ours = check_jit(jax.value_and_grad(lambda p: bench.plain_pair_loss(game, p, key)))(
         params
     )
-    value, g_value = jax.jit(jax.value_and_grad(theirs))(params)
+    value, g_value = check_jit(jax.value_and_grad(theirs))(params)
     assert np.isfinite(float(ours)) and float(ours) == pytest.approx(float(value), rel=1e-5)
     leaves = zip(jax.tree_util.tree_leaves(g_ours), jax.tree_util.tree_leaves(g_value), strict=True)
     for a, b in leaves:

@@ -16,7 +16,7 @@ from mjcomm.game import budget, envs
 from mjcomm.game import rules as G
 from mjcomm.game.agents import mlp_sender, receiver_logits
 
-from .conftest import ARM1
+from .conftest import ARM1, check_jit
 
 CONFIG = {"arm": str(ARM1), "n_intents": 3, "hidden_size": 8}
 P, B, S = 3, 4, 5  # pairs, episodes per batch, iterations
@@ -46,9 +46,9 @@ def test_a_vmapped_scanned_differentiated_rollout_counts_each_episode_once(game)
     keys = jax.random.split(jax.random.key(0), P)
     senders = jax.vmap(lambda k: G.init_pair(game, k).sender)(keys)
     key = jax.random.key(1)
-    plain = jax.jit(_train, static_argnums=0)(game, senders, key)
+    plain = check_jit(_train, static_argnums=0)(game, senders, key)
     with budget.count_episodes() as count:
-        counted = jax.block_until_ready(jax.jit(_train, static_argnums=0)(game, senders, key))
+        counted = jax.block_until_ready(check_jit(_train, static_argnums=0)(game, senders, key))
     assert count.episodes == P * B * S  # the backward pass replays no episode
     # the same numbers up to float rounding (XLA fuses around the callback differently)
     for a, b in zip(
@@ -56,7 +56,7 @@ def test_a_vmapped_scanned_differentiated_rollout_counts_each_episode_once(game)
     ):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     # a program traced inside the block and run after it adds nothing to the block's count
-    again = jax.jit(_train, static_argnums=0)(game, senders, key)
+    again = check_jit(_train, static_argnums=0)(game, senders, key)
     jax.block_until_ready(again)
     assert count.episodes == P * B * S
 
@@ -95,7 +95,7 @@ def test_the_environment_counts_an_episode_at_its_first_step():
     keys = jax.random.split(jax.random.key(3), 7)
     for steps, per_env in ((2, 1), (2 * horizon + 1, 3)):  # cut short; two whole and one begun
         with budget.count_episodes() as count:
-            program = jax.jit(jax.vmap(episodes, in_axes=(0, None)), static_argnums=1)
+            program = check_jit(jax.vmap(episodes, in_axes=(0, None)), static_argnums=1)
             jax.block_until_ready(program(keys, steps))
         assert count.episodes == 7 * per_env, (steps, count.episodes)
 
@@ -119,7 +119,7 @@ class _Spender:
             episodes = G.generate(game, sender, intents, k)
             return G.observe(game, episodes, k, "trajectory")
 
-        jax.block_until_ready(jax.jit(jax.vmap(roll))(pairs.sender, keys))
+        jax.block_until_ready(check_jit(jax.vmap(roll))(pairs.sender, keys))
         return M.Agents(pairs.sender, pairs.receiver, mlp_sender, receiver_logits)
 
 

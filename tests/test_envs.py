@@ -11,7 +11,7 @@ from mjcomm.core.config import ConfigError
 from mjcomm.game import agents, envs
 from mjcomm.game import rules as G
 
-from .conftest import ARM1
+from .conftest import ARM1, check_jit
 
 # the test arm: what is under test is the environment around the physics, not the body
 TEST_ARM = {"arm": str(ARM1)}
@@ -28,7 +28,7 @@ def _episodes(env, sender, intents, noise, receiver=None):
         state, (qpos, rewards) = jax.lax.scan(body, state, None, length=env.config.horizon)
         return qpos, rewards, state
 
-    return jax.jit(jax.vmap(one))(intents, noise.command, noise.disturbance)
+    return check_jit(jax.vmap(one))(intents, noise.command, noise.disturbance)
 
 
 @pytest.mark.parametrize(
@@ -45,7 +45,7 @@ def test_episode_equals_play_under_the_same_noise(action_noise, energy_kind):
     noise = G.action_noise(game, jax.random.PRNGKey(1), 3)
     if noise.disturbance is None:
         noise = noise._replace(disturbance=jnp.zeros((3, game.config.horizon, game.arm.nv)))
-    ep = jax.jit(lambda s: G.play(game, s, intents, noise))(sender)
+    ep = check_jit(lambda s: G.play(game, s, intents, noise))(sender)
     qpos, rewards, final = _episodes(env, sender, intents, noise)
     # the same float32 physics compiled in two programs: equal up to rounding, which fast
     # gestures amplify to ~1e-4 rad; a wrong noise or step would differ by ~0.1 rad
@@ -80,7 +80,7 @@ def test_terminal_reward_is_the_receivers_log_probability():
 
 def test_reset_draws_from_the_task_distribution_and_registry_errors():
     env = envs.load("gesture-n5", {**TEST_ARM, "hidden_size": 16})
-    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 4000))
+    states = check_jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 4000))
     counts = np.bincount(np.asarray(states.info["intent"]), minlength=5) / 4000
     np.testing.assert_allclose(counts, env.game.probs, atol=0.03)
     with pytest.raises(ConfigError, match="unknown environment 'nope'"):
@@ -100,7 +100,7 @@ def test_the_environment_starts_at_the_held_start_pose():
         0, jnp.zeros((c.horizon, arm.nu)), jnp.zeros((c.horizon, arm.nv)), jax.random.PRNGKey(0)
     )
     np.testing.assert_allclose(np.asarray(state.data.qpos), qpos, atol=1e-7)
-    state = jax.jit(env.step)(state, jnp.zeros(arm.nu))
+    state = check_jit(env.step)(state, jnp.zeros(arm.nu))
     assert np.abs(np.asarray(state.data.qpos) - qpos).max() < 1e-5
     seconds = c.substeps * arm.timestep
     np.testing.assert_allclose(float(state.metrics["energy"]), seconds * np.sum(hold**2), rtol=1e-5)

@@ -17,7 +17,7 @@ from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 from mjcomm.physics.arm import load_arm
 
-from .conftest import TINY
+from .conftest import TINY, check_jit
 
 N_RUNS = 2
 
@@ -49,7 +49,7 @@ def test_record_cuts_and_pads_to_the_program_batch(setup):
         jax.random.split(jax.random.PRNGKey(2), s)
     )
     rec = E.record(game, params.sender, intents, noise)
-    whole = jax.jit(jax.vmap(lambda sd, i, n: G.play(game, sd, i, n).energy))(
+    whole = check_jit(jax.vmap(lambda sd, i, n: G.play(game, sd, i, n).energy))(
         params.sender, intents, noise
     )
     assert rec.energy.shape == (s, m)
@@ -90,10 +90,12 @@ def test_evaluation_gives_the_fused_functions_numbers(setup):
     k_cp, k_obs, k_init, k_shuf, k_phi = (
         jax.vmap(lambda k: jax.random.split(k, 5))(keys)[:, i] for i in range(5)
     )
-    matrices = jax.jit(lambda p, c, k: GL.run_accuracy_matrices(game, p, c, k, batch))(
+    matrices = check_jit(lambda p, c, k: GL.run_accuracy_matrices(game, p, c, k, batch))(
         params, conditions, k_cp
     )
-    causal = jax.jit(lambda p, c, k: fused_causal(game, p, c, k, batch))(params, conditions, k_shuf)
+    causal = check_jit(lambda p, c, k: fused_causal(game, p, c, k, batch))(
+        params, conditions, k_shuf
+    )
     tol = 1.5 / batch  # an argmax flipped by float rounding (here they are equal)
     for r, run_cfg in enumerate(configs):
         out = got[r]
@@ -136,7 +138,7 @@ def check_observer(game, run_cfg, run_params, cond, k_init, k_obs, observer):
     def fused(p, k):
         return M.train_observers(sample, mask, p, cond.n_intents, n, run_cfg.learning_rate, k)
 
-    curves, shuffled = jax.jit(fused)(init, k_obs)
+    curves, shuffled = check_jit(fused)(init, k_obs)
     tol = 1.5 / run_cfg.observer_batch_size  # one test episode (here they are equal)
     assert observer["iterations"] == n
     for kind in M.OBSERVER_INPUTS:

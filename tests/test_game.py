@@ -11,6 +11,8 @@ from mjcomm.core.intents import intent_probs
 from mjcomm.game import loss as GL
 from mjcomm.game import rules as G
 
+from .conftest import check_jit
+
 SMALL = dict(horizon=2, substeps=2, hidden_size=16, batch_size=512, n_intents=5, iterations=100)
 
 
@@ -29,8 +31,8 @@ def test_disturbance_noise_moves_the_arm_but_the_energy_charges_only_the_command
     cmd_game = G.make_game(test_arm, cfg)
     intents = jnp.arange(5, dtype=jnp.int32)
     key = jax.random.PRNGKey(7)
-    pushed = jax.jit(lambda s: G.generate(push_game, s, intents, key))(zero_sender(push_game))
-    charged = jax.jit(lambda s: G.generate(cmd_game, s, intents, key))(zero_sender(cmd_game))
+    pushed = check_jit(lambda s: G.generate(push_game, s, intents, key))(zero_sender(push_game))
+    charged = check_jit(lambda s: G.generate(cmd_game, s, intents, key))(zero_sender(cmd_game))
     assert_allclose(np.asarray(pushed.energy), 0.0, atol=0.0)
     assert_allclose(np.asarray(pushed.trajectory.actuator_force), 0.0, atol=0.0)
     assert np.abs(np.asarray(pushed.trajectory.qpos)).max() > 0.05  # the disturbance moved it
@@ -61,7 +63,7 @@ def test_the_frequency_curriculum_draws_and_masks_the_most_frequent_intents(test
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
     last["b"] = jnp.zeros_like(last["b"]).at[4].set(100.0)  # always "intent 4"
-    loss = jax.jit(lambda p, c, k, cur, s: GL.pair_loss(game, p, c, k, cur, s))
+    loss = check_jit(lambda p, c, k, cur, s: GL.pair_loss(game, p, c, k, cur, s))
     key = jax.random.PRNGKey(2)
     _, m = loss(params, cond, key, False, 25)
     drawn = ~np.isnan(np.asarray(m["energy_per_intent"]))
@@ -95,7 +97,7 @@ def test_the_rarest_first_curriculum_draws_and_masks_the_rarest_intents(test_arm
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
     last["b"] = jnp.zeros_like(last["b"]).at[0].set(100.0)  # always "intent 0"
-    _, m = jax.jit(lambda p, c, k: GL.pair_loss(game, p, c, k, False, 25))(
+    _, m = check_jit(lambda p, c, k: GL.pair_loss(game, p, c, k, False, 25))(
         params, cond, jax.random.PRNGKey(2)
     )
     drawn = ~np.isnan(np.asarray(m["energy_per_intent"]))
@@ -143,7 +145,7 @@ def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entro
     every = game.condition()
     params = G.init_pair(game, jax.random.PRNGKey(1))
     key = jax.random.PRNGKey(2)
-    grad_fn = jax.jit(jax.grad(lambda p, c, s: GL.pair_loss(game, p, c, key, False, s)[0]))
+    grad_fn = check_jit(jax.grad(lambda p, c, s: GL.pair_loss(game, p, c, key, False, s)[0]))
 
     def reference(sender):  # the draws of pair_loss, the CE of intent 1's episodes only
         ki, ka, ko = jax.random.split(key, 3)
@@ -156,7 +158,7 @@ def test_newest_credit_moves_the_sender_only_by_the_arriving_intents_cross_entro
         return jnp.sum(jnp.where(intents == 1, ce, 0.0)) / cfg.batch_size
 
     g_held, g_all = grad_fn(params, held, 25), grad_fn(params, every, 25)
-    g_ref = jax.jit(jax.grad(reference))(params.sender)
+    g_ref = check_jit(jax.grad(reference))(params.sender)
     flat = lambda t: np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(t)])  # noqa: E731
     assert_allclose(flat(g_held.sender), flat(g_ref), rtol=1e-4, atol=1e-7)
     assert np.abs(flat(g_held.sender) - flat(g_all.sender)).max() > 1e-3  # intent 0 held
@@ -186,7 +188,7 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     last = params.receiver["layers"][-1]
     last["w"] = jnp.zeros_like(last["w"])
     last["b"] = jnp.zeros_like(last["b"])  # logits tie
-    loss = jax.jit(lambda p, c, k: GL.pair_loss(game, p, c, k, False, 25))
+    loss = check_jit(lambda p, c, k: GL.pair_loss(game, p, c, k, False, 25))
     key = jax.random.PRNGKey(3)
     total, m = loss(params, game.condition(), key)
     share1 = float(m["accuracy"])  # the shifted logits favour intent 1: accuracy = its share
@@ -201,7 +203,7 @@ def test_balanced_weighting_draws_uniformly_and_charges_the_expected_energy_unde
     # the same draws under 'prior' come 2 : 1, the tie reads 1/2, 1/2 and the penalty is
     # lambda * mean(Phi) / Phi_unit
     prior = G.make_game(test_arm, cfg)
-    total, m = jax.jit(lambda p, c, k: GL.pair_loss(prior, p, c, k, False, 25))(
+    total, m = check_jit(lambda p, c, k: GL.pair_loss(prior, p, c, k, False, 25))(
         params, prior.condition(), key
     )
     assert abs(float(m["accuracy"]) - 2 / 3) < 0.07  # argmax of the tie is intent 0
@@ -225,9 +227,9 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
     intents = jnp.arange(5, dtype=jnp.int32)
     key = jax.random.PRNGKey(6)
     signs = jnp.asarray(arm.mirror_signs(), jnp.float32)
-    own = jax.jit(lambda s: G.generate(game, s, intents, key))(params.sender)
+    own = check_jit(lambda s: G.generate(game, s, intents, key))(params.sender)
     assert np.abs(np.asarray(own.trajectory.qpos)).max() > 0.01  # it moves
-    mirrored = jax.jit(lambda s, m: G.generate(game, s, intents, key, mirrors=m))
+    mirrored = check_jit(lambda s, m: G.generate(game, s, intents, key, mirrors=m))
     for g in range(4):
         image = mirrored(params.sender, jnp.broadcast_to(signs[g], (5, arm.nv)))
         s = np.asarray(signs[g])
@@ -287,7 +289,7 @@ def test_a_zero_command_holds_the_start_pose_and_its_energy_is_odd_in_the_gestur
     key = jax.random.PRNGKey(3)
     seconds = cfg.horizon * cfg.substeps * arm.timestep
     # one program: the policy's command u is an argument
-    run = jax.jit(lambda u: G.generate(game, None, intents, key, policy=lambda s, obs: u))
+    run = check_jit(lambda u: G.generate(game, None, intents, key, policy=lambda s, obs: u))
     held = run(jnp.zeros(arm.nu))
     assert np.abs(np.asarray(held.trajectory.qpos) - qpos).max() < 1e-5
     assert_allclose(np.asarray(held.energy), seconds * np.sum(hold**2), rtol=1e-5)

@@ -11,7 +11,7 @@ from mjcomm.game import rules as G
 from mjcomm.physics import arm as A
 from mjcomm.physics import energy as E
 
-from .conftest import REPO
+from .conftest import REPO, check_jit
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +36,8 @@ def test_rollout_gradient_matches_central_differences(x64):
         view = jnp.concatenate([traj.joint_pos, traj.joint_rot], axis=-1)
         return jnp.sum(w * view) + 1e-3 * E.energy(traj, arm.timestep)
 
-    f = jax.jit(loss)
-    grad = np.asarray(jax.jit(jax.grad(loss))(torques))
+    f = check_jit(loss)
+    grad = np.asarray(check_jit(jax.grad(loss))(torques))
     assert np.abs(grad).max() > 1e-4  # not trivially zero
     h = 1e-5
     fd = np.zeros_like(grad)
@@ -75,8 +75,8 @@ def test_game_loss_gradient_matches_directional_differences(x64):
     params.sender["layers"][-1]["w"] = params.sender["layers"][-1]["w"] * 10
     key = jax.random.PRNGKey(3)
     cond = game.condition()
-    loss = jax.jit(lambda p: GL.pair_loss(game, p, cond, key)[0])
-    grad = jax.jit(jax.grad(lambda p: GL.pair_loss(game, p, cond, key)[0]))(params)
+    loss = check_jit(lambda p: GL.pair_loss(game, p, cond, key)[0])
+    grad = check_jit(jax.grad(lambda p: GL.pair_loss(game, p, cond, key)[0]))(params)
     sender_grad = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(grad.sender)])
     assert np.abs(sender_grad).max() > 1e-6  # gradient reaches the sender through the physics
     rng = np.random.default_rng(1)

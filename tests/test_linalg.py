@@ -14,7 +14,7 @@ from mjcomm.physics import arm as A
 from mjcomm.physics import linalg as L
 from tests.test_arm import K, c_reference
 
-from .conftest import REPO
+from .conftest import REPO, check_jit
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +148,7 @@ def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
     indexing = ("gather", "scatter", "scatter-add")
     assert _targets(jax.make_jaxpr(physics)(*args).jaxpr, indexing) >= 100
     assert _targets(jax.make_jaxpr(fused)(*args).jaxpr, indexing) <= 5
-    every = jax.jit(lambda *a: (unrolled(*a), fused(*a), physics(*a)))(*args)
+    every = check_jit(lambda *a: (unrolled(*a), fused(*a), physics(*a)))(*args)
     for ours, fused_ours, ref in zip(*every, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
         assert_allclose(np.asarray(fused_ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
@@ -161,18 +161,18 @@ def test_unrolled_step_equals_mjx_step_and_leaves_no_library_solve(x64):
 
         return jax.grad(loss, (0, 1, 2))
 
-    grads = jax.jit(lambda *a: (grad_of(fused)(*a), grad_of(physics)(*a)))(*args)
+    grads = check_jit(lambda *a: (grad_of(fused)(*a), grad_of(physics)(*a)))(*args)
     for ours, ref in zip(*grads, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-10, atol=1e-10)
     # fused_batch_last: the fused step for a batch of two (batch the last axis inside), its
     # values and its gradient (the recomputing custom rule) against mjx.step's
     batch = [jnp.stack([x, x * 0.9]) for x in args]
     batch_last = jax.vmap(L.with_linalg(physics, "fused_batch_last"))
-    every = jax.jit(lambda *a: (batch_last(*a), jax.vmap(physics)(*a)))(*batch)
+    every = check_jit(lambda *a: (batch_last(*a), jax.vmap(physics)(*a)))(*batch)
     for ours, ref in zip(*every, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-12, atol=1e-12)
     weights = [jnp.asarray(rng.normal(size=x.shape)) for x in every[1]]
-    grads = jax.jit(lambda *a: (grad_of(batch_last)(*a), grad_of(jax.vmap(physics))(*a)))(*batch)
+    grads = check_jit(lambda *a: (grad_of(batch_last)(*a), grad_of(jax.vmap(physics))(*a)))(*batch)
     for ours, ref in zip(*grads, strict=True):
         assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-10, atol=1e-10)
 
@@ -220,7 +220,7 @@ def test_cholesky_and_solve_gradients_match_lapack(x64):
 @pytest.mark.parametrize("linalg", ["unrolled", "fused"])
 def test_unrolled_rollout_matches_c_mujoco(arm, linalg):
     torques = np.random.default_rng(0).uniform(arm.ctrl_low, arm.ctrl_high, size=(3, arm.nu))
-    traj = jax.jit(lambda t: A.rollout_torques(arm, t, K, linalg=linalg))(
+    traj = check_jit(lambda t: A.rollout_torques(arm, t, K, linalg=linalg))(
         jnp.asarray(torques * 0.8)
     )
     ref = c_reference(arm.mj_model, arm.joint_body_ids, torques * 0.8, K)

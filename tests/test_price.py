@@ -18,6 +18,8 @@ from mjcomm.physics import price as P
 from mjcomm.physics.arm import load_arm, rollout_torques
 from mjcomm.physics.energy import energy, energy_scale
 
+from .conftest import check_jit
+
 ARM1 = Path(__file__).resolve().parent / "assets" / "arm1.xml"
 
 
@@ -144,7 +146,7 @@ def test_the_visible_unit_prices_the_penalty_and_the_energy_view():
     assert_allclose(float(full.energy_unit), energy_scale(arm, 2, 2), rtol=1e-6)
     params = G.init_pair(game, jax.random.key(3))
     for cond in (game.condition(), full):
-        loss, metrics = jax.jit(lambda p, c: GL.pair_loss(game, p, c, jax.random.key(4)))(
+        loss, metrics = check_jit(lambda p, c: GL.pair_loss(game, p, c, jax.random.key(4)))(
             params, cond
         )
         penalty = 0.7 * float(metrics["energy"]) / float(cond.energy_unit)
@@ -285,7 +287,7 @@ def test_the_energy_metric_is_the_games_energy_of_a_small_gesture(arm):
         traj = rollout_torques(arm, torques, k)
         return energy(traj, arm.timestep, "kinematic", arm.dof_inertia)
 
-    phi = jax.jit(phi)
+    phi = check_jit(phi)
     predicted = u.ravel() @ e @ u.ravel()
     assert_allclose(float(phi(jnp.asarray(u, jnp.float32))), predicted, rtol=2e-2)
     assert_allclose(float(phi(jnp.asarray(u / 6, jnp.float32))), predicted / 36, rtol=2e-2)
