@@ -17,7 +17,7 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 CHECK_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 """XLA options for a test's own one-shot programs (`check_jit`): a reference or a check that
 runs a few times on small inputs. Without LLVM's optimisation they compile in about two thirds
-of the time (arm4's float64 rollout gradient: 89 s against 60 s on 2 cores) and give the same
+of the time (arm4's float64 rollout gradient: 89 s against 59 s alone on 2 cores) and give the same
 values up to float rounding; the library's own programs (what a user runs) compile as usual."""
 
 
