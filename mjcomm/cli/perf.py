@@ -298,7 +298,7 @@ def _sharded_iteration_s(arm, cfg, n_devices: int, iterations: int) -> float:
 
     game = G.make_game(arm, cfg)
     trainer = Pop.make_trainer(game)
-    mesh = S.population_mesh(n_devices)
+    mesh = S.training_mesh(n_devices)  # what a run on n_devices trains on
     state = Pop.init_state(trainer, Pop.pair_keys(0, cfg.population_size), game.conditions(), mesh)
     compiled = trainer.step.lower(state).compile()
     return _time_calls(compiled, state, iterations)

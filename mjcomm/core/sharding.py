@@ -92,6 +92,13 @@ def population_mesh(n_devices: int) -> Mesh:
     return Mesh(np.asarray(jax.devices()[:n_devices]), (AXIS,))
 
 
+def training_mesh(n_devices: int) -> Mesh | None:
+    """The mesh a population trains on over ``n_devices`` devices: `population_mesh`, or none
+    on one device, so that a one-device run compiles the programs of `population.train` called
+    without a mesh (the same numbers; JAX's compilation cache serves both)."""
+    return population_mesh(n_devices) if n_devices > 1 else None
+
+
 def shard(tree: Any, mesh: Mesh) -> Any:
     """Places every leaf (leading (P,) axis) sharded along ``"pairs"`` over ``mesh``.
 

@@ -337,9 +337,7 @@ def drive(
             checkpoint_fn=rec.checkpoint,
             checkpoint_every=checkpoint_every,
             eval_keys=training.eval_keys,
-            # one device: no mesh, so the programs are those of `population.train` called
-            # without one (the same numbers; JAX's compilation cache serves both)
-            mesh=S.population_mesh(n_devices) if n_devices > 1 else None,
+            mesh=S.training_mesh(n_devices),
             started=started,
             traced=traced,
             stop=stop,
