@@ -1,8 +1,9 @@
 """The baselines table: built-in methods through `mjcomm benchmark`, one after the other.
 
     python eval/benchmark_baselines.py --out eval/results/benchmark/cpu --scale 0.002 [--seeds 5]
-        [--methods random scripted paper paper_nocurr frequency reinforce] [--suite zs-v1]
-        (also `mirror`, and `ppo` with Brax installed: each compiles per pair and round)
+        [--methods scripted scripted_permuted random frequency mirror paper paper_nocurr
+        reinforce] [--suite zs-v1] (also `ppo`, with Brax installed: it compiles per pair and
+        round)
         [--pool DIR] [--resume]
 
 Each method's results go to OUT/<method>/ (results.json, results.md, index.html); OUT/table.md
@@ -24,7 +25,16 @@ import mjcomm  # noqa: F401  (XLA flags)
 from mjcomm.core.checkpoint import provenance
 from mjcomm.zs import benchmark as B
 
-METHODS = ("random", "scripted", "paper", "paper_nocurr", "frequency", "reinforce")
+METHODS = (
+    "scripted",  # the sanity rows: one code shared by construction (CP ~ SP) ...
+    "scripted_permuted",  # ... and the same gestures in an intent order per pair (CP toward chance)
+    "random",
+    "frequency",
+    "mirror",
+    "paper",
+    "paper_nocurr",
+    "reinforce",
+)
 COLUMNS = (
     ("sp", "SP"),
     ("cp", "CP"),

@@ -181,6 +181,30 @@ def test_baseline_pairs_are_independent_and_each_comes_from_its_own_key(task):
             np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b[0]), rtol=1e-6)
 
 
+def test_the_permuted_control_holds_the_scripted_gestures_in_each_pairs_own_order():
+    """`scripted_permuted`'s pair i holds `scripted`'s rows (gestures) in a permutation of its
+    own, from keys[i] alone: every row appears once, two keys give two orders, and a pair's
+    table is the same alone or in a population; `scripted` gives every pair one table."""
+    from mjcomm.methods.baselines import PermutedScriptedSender
+
+    task5 = B.suite_tasks("zs-v2", 0.001, population_size=3)[1]  # N = 5
+    keys = jax.random.split(jax.random.PRNGKey(5), 8)
+    shared = np.asarray(ScriptedSender().tables(task5, keys))
+    permuted = np.asarray(PermutedScriptedSender().tables(task5, keys))
+    assert permuted.shape == shared.shape == (8, 5, task5.config.horizon, task5.action_size)
+    assert all(np.array_equal(shared[0], s) for s in shared)
+    rows = shared[0].reshape(5, -1)
+    orders = []
+    for table in permuted:
+        match = (table.reshape(5, 1, -1) == rows[None]).all(-1)  # (intent, scripted row)
+        assert (match.sum(0) == 1).all() and (match.sum(1) == 1).all()  # a permutation
+        orders.append(tuple(match.argmax(1)))
+    assert len(set(orders)) > 1 and any(o != tuple(range(5)) for o in orders)
+    alone = np.asarray(PermutedScriptedSender().tables(task5, keys[3:4]))
+    np.testing.assert_array_equal(alone[0], permuted[3])
+    assert "scripted_permuted" in M.registered()
+
+
 def test_normalised_scores_leave_out_senders_without_headroom():
     best = np.array([0.9, 0.68, 0.5])  # majority 0.667: only the first sender has headroom
     score = SC.normalised(np.array([0.8, 0.7, 0.6]), best, 0.667)

@@ -98,8 +98,8 @@ def _add_benchmark(sub) -> None:
     p.add_argument(
         "--method",
         required=True,
-        help="a registered method (paper, paper_nocurr, frequency, reinforce, random, "
-        "scripted), package.module:Attr or path/to/file.py:Attr",
+        help="a registered method (paper, paper_nocurr, frequency, mirror, reinforce, ppo, "
+        "random, scripted, scripted_permuted), package.module:Attr or path/to/file.py:Attr",
     )
     p.add_argument("--out", required=True, help="folder for the results")
     p.add_argument("--suite", default="zs-v1", help="the suite (default: %(default)s)")

@@ -1,5 +1,6 @@
 """Baseline methods: a sender that ignores its intent (the floor), a scripted sender (no
-learning: one fixed gesture per intent, cheaper for more frequent intents), and REINFORCE, a
+learning: one fixed gesture per intent, cheaper for more frequent intents), the same gestures
+in an intent order of each pair's own (the control for private codes), and REINFORCE, a
 model-free sender trained through `mjcomm.game.envs`. Each one's receivers learn by supervised
 learning on their sender's episodes (`fit_receivers`)."""
 
@@ -150,14 +151,51 @@ def scripted_sender(params: Any, observation: jax.Array) -> jax.Array:
 @register("scripted")
 @dataclasses.dataclass
 class ScriptedSender(SupervisedReceivers):
-    """A non-learned sender (`scripted_table`) with receivers fitted to it."""
+    """A non-learned sender (`scripted_table`) with receivers fitted to it. Every pair holds the
+    same code, so it is the benchmark's control for a code shared by construction (CP ≈ SP)."""
 
     name: str = "scripted"
     amplitude: float = 1.0
 
-    def train(self, task: Task, keys: jax.Array) -> Agents:
-        c, n_pairs = task.config, keys.shape[0]
+    def tables(self, task: Task, keys: jax.Array) -> jax.Array:
+        """(P, N, T, nu) each pair's scripted table: `scripted_table` for every pair."""
+        c = task.config
         table = scripted_table(c.n_intents, c.horizon, task.action_size, self.amplitude)
-        senders = {"table": jnp.broadcast_to(jnp.asarray(table), (n_pairs,) + table.shape)}
+        return jnp.broadcast_to(jnp.asarray(table), (keys.shape[0],) + table.shape)
+
+    def train(self, task: Task, keys: jax.Array) -> Agents:
+        senders = {"table": self.tables(task, keys)}
         receivers = self.fit(task, scripted_sender, senders, keys)
         return Agents(senders, receivers, scripted_sender, agents.receiver_logits)
+
+
+def permuted_rows(table: jax.Array, keys: jax.Array) -> jax.Array:
+    """(P, N, ...) ``table``'s rows (N, ...) in an order of each pair's own: pair i's rows are
+    ``table[jax.random.permutation(fold_in(keys[i], PERMUTATION_STREAM), N)]``, so pair i holds
+    the same table alone or in a population, and two keys rarely give the same order."""
+
+    def one(k):
+        return table[jax.random.permutation(jax.random.fold_in(k, PERMUTATION_STREAM), len(table))]
+
+    return jax.vmap(one)(keys)
+
+
+PERMUTATION_STREAM = 7
+"""`fold_in` index of a pair's key for `permuted_rows` (its receivers' keys are split from the
+key itself, `SupervisedReceivers.fit`)."""
+
+
+@register("scripted_permuted")
+@dataclasses.dataclass
+class PermutedScriptedSender(ScriptedSender):
+    """The benchmark's control for private codes: `scripted`'s gestures, but each pair assigns
+    its intents to them in an order of its own (a uniform random permutation from the pair's
+    key, `permuted_rows`), with receivers fitted to it. SP is as `scripted`'s; a receiver reads
+    another pair's sender only where their orders agree, so CP falls toward chance (at N = 2,
+    half the pairs share an order), and the energy no longer follows frequency."""
+
+    name: str = "scripted_permuted"
+
+    def tables(self, task: Task, keys: jax.Array) -> jax.Array:
+        """(P, N, T, nu) the scripted table's rows in each pair's own order."""
+        return permuted_rows(super().tables(task, keys)[0], keys)
