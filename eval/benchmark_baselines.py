@@ -7,7 +7,8 @@
         [--pool DIR] [--resume]
 
 Each method's results go to OUT/<method>/ (results.json, results.md, index.html); OUT/table.md
-puts the headline figures side by side with the command, commit and machine. With --resume a
+and OUT/table.html are their leaderboard (`mjcomm benchmark table`, in the methods' order), with
+the command. With --resume a
 method whose results.json exists is read, not run again.
 """
 
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shlex
 import sys
 import time
@@ -24,6 +24,7 @@ from pathlib import Path
 import mjcomm  # noqa: F401  (XLA flags)
 from mjcomm.core.checkpoint import provenance
 from mjcomm.zs import benchmark as B
+from mjcomm.zs import leaderboard as L
 
 METHODS = (
     "scripted",  # the sanity rows: one code shared by construction (CP ~ SP) ...
@@ -35,56 +36,6 @@ METHODS = (
     "paper_nocurr",
     "reinforce",
 )
-COLUMNS = (
-    ("sp", "SP"),
-    ("cp", "CP"),
-    ("cp_to_pool", "to pool"),
-    ("cp_from_pool", "from pool"),
-    ("observer_trajectory_on_method", "obs. traj."),
-    ("observer_energy_on_method", "obs. energy"),
-    ("causal_shuffled_sp", "shuffled"),
-    ("energy_spearman", "Spearman"),
-)
-
-
-def table(results: list[dict], command: str) -> str:
-    """OUT/table.md: per task, one row per method; IQM over seeds (normalised in brackets)."""
-    first = results[0]
-    prov = first["provenance"]
-    lines = [
-        f"# Baselines on {first['suite']} (scale {first['scale']}, {first['seeds']} seeds)",
-        "",
-        f"Command: `{command}`. Commit `{prov['commit']}`, devices {', '.join(prov['devices'])},"
-        f" jax {prov['versions'].get('jax', '?')}; pool SHA-256 `{first['pool']['hash'][:16]}`.",
-        "IQM over seeds; in brackets the IQM of the best-response-normalised score"
-        " (0: majority baseline, 1: a receiver made for that sender).",
-    ]
-    for name in first["tasks"]:
-        task = first["tasks"][name]
-        lines += [
-            "",
-            f"## {name}: N = {task['rules']['n_intents']}, majority {task['majority']:.3f}",
-            "",
-            "| method | " + " | ".join(label for _, label in COLUMNS) + " | seconds |",
-            "| --- |" + " --- |" * (len(COLUMNS) + 1),
-        ]
-        for r in results:
-            m = r["tasks"][name]["metrics"]
-            cells = []
-            for key, _ in COLUMNS:
-                v = m[key]["iqm"]
-                cell = "n/a" if v is None or not math.isfinite(v) else f"{v:.3f}"
-                q = m[key].get("normalised", {}).get("iqm")
-                if "normalised" in m[key]:
-                    cell += " (n/a)" if q is None or not math.isfinite(q) else f" ({q:.2f})"
-                cells.append(cell)
-            sec = r["seconds"][name]
-            lines.append(
-                f"| {r['method']['name']} | "
-                + " | ".join(cells)
-                + f" | {sec['train'] + sec['score']:.0f} |"
-            )
-    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -113,8 +64,8 @@ def main(argv: list[str] | None = None) -> None:
         )  # fmt: skip
         print(f"{method}: {time.perf_counter() - t0:.0f} s", flush=True)
         results.append(r)
-        (args.out / "table.md").write_text(table(results, command))
-    (args.out / "table.md").write_text(table(results, command))
+        L.write_leaderboard(args.out, results, command)
+    L.write_leaderboard(args.out, results, command)
     (args.out / "run.json").write_text(
         json.dumps({"command": command, "provenance": provenance()}, indent=1) + "\n"
     )

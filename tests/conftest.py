@@ -1,6 +1,8 @@
 """Shared test setup: XLA flags (via mjcomm) and JAX's persistent compilation cache."""
 
 import os
+import shutil
+import subprocess
 from pathlib import Path
 
 import jax
@@ -48,12 +50,44 @@ def test_arm():
     return load_arm(ARM1)
 
 
+def chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        pytest.fail("headless Chromium is needed: apt-get install chromium (as .ci/run does)")
+    return path
+
+
+def headless(profile: Path, *args: str, budget_ms: int = 5000) -> subprocess.CompletedProcess:
+    """Headless Chromium as the machine's notes start it (no network, a fresh profile), given
+    ``budget_ms`` of virtual time to settle."""
+    return subprocess.run(
+        [
+            chromium(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={profile}",
+            "--autoplay-policy=no-user-gesture-required",
+            f"--virtual-time-budget={budget_ms}",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=dict(os.environ),
+    )
+
+
 TINY = REPO / "tests" / "tiny.toml"
 
 
 def mjcomm_cli(*args, check=True, timeout=900):
     """Runs ``python -m mjcomm ARGS`` as a user would; returns the CompletedProcess."""
-    import subprocess
     import sys
 
     proc = subprocess.run(

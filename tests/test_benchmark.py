@@ -3,6 +3,7 @@ and refuse corruption, a sender that ignores its intent scores at the majority b
 causal check holds, and results.json validates against its schema."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -418,3 +419,60 @@ def test_a_later_rule_key_enters_the_rules_only_away_from_its_default():
         GradientMethod(overrides={"negative_torque_cost": 2.0}).config(task, 3)
     with pytest.raises(M.MethodError, match="start_pose"):
         GradientMethod(overrides={"start_pose": "raised"}).config(task, 3)
+
+
+def test_benchmark_table_gathers_results_into_one_leaderboard_a_browser_reads(tmp_path, capsys):
+    """`mjcomm benchmark table`: hand-built results of two methods side by side (IQM of five
+    seeds with the interval they record, raw and normalised, in the order given), the
+    committed baselines folder alike, a page headless Chromium parses into those tables, and
+    results of another suite or a folder without results refused with one line; `compare` of
+    two committed results."""
+    from mjcomm import cli
+
+    from .conftest import headless
+
+    runs = tmp_path / "runs"
+    for name, sp in (("zeta", [0.0, 0.1, 0.2, 0.3, 0.4]), ("alpha", [0.5, 0.6, 0.7, 0.8, 0.9])):
+        (runs / name).mkdir(parents=True)
+        (runs / name / "results.json").write_text(json.dumps(_fake_results(name, sp)))
+    out = tmp_path / "board"
+    cli.main(["benchmark", "table", str(runs / "zeta"), str(runs / "alpha"), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert text == (out / "table.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith(("| zeta", "| alpha"))]
+    assert len(rows) == 2 * 3  # the overview, the task raw and normalised
+    assert rows[0].startswith("| zeta | ? | 5 |") and rows[1].startswith("| alpha")  # as given
+    iqm_zeta = "0.200 [0.000, 1.000]"  # the middle three of five; the recorded interval
+    assert rows[2] == "| zeta | " + " | ".join([iqm_zeta] * 8) + " |"
+    assert rows[4] == "| zeta | " + " | ".join([iqm_zeta] * 6) + " |"  # normalised: 6 figures
+    assert "## n2: N = ?, majority 0.667, normalised" in text
+    cli.main(["benchmark", "table", str(runs)])  # a folder of folders: sorted by name
+    by_folder = capsys.readouterr().out
+    assert by_folder.index("| alpha |") < by_folder.index("| zeta |")
+    cli.main(["benchmark", "table", str(REPO / "eval/results/benchmark/cpu")])
+    committed = capsys.readouterr().out
+    assert committed.startswith("# Leaderboard: zs-v1") and committed.count("| paper |") == 7
+    cpu = REPO / "eval/results/benchmark/cpu"
+    cli.main(["benchmark", "compare", str(cpu / "paper"), str(cpu / "frequency")])
+    assert "frequency (B) against paper (A) on zs-v1" in capsys.readouterr().out
+    # the page, as the browser parses it: the overview, then each task raw and normalised
+    page = (out / "table.html").resolve().as_uri()
+    dom = headless(tmp_path / "profile", "--dump-dom", page).stdout
+    tables = re.findall(r"<table>(.*?)</table>", dom, re.S)
+    assert [t.count("<tr>") for t in tables] == [3, 3, 3], dom[-2000:]
+    assert tables[1].count("<th>") == 9 and tables[2].count("<th>") == 7
+    assert "<td>0.200 [0.000, 1.000]</td>" in tables[1]
+    other = runs / "other"
+    other.mkdir()
+    (other / "results.json").write_text(
+        json.dumps(_fake_results("other", [0.1] * 5, suite_hash="1" * 16))
+    )
+    (tmp_path / "empty").mkdir()
+    for paths, needle in (
+        ([runs / "zeta", other], "a leaderboard holds results of one suite"),
+        ([tmp_path / "empty"], "holds no results.json"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(["benchmark", "table", *map(str, paths)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert exit_info.value.code == 2 and len(err) == 1 and needle in err[0], err

@@ -3,10 +3,8 @@
 import html
 import html.parser
 import json
-import os
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import imageio.v2 as iio2
@@ -18,6 +16,8 @@ import pytest
 from mjcomm import cli
 from mjcomm.training import run as R
 from mjcomm.viz import render
+
+from .conftest import headless
 
 
 def test_frames_are_not_blank_and_follow_the_state(arm):
@@ -130,39 +130,6 @@ class _Refs(html.parser.HTMLParser):
                 self.refs.append(value)
 
 
-def _chromium() -> str:
-    path = shutil.which("chromium") or shutil.which("chromium-browser")
-    if path is None:
-        pytest.fail("headless Chromium is needed: apt-get install chromium (as .ci/run does)")
-    return path
-
-
-def _headless(profile: Path, *args: str, budget_ms: int = 5000) -> subprocess.CompletedProcess:
-    """Headless Chromium as the machine's notes start it (no network, a fresh profile), given
-    ``budget_ms`` of virtual time to settle."""
-    return subprocess.run(
-        [
-            _chromium(),
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            f"--user-data-dir={profile}",
-            "--autoplay-policy=no-user-gesture-required",
-            f"--virtual-time-budget={budget_ms}",
-            *args,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=180,
-        env=dict(os.environ),
-    )
-
-
 # Writes the video's state once a frame is decoded and it plays (the decoder runs in real time,
 # so on a loaded machine that can take a while), or after 15 s of virtual time whatever it is.
 VIDEO_PROBE = """<script>
@@ -208,7 +175,7 @@ def test_report_opens_in_headless_chromium(tiny_evaluated, tmp_path, capsys):
         if ref.endswith((".png", ".gif")):
             assert iio.imread(target, index=None).size > 0
     shot = tmp_path / "shot.png"
-    proc = _headless(
+    proc = headless(
         tmp_path / "profile",
         "--hide-scrollbars",
         "--window-size=1200,1600",
@@ -224,7 +191,7 @@ def test_report_opens_in_headless_chromium(tiny_evaluated, tmp_path, capsys):
     probe = index.with_name("probe.html")
     probe.write_text(page.replace("</body>", VIDEO_PROBE + "</body>"))
     uri = probe.resolve().as_uri()
-    dom = _headless(tmp_path / "profile2", "--dump-dom", uri, budget_ms=20000).stdout
+    dom = headless(tmp_path / "profile2", "--dump-dom", uri, budget_ms=20000).stdout
     probe.unlink()
     found = re.search(r'data-video="([^"]*)"', dom)
     assert found, dom[-2000:]

@@ -21,7 +21,7 @@ from mjcomm.cli.common import (  # noqa: F401  (the names tests and scripts use)
 )
 from mjcomm.cli.paper import _add_discrete, _add_reproduce
 from mjcomm.cli.runs import _add_eval, _add_quickstart, _add_render, _add_report, _add_train
-from mjcomm.cli.zs import _add_bench, _add_benchmark, cmd_benchmark_compare
+from mjcomm.cli.zs import _add_bench, _add_benchmark, cmd_benchmark_compare, cmd_benchmark_table
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,11 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:2] == ["benchmark", "compare"]:
+    if argv[:2] in (["benchmark", "compare"], ["benchmark", "table"]):
         from mjcomm.zs.benchmark import BenchmarkError
 
+        command = cmd_benchmark_compare if argv[1] == "compare" else cmd_benchmark_table
         try:
-            cmd_benchmark_compare(argv[2:])
+            command(argv[2:])
         except BenchmarkError as e:
             _fail(str(e))
         return

@@ -1,5 +1,5 @@
-"""The benchmark's and the performance subcommands: ``benchmark`` (and ``benchmark compare``) and
-``bench`` (`mjcomm.cli.perf`)."""
+"""The benchmark's and the performance subcommands: ``benchmark`` (with ``benchmark compare`` and
+``benchmark table``) and ``bench`` (`mjcomm.cli.perf`)."""
 
 from __future__ import annotations
 
@@ -84,6 +84,35 @@ def cmd_benchmark_compare(argv: list[str]) -> None:
         atomic_write_json(Path(args.out), R.json_ready(comparison))
 
 
+def cmd_benchmark_table(argv: list[str]) -> None:
+    """``mjcomm benchmark table PATH... [--out DIR]``: the leaderboard of many results."""
+    from mjcomm.zs import leaderboard as L
+
+    p = argparse.ArgumentParser(
+        prog="mjcomm benchmark table",
+        description="Gather benchmark results of one suite and pool into one leaderboard: per "
+        "task, one row per result, the IQM over seeds with its 95%% interval, raw and "
+        "normalised. Prints Markdown; --out also writes table.md and table.html. See "
+        "docs/benchmark.md.",
+    )
+    p.add_argument(
+        "paths",
+        nargs="+",
+        help="results.json files, folders holding one, or folders of such folders (rows in "
+        "the order given)",
+    )
+    p.add_argument("--out", help="write table.md and table.html into this folder")
+    args = p.parse_args(argv)
+    results = L.gather(args.paths)
+    if args.out:
+        text = L.write_leaderboard(
+            Path(args.out), results, "mjcomm benchmark table " + " ".join(args.paths)
+        )
+    else:
+        text = L.leaderboard_markdown(results)
+    print(text, end="")
+
+
 def _add_benchmark(sub) -> None:
     """The ``mjcomm benchmark`` subcommand."""
     p = sub.add_parser(
@@ -93,7 +122,8 @@ def _add_benchmark(sub) -> None:
         "scores SP, CP within the method, CP against the partner pool in both directions, the "
         "external observer both ways, the energy order and the causal check, each also "
         "normalised by best-response receivers; writes results.json, results.md, index.html. "
-        "`mjcomm benchmark compare A B` compares two results. See docs/benchmark.md.",
+        "`mjcomm benchmark compare A B` compares two results, `mjcomm benchmark table PATH...` "
+        "puts many side by side. See docs/benchmark.md.",
     )
     p.add_argument(
         "--method",

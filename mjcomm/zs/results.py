@@ -1,6 +1,7 @@
 """Benchmark results as files and tables: results.json (its schema, reading and writing),
-results.md and index.html, and the comparison of two methods' results
-(`mjcomm benchmark compare`). Nothing here trains or scores; `mjcomm.zs.benchmark` does."""
+results.md and index.html (`markdown_html`, which the leaderboard's page uses too), and the
+comparison of two methods' results (`mjcomm benchmark compare`). Nothing here trains or
+scores; `mjcomm.zs.benchmark` does."""
 
 from __future__ import annotations
 
@@ -49,9 +50,19 @@ LABELS = {
 }
 
 
-def _cell(fig: dict) -> str:
-    lo, hi = fig["ci95"]
-    return f"{fig['iqm']:.3f} [{lo:.3f}, {hi:.3f}]"
+def _number(x: float | None) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+
+def cell(figure: dict | None) -> str:
+    """'IQM [lo, hi]' of one figure: '—' for none (a task not scored), 'n/a' for no value
+    (NaN in memory, null in results.json)."""
+    if figure is None:
+        return "—"
+    if figure.get("iqm") is None or not math.isfinite(figure["iqm"]):
+        return "n/a"
+    lo, hi = figure.get("ci95") or (None, None)
+    return f"{_number(figure['iqm'])} [{_number(lo)}, {_number(hi)}]"
 
 
 def results_markdown(results: dict) -> str:
@@ -80,8 +91,8 @@ def results_markdown(results: dict) -> str:
             "| --- | --- | --- |",
         ]
         for k in METRICS:
-            norm = _cell(m[k]["normalised"]) if "normalised" in m[k] else ""
-            lines.append(f"| {LABELS[k]} | {_cell(m[k])} | {norm} |")
+            norm = cell(m[k]["normalised"]) if "normalised" in m[k] else ""
+            lines.append(f"| {LABELS[k]} | {cell(m[k])} | {norm} |")
         sem = ", ".join(f"{x:.3f}" for x in m["cp"]["sem_per_seed"])
         lines += [
             "",
@@ -106,37 +117,49 @@ def _episodes_line(episodes: dict | None) -> str:
 
 def results_html(results: dict) -> str:
     """index.html: the results tables as a static page (no scripts)."""
-    body = []
-    for line in results_markdown(results).splitlines():
-        if line.startswith("# "):
-            body.append(f"<h1>{html.escape(line[2:])}</h1>")
-        elif line.startswith("## "):
-            body.append(f"<h2>{html.escape(line[3:])}</h2>")
-        elif line.startswith("| ---"):
+    return markdown_html(results_markdown(results), "mjcomm benchmark")
+
+
+def _inline(text: str) -> str:
+    """One line's text as HTML: escaped, with `code` spans."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def markdown_html(markdown: str, title: str) -> str:
+    """A static page (no scripts) of the Markdown these modules write: '# ' and '## ' headings,
+    paragraphs of one line, and tables whose first row (the one before '| ---') is the header."""
+    lines = markdown.splitlines()
+    out, in_table = [], False
+    for i, line in enumerate(lines):
+        if line.startswith("| ---"):
             continue
-        elif line.startswith("|"):
-            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
-            tag = "th" if cells[0] == "figure" else "td"
-            body.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
-        elif line:
-            body.append(f"<p>{html.escape(line)}</p>")
-    text, out, in_table = body, [], False
-    for item in text:
-        if item.startswith("<tr>") and not in_table:
-            out.append("<table>")
-            in_table = True
-        if not item.startswith("<tr>") and in_table:
+        if line.startswith("|"):
+            if not in_table:
+                out.append("<table>")
+                in_table = True
+            header = i + 1 < len(lines) and lines[i + 1].startswith("| ---")
+            tag = "th" if header else "td"
+            cells = [_inline(c.strip()) for c in line.strip().strip("|").split("|")]
+            out.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
+            continue
+        if in_table:
             out.append("</table>")
             in_table = False
-        out.append(item)
+        if line.startswith("# "):
+            out.append(f"<h1>{_inline(line[2:])}</h1>")
+        elif line.startswith("## "):
+            out.append(f"<h2>{_inline(line[3:])}</h2>")
+        elif line:
+            out.append(f"<p>{_inline(line)}</p>")
     if in_table:
         out.append("</table>")
     style = (
-        "body{font-family:sans-serif;max-width:60em;margin:2em auto}"
+        "body{font-family:sans-serif;max-width:80em;margin:2em auto}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.3em .6em}"
     )
     return (
-        "<!doctype html><html><head><meta charset='utf-8'><title>mjcomm benchmark</title>"
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{style}</style></head><body>\n" + "\n".join(out) + "\n</body></html>\n"
     )
 
@@ -228,9 +251,7 @@ def compare_markdown(comparison: dict) -> str:
         " P(B > A): the chance that a seed of B beats a seed of A (ties count half).",
     ]
 
-    def fmt(x):
-        return "nan" if x is None or not math.isfinite(x) else f"{x:.3f}"
-
+    fmt = _number
     for name, t in c["tasks"].items():
         how = "paired by seed" if t["paired"] else "unpaired (other seeds)"
         lines += [
