@@ -2,8 +2,11 @@
 and refuse corruption, a sender that ignores its intent scores at the majority baseline, the
 causal check holds, and results.json validates against its schema."""
 
+import hashlib
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
 
@@ -15,6 +18,8 @@ import pytest
 
 from mjcomm import methods as M
 from mjcomm.evaluation import stats as S
+from mjcomm.game import agents
+from mjcomm.methods import baselines as BL
 from mjcomm.methods.baselines import RandomSender, ScriptedSender
 from mjcomm.zs import benchmark as B
 from mjcomm.zs import pool as PL
@@ -476,3 +481,94 @@ def test_benchmark_table_gathers_results_into_one_leaderboard_a_browser_reads(tm
             cli.main(["benchmark", "table", *map(str, paths)])
         err = capsys.readouterr().err.strip().splitlines()
         assert exit_info.value.code == 2 and len(err) == 1 and needle in err[0], err
+
+
+SIGNAL_DURING_TRAINING = []
+"""Signals `SignalsDuringTraining` sends itself, one per `train` call (empty: none)."""
+
+
+class SignalsDuringTraining(RandomSender):
+    """`random`, but its `train` first sends this process the next signal of
+    `SIGNAL_DURING_TRAINING`: a user's Ctrl-C or ``timeout``'s SIGTERM in the middle of a task."""
+
+    def train(self, task, keys):
+        if SIGNAL_DURING_TRAINING:
+            os.kill(os.getpid(), SIGNAL_DURING_TRAINING.pop(0))
+        return super().train(task, keys)
+
+
+def test_a_benchmark_stopped_by_sigterm_mid_task_resumes_to_the_uninterrupted_results(
+    tmp_path, monkeypatch, capsys
+):
+    """SIGTERM in the middle of a task: the task finishes, its results are written, the run
+    stops there (exit 143, one line that names --resume) with the next task not begun, and
+    `--resume` ends with the results.json of a run never interrupted. Quick: a suite of two
+    tasks on the one-link test arm, and the scoring's receivers and draws (tested above through
+    the CLI) replaced by figures drawn from a hash of the trained receivers, so that the
+    comparison still sees every bit of the training."""
+    from mjcomm import cli
+    from mjcomm.methods.gradient import PAPER_EPISODES
+
+    from .conftest import ARM1
+
+    def measure(task, groups, n_seeds, sizes, key):
+        """`measure`'s arrays, uniform from a seed that hashes the method's receivers."""
+        leaves = jax.tree_util.tree_leaves(groups.agents[0].receiver_params)
+        digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in leaves)).digest()
+        rng = np.random.default_rng(int.from_bytes(digest[:8], "little"))
+        a, n = groups.total, task.n_intents
+        return {
+            "receivers": {
+                g: rng.uniform(0.3, 1, (k, a))
+                for g, k in zip(groups.names, groups.sizes, strict=True)
+            },
+            "best_response": rng.uniform(0.8, 1, a),
+            "best_response_energy": rng.uniform(0.8, 1, a),
+            "observer": {
+                k: rng.uniform(0.3, 1, (1 + n_seeds, a)) for k in ("trajectory", "energy")
+            },
+            "shuffled": rng.uniform(0.3, 0.5, groups.sizes[0]),
+            "energy": rng.uniform(0, 1, (a, n)),
+        }
+
+    monkeypatch.setattr(SC, "fit_receivers", lambda task, groups, n_seeds, sizes, key: n_seeds)
+    monkeypatch.setattr(SC, "measure", measure)
+
+    rules = {"arm": str(ARM1), "horizon": 3, "substeps": 4, "distribution": "zipf",
+             "receiver_input": "trajectory", "energy_weight": 0.5}  # fmt: skip
+    spec = {"n_intents": (2, 3), "rules": rules, "population_size": 10, "episodes": PAPER_EPISODES}
+    monkeypatch.setitem(B.SUITES, "zs-test", spec)
+    tasks = B.suite_tasks("zs-test", 0.001)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    groups = {}
+    for t in tasks:  # untrained agents: the faked scoring reads only the method's receivers
+        arm = t.game.arm
+        sizes = [arm.nq + arm.nv + 1, 8, t.action_size]  # as `random`'s, without its intent
+        senders = jax.vmap(lambda k, sizes=sizes: agents.mlp_init(k, sizes))(keys)
+        untrained = M.Agents(senders, BL.fresh_receivers(t, keys), BL.intentless_sender,
+                             agents.receiver_logits)  # fmt: skip
+        groups[t.name] = [("untrained", [{"method": "untrained"}] * 2, untrained)]
+    pool = tmp_path / "pool"
+    PL.save_pool(pool, "zs-test", tasks, groups)
+    method = "tests.test_benchmark:SignalsDuringTraining"
+    common = ["benchmark", "--method", method, "--suite", "zs-test", "--scale", "0.001",
+              "--seeds", "2", "--pool", str(pool), "--quiet"]  # fmt: skip
+    cli.main([*common, "--out", str(tmp_path / "whole")])
+    whole = json.loads((tmp_path / "whole" / "results.json").read_text())
+    capsys.readouterr()
+    out = tmp_path / "stopped"
+    SIGNAL_DURING_TRAINING[:] = [signal.SIGTERM]
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([*common, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 128 + signal.SIGTERM, err
+    assert "SIGTERM: stopping after this task" in err[0]
+    assert len(err) == 2 and "stopped on request after task n2" in err[1] and "--resume" in err[1]
+    stopped = json.loads((out / "results.json").read_text())
+    assert not stopped["complete"] and list(stopped["tasks"]) == ["n2"]
+    assert stopped["tasks"]["n2"] == whole["tasks"]["n2"]
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handlers are gone again
+    cli.main([*common, "--out", str(out), "--resume"])
+    resumed = json.loads((out / "results.json").read_text())
+    assert resumed["complete"] and resumed["tasks"] == whole["tasks"]
+    assert resumed["episodes"] == whole["episodes"] and len(resumed["resumed"]) == 1

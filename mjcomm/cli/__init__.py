@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm.training.population import SignalStop
     from mjcomm.training.run import RunDirError, TrainingDivergedError, TrainingStoppedError
     from mjcomm.viz.render import RenderError
-    from mjcomm.zs.benchmark import BenchmarkError
+    from mjcomm.zs.benchmark import BenchmarkError, BenchmarkStopped
     from mjcomm.zs.pool import PoolError
 
     _enable_compilation_cache()
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
     except TrainingDivergedError as e:
         print(f"mjcomm: error: {e}", file=sys.stderr)
         sys.exit(EXIT_DIVERGED)
-    except TrainingStoppedError as e:
+    except (TrainingStoppedError, BenchmarkStopped) as e:
         print(f"mjcomm: {e}", file=sys.stderr)
         sys.exit(128 + (args.stop.signum or 2))  # 130 for SIGINT, 143 for SIGTERM
     except KeyboardInterrupt:

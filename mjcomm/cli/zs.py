@@ -37,17 +37,21 @@ def cmd_benchmark(args) -> None:
             "results, or --force to overwrite them"
         )
     started = time.perf_counter()
-    results = B.run_benchmark(
-        args.method,
-        out,
-        suite=args.suite,
-        seeds=args.seeds,
-        scale=args.scale,
-        pool_dir=args.pool,
-        seed=args.seed,
-        progress=None if args.quiet else _announce,
-        resume=args.resume,
-    )
+    # Ctrl-C or SIGTERM: stop after the running task, its results written (again: at once)
+    args.stop.boundary = "this task, with its results written"
+    with args.stop.armed():
+        results = B.run_benchmark(
+            args.method,
+            out,
+            suite=args.suite,
+            seeds=args.seeds,
+            scale=args.scale,
+            pool_dir=args.pool,
+            seed=args.seed,
+            progress=None if args.quiet else _announce,
+            resume=args.resume,
+            stop=args.stop,
+        )
     print(
         f"benchmark: {results['method']['name']} on {results['suite']}, pool"
         f" {results['pool']['hash'][:16]}, {time.perf_counter() - started:.0f} s"

@@ -222,11 +222,18 @@ class SignalStop:
 
     Attributes:
         signum: the number of the signal that asked to stop (None: none did).
+        boundary: where the work stops, for the announcement (`mjcomm benchmark` stops after
+            the running task).
     """
 
-    def __init__(self, announce: Callable[[str], Any] | None = None):
+    def __init__(
+        self,
+        announce: Callable[[str], Any] | None = None,
+        boundary: str = "this chunk, with a checkpoint",
+    ):
         self.signum: int | None = None
         self._announce = announce
+        self.boundary = boundary
 
     def __call__(self) -> bool:
         return self.signum is not None
@@ -237,7 +244,7 @@ class SignalStop:
         self.signum = signum
         if self._announce is not None:
             self._announce(
-                f"{signal.Signals(signum).name}: stopping after this chunk, with a checkpoint "
+                f"{signal.Signals(signum).name}: stopping after {self.boundary} "
                 "(send it again to stop at once)"
             )
 

@@ -119,6 +119,11 @@ def suite_hash(suite: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+class BenchmarkStopped(RuntimeError):
+    """A benchmark stopped on request between two tasks; its results.json holds every finished
+    task, and ``resume`` goes on from it."""
+
+
 def method_keys(seed: int, n_seeds: int, n_pairs: int, task_index: int) -> jax.Array:
     """(S * P, 2) keys of the method's pairs for one task: population s, pair i gets
     fold_in(fold_in(fold_in(PRNGKey(seed), task), s), i)."""
@@ -143,6 +148,7 @@ def run_benchmark(
     progress: Callable[[str], Any] | None = None,
     sizes: Sizes | None = None,
     resume: bool = False,
+    stop: Callable[[], bool] | None = None,
 ) -> dict:
     """Trains ``seeds`` populations of the method on every task of ``suite`` and scores them
     (`score_task`); writes ``out``/results.json, results.md and index.html after every task
@@ -151,10 +157,13 @@ def run_benchmark(
     Args:
         resume: go on from ``out``/results.json, scoring only the tasks it lacks; it must be
             of the same method, suite, seeds, scale, sizes and pool.
+        stop: asked after every task, once its results are written; True with tasks left
+            stops the run there (`BenchmarkStopped`), and ``resume`` goes on from it.
 
     Raises:
         BenchmarkError, mjcomm.methods.MethodError, mjcomm.zs.pool.PoolError: bad input, before
             any training.
+        BenchmarkStopped: ``stop`` answered True after a task, with tasks left.
     """
     if not isinstance(seeds, int) or seeds < 1:
         raise BenchmarkError(f"--seeds {seeds!r}: must be a positive integer")
@@ -184,6 +193,11 @@ def run_benchmark(
         )
         results["complete"] = len(results["tasks"]) == len(tasks)
         write_results(Path(out), results)
+        if stop is not None and stop() and not results["complete"]:
+            raise BenchmarkStopped(
+                f"stopped on request after task {task.name}: {len(results['tasks'])} of"
+                f" {len(tasks)} tasks scored in {out}; the same command with --resume goes on"
+            )
     results["complete"] = True
     write_results(Path(out), results)  # also when a resumed run found every task scored
     return results
