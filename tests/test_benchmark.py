@@ -211,6 +211,24 @@ def test_the_permuted_control_holds_the_scripted_gestures_in_each_pairs_own_orde
     assert "scripted_permuted" in M.registered()
 
 
+def test_results_flag_the_pool_members_made_by_the_benchmarked_method():
+    """results.json counts, per task, the pool's members whose recorded method is the method's
+    own: as the benchmark runs it, or with settings or training rules of their own."""
+    members = [
+        {"method": "frequency", "seed": 0, "trained_under": {}},
+        {"method": "frequency", "method_settings": {"hidden_size": 64}, "trained_under": {}},
+        {"method": "frequency", "trained_under": {"energy_weight": 0.05}},
+        {"method": "paper", "trained_under": {}},
+    ]
+    pool = PL.Pool(None, "0" * 64, "zs-v2", {"n2": [PL.PoolGroup("mlp", members, None)], "n5": []})
+    kin = B.pool_members_of(pool, "frequency")
+    assert kin == {"n2": {"as_run": 1, "variant": 2}, "n5": {"as_run": 0, "variant": 0}}
+    assert B.pool_members_of(pool, "Codebook")["n2"] == {"as_run": 0, "variant": 0}
+    header = {"pool": {"of_this_method": kin}}
+    assert R.pool_kin(header) == "n2 1/2, n5 0/0"
+    assert R.pool_kin({"pool": {"of_this_method": {"n2": {"as_run": 0, "variant": 0}}}}) == ""
+
+
 def test_normalised_scores_leave_out_senders_without_headroom():
     best = np.array([0.9, 0.68, 0.5])  # majority 0.667: only the first sender has headroom
     score = SC.normalised(np.array([0.8, 0.7, 0.6]), best, 0.667)

@@ -229,6 +229,7 @@ def _header(
             "path": pool_dir.name,
             "hash": pool.hash,
             "members": {t: sum(g.agents.size for g in groups) for t, groups in pool.tasks.items()},
+            "of_this_method": pool_members_of(pool, method.name),
         },
         "sizes": dataclasses.asdict(sizes),
         "complete": False,
@@ -238,6 +239,18 @@ def _header(
         "provenance": provenance(),
     }
     return results
+
+
+def pool_members_of(pool: PL.Pool, name: str) -> dict[str, dict[str, int]]:
+    """Per task, how many of the pool's members were made by the method called ``name``:
+    'as_run' with no settings or training rules of their own (the method as the benchmark runs
+    it), 'variant' with some. Their figures are part of every figure against the pool."""
+    counts = {}
+    for task, groups in pool.tasks.items():
+        kin = [m for g in groups for m in g.members if m.get("method") == name]
+        as_run = sum(1 for m in kin if not m.get("method_settings") and not m.get("trained_under"))
+        counts[task] = {"as_run": as_run, "variant": len(kin) - as_run}
+    return counts
 
 
 def _run_task(

@@ -8,7 +8,14 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
-from mjcomm.zs.results import NORMALISED, BenchmarkError, cell, markdown_html, read_results
+from mjcomm.zs.results import (
+    NORMALISED,
+    BenchmarkError,
+    cell,
+    markdown_html,
+    pool_kin,
+    read_results,
+)
 
 COLUMNS = (
     ("sp", "SP"),
@@ -106,17 +113,19 @@ def leaderboard_markdown(results: list[dict], command: str | None = None) -> str
         lines += ["", f"Command: `{command}`."]
     lines += [
         "",
-        "| method | scale | seeds | interval | sender episodes per pair | seconds | commit"
-        " | complete |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| method | scale | seeds | interval | sender episodes per pair | pool members of its"
+        " method (as run/variant) | seconds | commit | complete |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         seconds = sum(s["train"] + s["score"] for s in r.get("seconds", {}).values())
         used = [e["used"] / e["pairs"] for e in r.get("episodes", {}).values()]
         spent = "not recorded" if not used else "/".join(f"{u:.0f}" for u in used)
+        kin = pool_kin(r) or ("none" if "of_this_method" in r["pool"] else "not recorded")
+        commit = r.get("provenance", {}).get("commit", "?")
         lines.append(
             f"| {r['method']['name']} | {r.get('scale', '?')} | {r['seeds']} | {_interval(r)} |"
-            f" {spent} | {seconds:.0f} | `{r.get('provenance', {}).get('commit', '?')[:7]}` |"
+            f" {spent} | {kin} | {seconds:.0f} | `{commit[:7]}` |"
             f" {'yes' if r.get('complete', True) else 'no: `--resume` goes on'} |"
         )
     for name, t in tasks.items():

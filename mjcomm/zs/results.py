@@ -80,6 +80,13 @@ def results_markdown(results: dict) -> str:
         f"Figures: interquartile mean over {r['seeds']} seeds (the mean below 4)"
         f" [{INTERVAL}, 95%]. Normalised: (acc - majority) / (best response - majority).",
     ]
+    kin = pool_kin(r)
+    if kin:
+        lines += [
+            "",
+            f"Pool members made by this method, as run here / with settings or rules of their"
+            f" own: {kin}. Their figures are part of every figure against the pool.",
+        ]
     for name, t in r["tasks"].items():
         m = t["metrics"]
         lines += [
@@ -105,6 +112,15 @@ def results_markdown(results: dict) -> str:
             + _episodes_line(r.get("episodes", {}).get(name)),
         ]
     return "\n".join(lines) + "\n"
+
+
+def pool_kin(results: dict) -> str:
+    """'n2 0/1, n5 0/1, ...': per task, the pool's members made by the results' method, as run
+    / variants ('' when the results record none of them, or predate the record)."""
+    kin = results["pool"].get("of_this_method") or {}
+    if not any(k["as_run"] or k["variant"] for k in kin.values()):
+        return ""
+    return ", ".join(f"{t} {k['as_run']}/{k['variant']}" for t, k in kin.items())
 
 
 def _episodes_line(episodes: dict | None) -> str:
