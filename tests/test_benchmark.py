@@ -381,7 +381,7 @@ def _fake_results(name: str, sp: list, seed: int = 0, suite_hash: str = "0" * 16
     }
 
 
-def test_benchmark_compare_gives_paired_differences_and_refuses_other_suites(tmp_path):
+def test_benchmark_compare_gives_paired_differences_and_refuses_other_suites(tmp_path, capsys):
     """`mjcomm benchmark compare A B`: per task and figure the paired difference of the IQMs
     with its interval and P(B > A), from hand-built per-seed figures; results of another
     suite, or a missing file, are refused with one line."""
@@ -415,13 +415,17 @@ def test_benchmark_compare_gives_paired_differences_and_refuses_other_suites(tmp
     (tmp_path / "c" / "results.json").write_text(
         json.dumps(_fake_results("c", [0.1] * 5, suite_hash="1" * 16))
     )
+    from mjcomm import cli
+
+    capsys.readouterr()
     for args, needle in (
         ((tmp_path / "a", tmp_path / "c"), "different suites"),
         ((tmp_path / "a", tmp_path / "missing"), "does not exist"),
-    ):
-        bad = mjcomm_cli("benchmark", "compare", *args, check=False)
-        assert bad.returncode == 2 and needle in bad.stderr
-        assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
+    ):  # in this process: an exception other than the one-line exit would fail the test
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(["benchmark", "compare", *map(str, args)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert exit_info.value.code == 2 and len(err) == 1 and needle in err[0], err
 
 
 def test_a_later_rule_key_enters_the_rules_only_away_from_its_default():
