@@ -509,14 +509,27 @@ SIGNAL_DURING_TRAINING = []
 """Signals `SignalsDuringTraining` sends itself, one per `train` call (empty: none)."""
 
 
-class SignalsDuringTraining(RandomSender):
-    """`random`, but its `train` first sends this process the next signal of
-    `SIGNAL_DURING_TRAINING`: a user's Ctrl-C or ``timeout``'s SIGTERM in the middle of a task."""
+def untrained_agents(task, keys):
+    """Intent-blind MLP senders and fresh receivers, each pair from its own key: agents that
+    cost no compile to make."""
+    arm = task.game.arm
+    sizes = [arm.nq + arm.nv + 1, 8, task.action_size]  # as `random`'s senders
+    senders = jax.vmap(lambda k: agents.mlp_init(k, sizes))(keys)
+    receivers = BL.fresh_receivers(task, keys)
+    return M.Agents(senders, receivers, BL.intentless_sender, agents.receiver_logits)
+
+
+class SignalsDuringTraining:
+    """Untrained agents from the pairs' keys, made after sending this process the next signal
+    of `SIGNAL_DURING_TRAINING`: a user's Ctrl-C or ``timeout``'s SIGTERM in the middle of a
+    task."""
+
+    name = "untrained"
 
     def train(self, task, keys):
         if SIGNAL_DURING_TRAINING:
             os.kill(os.getpid(), SIGNAL_DURING_TRAINING.pop(0))
-        return super().train(task, keys)
+        return untrained_agents(task, keys)
 
 
 def test_a_benchmark_stopped_by_sigterm_mid_task_resumes_to_the_uninterrupted_results(
@@ -525,9 +538,9 @@ def test_a_benchmark_stopped_by_sigterm_mid_task_resumes_to_the_uninterrupted_re
     """SIGTERM in the middle of a task: the task finishes, its results are written, the run
     stops there (exit 143, one line that names --resume) with the next task not begun, and
     `--resume` ends with the results.json of a run never interrupted. Quick: a suite of two
-    tasks on the one-link test arm, and the scoring's receivers and draws (tested above through
-    the CLI) replaced by figures drawn from a hash of the trained receivers, so that the
-    comparison still sees every bit of the training."""
+    tasks on the one-link test arm, agents made from their keys without training, and the
+    scoring's receivers and draws (tested above through the CLI) replaced by figures drawn from
+    a hash of the method's receivers, so that the comparison sees every bit of them."""
     from mjcomm import cli
     from mjcomm.methods.gradient import PAPER_EPISODES
 
@@ -562,14 +575,8 @@ def test_a_benchmark_stopped_by_sigterm_mid_task_resumes_to_the_uninterrupted_re
     monkeypatch.setitem(B.SUITES, "zs-test", spec)
     tasks = B.suite_tasks("zs-test", 0.001)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    groups = {}
-    for t in tasks:  # untrained agents: the faked scoring reads only the method's receivers
-        arm = t.game.arm
-        sizes = [arm.nq + arm.nv + 1, 8, t.action_size]  # as `random`'s, without its intent
-        senders = jax.vmap(lambda k, sizes=sizes: agents.mlp_init(k, sizes))(keys)
-        untrained = M.Agents(senders, BL.fresh_receivers(t, keys), BL.intentless_sender,
-                             agents.receiver_logits)  # fmt: skip
-        groups[t.name] = [("untrained", [{"method": "untrained"}] * 2, untrained)]
+    groups = {t.name: [("untrained", [{"method": "x"}] * 2, untrained_agents(t, keys))]
+              for t in tasks}  # fmt: skip
     pool = tmp_path / "pool"
     PL.save_pool(pool, "zs-test", tasks, groups)
     method = "tests.test_benchmark:SignalsDuringTraining"
