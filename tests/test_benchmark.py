@@ -167,9 +167,16 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
         assert "Traceback" not in proc.stderr
 
 
-def test_baseline_pairs_are_independent_and_each_comes_from_its_own_key(task):
+def test_baseline_pairs_are_independent_and_each_comes_from_its_own_key():
     """Pair i's parameters and training data derive from keys[i] alone: two keys give two
-    different pairs, and pair 1 trained beside pair 0 equals pair 1 trained alone."""
+    different pairs, and pair 1 trained beside pair 0 equals pair 1 trained alone (on the
+    one-link test arm: the keys' plumbing does not depend on the arm)."""
+    from mjcomm.core import config as C
+
+    from .conftest import ARM1
+
+    rules = {"arm": str(ARM1), "horizon": 3, "substeps": 4, "n_intents": 3}
+    task = M.Task("n3", C.from_dict({**rules, "distribution": "zipf"}), 2560, 2)
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     for method in (ScriptedSender(),):  # `random` fits its receivers the same way
         both = method.train(task, keys)
