@@ -466,23 +466,24 @@ def test_benchmark_table_gathers_results_into_one_leaderboard_a_browser_reads(tm
     from .conftest import headless
 
     runs = tmp_path / "runs"
-    for name, sp in (("zeta", [0.0, 0.1, 0.2, 0.3, 0.4]), ("alpha", [0.5, 0.6, 0.7, 0.8, 0.9])):
+    for name, sp in (("zeta", [0.0, 0.1, 0.2, 0.3, 0.4]), ("scripted", [0.5, 0.6, 0.7, 0.8, 0.9])):
         (runs / name).mkdir(parents=True)
         (runs / name / "results.json").write_text(json.dumps(_fake_results(name, sp)))
     out = tmp_path / "board"
-    cli.main(["benchmark", "table", str(runs / "zeta"), str(runs / "alpha"), "--out", str(out)])
+    cli.main(["benchmark", "table", str(runs / "zeta"), str(runs / "scripted"), "--out", str(out)])
     text = capsys.readouterr().out
     assert text == (out / "table.md").read_text()
-    rows = [line for line in text.splitlines() if line.startswith(("| zeta", "| alpha"))]
+    rows = [line for line in text.splitlines() if line.startswith(("| zeta", "| scripted"))]
     assert len(rows) == 2 * 3  # the overview, the task raw and normalised
-    assert rows[0].startswith("| zeta | ? | 5 |") and rows[1].startswith("| alpha")  # as given
+    assert rows[0].startswith("| zeta | ? | 5 |") and rows[1].startswith("| scripted")  # as given
     iqm_zeta = "0.200 [0.000, 1.000]"  # the middle three of five; the recorded interval
     assert rows[2] == "| zeta | " + " | ".join([iqm_zeta] * 8) + " |"
     assert rows[4] == "| zeta | " + " | ".join([iqm_zeta] * 6) + " |"  # normalised: 6 figures
     assert "## n2: N = ?, majority 0.667, normalised" in text
+    assert "Controls: `scripted`: one code shared by construction" in text  # a built-in control
     cli.main(["benchmark", "table", str(runs)])  # a folder of folders: sorted by name
     by_folder = capsys.readouterr().out
-    assert by_folder.index("| alpha |") < by_folder.index("| zeta |")
+    assert by_folder.index("| scripted |") < by_folder.index("| zeta |")
     cli.main(["benchmark", "table", str(REPO / "eval/results/benchmark/cpu")])
     committed = capsys.readouterr().out
     assert committed.startswith("# Leaderboard: zs-v1") and committed.count("| paper |") == 7

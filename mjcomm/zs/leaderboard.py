@@ -31,6 +31,15 @@ COLUMNS = (
 defines them)."""
 
 
+CONTROLS = {
+    "scripted": "one code shared by construction, so CP should equal SP",
+    "scripted_permuted": "the same gestures with each pair's own intent order, so CP should fall"
+    " toward chance while SP stays",
+}
+"""The built-in controls (`mjcomm.methods.baselines`): rows that show the benchmark tells a
+shared code from private ones."""
+
+
 def gather(paths: Iterable[Path | str]) -> list[dict]:
     """The results behind ``paths``, in the order given: each a results.json, a folder holding
     one, or a folder of such folders (sorted by name, as `eval/benchmark_baselines.py` writes
@@ -128,6 +137,10 @@ def leaderboard_markdown(results: list[dict], command: str | None = None) -> str
             f" {spent} | {kin} | {seconds:.0f} | `{commit[:7]}` |"
             f" {'yes' if r.get('complete', True) else 'no: `--resume` goes on'} |"
         )
+    controls = [f"`{m}`: {CONTROLS[m]}" for m in CONTROLS if any(
+        r["method"]["name"] == m for r in results)]  # fmt: skip
+    if controls:
+        lines += ["", "Controls: " + "; ".join(controls) + "."]
     for name, t in tasks.items():
         n = t.get("rules", {}).get("n_intents", "?")
         for normalised in (False, True):
