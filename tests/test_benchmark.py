@@ -264,7 +264,10 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
         "--suite", "zs-smoke", "--scale", "0.001", "--seeds", "2", "--pool", pool_dir,
         "--out", out,
     )  # fmt: skip
-    assert "n2: SP" in proc.stdout
+    assert (
+        "n2: SP" in proc.stdout
+        and "IQM over 2 seeds [BCa bootstrap over seeds, 95%]" in proc.stdout
+    )
     results = json.loads((out / "results.json").read_text())
     jsonschema.validate(results, R.schema())
     assert results["pool"]["hash"] == PL.load_pool(pool_dir).hash

@@ -26,7 +26,9 @@ def cmd_bench(args) -> None:
 
 
 def cmd_benchmark(args) -> None:
+    from mjcomm.evaluation.stats import INTERVAL
     from mjcomm.zs import benchmark as B
+    from mjcomm.zs.results import cell
 
     out = Path(args.out)
     if args.resume and args.force:
@@ -54,14 +56,14 @@ def cmd_benchmark(args) -> None:
         )
     print(
         f"benchmark: {results['method']['name']} on {results['suite']}, pool"
-        f" {results['pool']['hash'][:16]}, {time.perf_counter() - started:.0f} s"
+        f" {results['pool']['hash'][:16]}, {time.perf_counter() - started:.0f} s; IQM over"
+        f" {results['seeds']} seeds [{INTERVAL}, 95%]"
     )
     for name, task in results["tasks"].items():
         m = task["metrics"]
         print(
-            f"  {name}: SP {m['sp']['iqm']:.3f}  CP {m['cp']['iqm']:.3f}  to pool"
-            f" {m['cp_to_pool']['iqm']:.3f}  from pool {m['cp_from_pool']['iqm']:.3f}"
-            f"  (majority {task['majority']:.3f})"
+            f"  {name}: SP {cell(m['sp'])}  CP {cell(m['cp'])}  to pool {cell(m['cp_to_pool'])}"
+            f"  from pool {cell(m['cp_from_pool'])}  (majority {task['majority']:.3f})"
         )
     print(f"wrote {out / 'results.json'}, results.md, index.html")
 
