@@ -86,16 +86,19 @@ def headless(profile: Path, *args: str, budget_ms: int = 5000) -> subprocess.Com
 TINY = REPO / "tests" / "tiny.toml"
 
 
-def mjcomm_cli(*args, check=True, timeout=900):
-    """Runs ``python -m mjcomm ARGS`` as a user would; returns the CompletedProcess."""
+def mjcomm_cli(*args, check=True, timeout=900, python=None, cwd=None):
+    """Runs ``python -m mjcomm ARGS`` as a user would; returns the CompletedProcess.
+    ``python``: the command before ARGS instead (a list), e.g. one that registers a test suite
+    first (`tests.small_suite`); ``cwd``: the directory it runs in (this one's when None)."""
     import sys
 
     proc = subprocess.run(
-        [sys.executable, "-m", "mjcomm", *map(str, args)],
+        [*(python or [sys.executable, "-m", "mjcomm"]), *map(str, args)],
         capture_output=True,
         text=True,
         env=dict(os.environ),
         timeout=timeout,
+        cwd=cwd,
     )
     if check and proc.returncode != 0:
         raise AssertionError(f"mjcomm {args} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")

@@ -26,17 +26,26 @@ from mjcomm.zs import pool as PL
 from mjcomm.zs import results as R
 from mjcomm.zs import scoring as SC
 
+from . import small_suite
 from .conftest import REPO, mjcomm_cli
 
 
 @pytest.fixture(scope="module")
 def task():
-    return B.suite_tasks("zs-smoke", 0.001, population_size=3)[0]
+    """The one task of `small_suite` (``zs-test``, on the one-link test arm), registered while
+    this module's tests run."""
+    with small_suite.registered() as suite:
+        yield B.suite_tasks(suite, 0.001, population_size=3)[0]
+
+
+def cli_on_test_suite(*args, check=True):
+    """``mjcomm ARGS`` in a new process with ``zs-test`` registered."""
+    return mjcomm_cli(*args, check=check, python=small_suite.PYTHON, cwd=REPO)
 
 
 @pytest.fixture(scope="module")
 def pool_dir(tmp_path_factory, task):
-    """A pool of the smoke task: a scripted sender (2 copies) and 2 intent-blind senders."""
+    """A pool of the test task: a scripted sender (2 copies) and 2 intent-blind senders."""
     out = tmp_path_factory.mktemp("pool")
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     groups = {
@@ -45,7 +54,7 @@ def pool_dir(tmp_path_factory, task):
             ("blind", [{"method": "random"}] * 2, RandomSender().train(task, keys)),
         ]
     }
-    PL.save_pool(out, "zs-smoke", [task], groups, built={"command": "test"})
+    PL.save_pool(out, "zs-test", [task], groups, built={"command": "test"})
     return out
 
 
@@ -54,7 +63,9 @@ import sys, numpy as np, jax, jax.numpy as jnp
 import mjcomm
 from mjcomm.zs import benchmark as B
 from mjcomm.zs import pool as PL
-task = B.suite_tasks("zs-smoke", 0.001, population_size=3)[0]
+from tests import small_suite
+small_suite.register()
+task = B.suite_tasks("zs-test", 0.001, population_size=3)[0]
 pool = PL.load_pool(sys.argv[1], [task])
 obs = jax.random.normal(jax.random.PRNGKey(1), (7, task.sender_observation_size))
 view = jax.random.normal(jax.random.PRNGKey(2), (7, task.view_size))
@@ -109,8 +120,8 @@ def test_corrupted_or_foreign_pool_is_refused(pool_dir, task, tmp_path):
     npz.write_bytes(bytes(data))
     with pytest.raises(PL.PoolError, match="SHA-256"):
         PL.load_pool(bad, [task])
-    proc = mjcomm_cli(
-        "benchmark", "--method", "random", "--suite", "zs-smoke", "--pool", bad,
+    proc = cli_on_test_suite(
+        "benchmark", "--method", "random", "--suite", "zs-test", "--pool", bad,
         "--out", tmp_path / "o", check=False,
     )  # fmt: skip
     assert proc.returncode == 2 and "SHA-256" in proc.stderr
@@ -157,8 +168,8 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
         (f"{REPO}/docs/examples/my_method.py:Missing", "has no attribute 'Missing'"),
         (f"{bad}:WrongShapes", "to (7,), expected"),
     ):
-        proc = mjcomm_cli(
-            "benchmark", "--method", spec, "--suite", "zs-smoke", "--pool", pool_dir,
+        proc = cli_on_test_suite(
+            "benchmark", "--method", spec, "--suite", "zs-test", "--pool", pool_dir,
             "--out", tmp_path / "o", check=False,
         )  # fmt: skip
         assert proc.returncode == 2, proc.stderr
@@ -259,9 +270,9 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     a valid results.json, the causal check, and the pool's intent-blind senders at the
     majority baseline (their receivers can learn only the prior)."""
     out = tmp_path / "bench"
-    proc = mjcomm_cli(
+    proc = cli_on_test_suite(
         "benchmark", "--method", REPO / "docs/examples/my_method.py:Codebook",
-        "--suite", "zs-smoke", "--scale", "0.001", "--seeds", "2", "--pool", pool_dir,
+        "--suite", "zs-test", "--scale", "0.001", "--seeds", "2", "--pool", pool_dir,
         "--out", out,
     )  # fmt: skip
     assert (
@@ -277,7 +288,9 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     assert m["sp"]["iqm"] > maj + 0.2  # each pair reads its own codebook
     assert m["causal_shuffled_sp"]["iqm"] < maj + 0.05  # shuffled messages: the prior alone
     assert abs(t["pool_sp"]["blind"] - maj) < 0.03  # a sender blind to its intent: majority
-    assert t["pool_sp"]["scripted"] > maj + 0.2
+    # the scripted member is read: its gestures of 3 policy steps on the test arm, by the
+    # scoring's receivers at this scale (about 0.82 here, against the blind members' 0.667)
+    assert t["pool_sp"]["scripted"] > maj + 0.1
     # the rules counted the Codebook's receiver episodes: within the budget, and all of it
     spent = results["episodes"]["n2"]
     assert spent["pairs"] == 2 * 3 and 0 < spent["used"] <= spent["pairs"] * spent["budget"]
@@ -292,13 +305,13 @@ def test_external_method_through_the_cli_scores_honestly_and_validates(tmp_path,
     assert results["complete"] and results["tasks"]["n2"]["metrics"]["sp"]["n"] == 2
     # --resume goes on from the results: every task is scored already, nothing is retrained
     method = REPO / "docs/examples/my_method.py:Codebook"
-    common = ("benchmark", "--method", method, "--suite", "zs-smoke", "--scale", "0.001",
+    common = ("benchmark", "--method", method, "--suite", "zs-test", "--scale", "0.001",
               "--pool", pool_dir, "--out", out)  # fmt: skip
-    resumed = mjcomm_cli(*common, "--seeds", "2", "--resume")
+    resumed = cli_on_test_suite(*common, "--seeds", "2", "--resume")
     assert "n2: scored already (--resume)" in resumed.stderr + resumed.stdout
     after = json.loads((out / "results.json").read_text())
     assert after["tasks"] == results["tasks"] and len(after["resumed"]) == 1
-    other = mjcomm_cli(*common, "--seeds", "3", "--resume", check=False)
+    other = cli_on_test_suite(*common, "--seeds", "3", "--resume", check=False)
     assert other.returncode == 2 and "another seeds" in other.stderr
     assert len(other.stderr.strip().splitlines()) == 1
     assert json.loads((out / "results.json").read_text()) == after  # nothing lost
@@ -553,9 +566,6 @@ def test_a_benchmark_stopped_by_sigterm_mid_task_resumes_to_the_uninterrupted_re
     scoring's receivers and draws (tested above through the CLI) replaced by figures drawn from
     a hash of the method's receivers, so that the comparison sees every bit of them."""
     from mjcomm import cli
-    from mjcomm.methods.gradient import PAPER_EPISODES
-
-    from .conftest import ARM1
 
     def measure(task, groups, n_seeds, sizes, key):
         """`measure`'s arrays, uniform from a seed that hashes the method's receivers."""
@@ -580,10 +590,7 @@ def test_a_benchmark_stopped_by_sigterm_mid_task_resumes_to_the_uninterrupted_re
     monkeypatch.setattr(SC, "fit_receivers", lambda task, groups, n_seeds, sizes, key: n_seeds)
     monkeypatch.setattr(SC, "measure", measure)
 
-    rules = {"arm": str(ARM1), "horizon": 3, "substeps": 4, "distribution": "zipf",
-             "receiver_input": "trajectory", "energy_weight": 0.5}  # fmt: skip
-    spec = {"n_intents": (2, 3), "rules": rules, "population_size": 10, "episodes": PAPER_EPISODES}
-    monkeypatch.setitem(B.SUITES, "zs-test", spec)
+    monkeypatch.setitem(B.SUITES, "zs-test", {**small_suite.SPEC, "n_intents": (2, 3)})
     tasks = B.suite_tasks("zs-test", 0.001)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     groups = {t.name: [("untrained", [{"method": "x"}] * 2, untrained_agents(t, keys))]
