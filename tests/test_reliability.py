@@ -42,9 +42,11 @@ def _assert_same_run(a, b):
     assert sa["accuracy_matrix"] == sb["accuracy_matrix"]
 
 
-def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
+def test_sigkill_then_resume_equals_uninterrupted_run(tiny_setup, tiny_run, tmp_path):
     """SIGKILL the training process at a random point after a random number of logged chunks,
-    resume it, and get bit-for-bit the run that was never interrupted.
+    resume it, and get bit-for-bit the run that was never interrupted. (The resume runs in this
+    process, on the compiled trainer; `mjcomm train --resume` in a process of its own is
+    tested below, from a checkpoint of an earlier version.)
 
     The kill point comes from a seed that is printed (shown with a failure) and named in every
     assertion: ``MJCOMM_KILL_SEED=SEED python -m pytest -k sigkill`` replays it."""
@@ -74,7 +76,7 @@ def test_sigkill_then_resume_equals_uninterrupted_run(tiny_run, tmp_path):
     # the resume then starts again from iteration 0 (and drops the orphaned lines)
     manifest = out / "checkpoint.json"
     kept = json.loads(manifest.read_text())["iteration"] if manifest.is_file() else 0
-    mjcomm_cli("train", "--resume", out, "--quiet")
+    R.train_run(None, out, resume=True, progress=False, trainer=tiny_setup[2])
     try:
         _assert_same_run(tiny_run, out)
     except AssertionError as e:
