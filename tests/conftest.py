@@ -31,38 +31,6 @@ def check_jit(fun, **kwargs):
 REPO = Path(__file__).resolve().parents[1]
 ARM1 = REPO / "tests" / "assets" / "arm1.xml"
 
-SLOWEST_FIRST = (
-    "test_quickstart.py",
-    "test_reliability.py",
-    "test_benchmark.py",
-    "test_linalg.py",
-    "test_grad.py",
-    "test_bench.py",
-    "test_game.py",
-    "test_budget.py",
-    "test_ppo.py",
-    "test_render.py",
-    "test_assignment.py",
-    "test_sharding.py",
-    "test_episodes.py",
-    "test_cli.py",
-    "test_grid.py",
-    "test_envs.py",
-    "test_discrete.py",
-)
-"""The test files that take longest (worker seconds with an empty cache on 2 cores, about 290 s
-down to 65 s), slowest first. The two workers take files in the order collected
-(``--no-loadscope-reorder``), one at a time as each finishes one, so this order lets the
-short files fill the end: by the measured times, about 140 s of wall time less than xdist's
-own order (most tests first), which starts the quickstart's 290 s last."""
-
-
-def pytest_collection_modifyitems(items: list) -> None:
-    """Puts the files of `SLOWEST_FIRST` first, in its order; the rest, and the tests within a
-    file, keep pytest's order."""
-    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
-
 
 @pytest.fixture(scope="session")
 def arm():
