@@ -34,10 +34,13 @@ ARM1 = REPO / "tests" / "assets" / "arm1.xml"
 
 @pytest.fixture(scope="session")
 def arm():
-    """The bundled arm4, for tests of the physics itself (C MuJoCo, gradients, energy, price)."""
+    """The bundled arm4, for tests of the physics itself (C MuJoCo, gradients, energy, price).
+    Loaded in float32 whichever test asks first: a module's x64 fixture stays on for its later
+    tests, and an arm made there would be float64 for every test after it."""
     from mjcomm.physics.arm import load_arm
 
-    return load_arm("arm4")
+    with jax.enable_x64(False):
+        return load_arm("arm4")
 
 
 @pytest.fixture(scope="session")
