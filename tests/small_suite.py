@@ -10,23 +10,20 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-from mjcomm.methods.gradient import PAPER_EPISODES
 from mjcomm.zs import benchmark as B
 
 NAME = "zs-test"
+SMOKE = B.SUITES["zs-smoke"]
 SPEC = {
-    "n_intents": (2,),
+    **SMOKE,
     "rules": {
+        **SMOKE["rules"],
         "arm": str(Path(__file__).parent / "assets" / "arm1.xml"),
         "horizon": 3,
         "substeps": 4,
-        "distribution": "zipf",
-        "receiver_input": "trajectory",
-        "energy_weight": 0.5,
     },
-    "population_size": 10,
-    "episodes": PAPER_EPISODES,
 }
+"""``zs-smoke`` with the test arm and 3 policy steps of 4 substeps."""
 
 
 def register() -> None:
