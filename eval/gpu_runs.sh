@@ -11,7 +11,10 @@
 #                                     # resumable: one call must fit it), then
 #   bash eval/gpu_runs.sh baselines   # every built-in method on zs-v2 against it (resumes)
 #
-# Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md). What a stage
+# Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md), with
+# MJCOMM_COMMIT=<the commit run> in front where that machine's copy of the repository carries
+# stale git metadata (a synced working tree): every provenance record and calls.jsonl then name
+# it instead of the stale HEAD (`mjcomm.core.checkpoint.git_commit`). What a stage
 # made is packed into $OUT (when set) so that it comes back: small files in one tarball, the
 # populations in tarballs of at most 15 MiB.
 set -uo pipefail
@@ -22,7 +25,7 @@ mkdir -p "$root"
 log="$root/calls.jsonl"
 t0=$(date +%s)
 gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1)
-commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
+commit=${MJCOMM_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}
 case "$stage" in
   reproduce)
     out="$root/reproduce"
