@@ -456,3 +456,34 @@ def test_stored_files_get_the_umask_mode_and_the_umask_is_never_changed(tmp_path
     for name in ("a.json", "p.npz", "p.json"):
         assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~mask, name
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "p.json", "p.npz"]
+
+
+def test_git_commit_is_dirty_for_code_changes_but_not_for_committed_results(tmp_path, monkeypatch):
+    """A hand-built checkpoint: a change to a tracked file of the code marks the commit
+    ``+dirty``; a change under eval/results (a recipe rewriting its committed leaderboard) and
+    an untracked file do not."""
+    monkeypatch.delenv("MJCOMM_COMMIT", raising=False)
+    src = tmp_path / "mjcomm" / "core"
+    src.mkdir(parents=True)
+    (src / "code.py").write_text("x = 1\n")
+    results = tmp_path / "eval" / "results"
+    results.mkdir(parents=True)
+    (results / "table.md").write_text("| a |\n")
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "start")
+    head = subprocess.run(
+        ["git", "-C", str(tmp_path), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    assert ckpt.git_commit(src) == head
+    (results / "table.md").write_text("| a |\n| b |\n")
+    (tmp_path / "untracked.txt").write_text("new\n")
+    assert ckpt.git_commit(src) == head
+    (src / "code.py").write_text("x = 2\n")
+    assert ckpt.git_commit(src) == head + "+dirty"
+    monkeypatch.setenv("MJCOMM_COMMIT", "abc123")
+    assert ckpt.git_commit(src) == "abc123"

@@ -234,15 +234,23 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def git_commit() -> str:
-    """The commit of the mjcomm source tree, with ``+dirty`` for local changes; else 'unknown'.
+RESULTS_DIR = "eval/results"
+"""Where the repository keeps committed results: changes there are outputs, not code, so
+`git_commit` leaves them out of its ``+dirty`` check (a recipe that rewrites a committed
+leaderboard after each method would otherwise record its own output as local changes)."""
+
+
+def git_commit(src: Path | None = None) -> str:
+    """The commit of the mjcomm source tree (the git checkout holding ``src``, default this
+    package), with ``+dirty`` for local changes to tracked files outside `RESULTS_DIR`; else
+    'unknown'.
 
     ``MJCOMM_COMMIT``, when set, is recorded instead: for a copy of the tree whose git
     metadata is missing or stale (e.g. files synced to a remote machine).
     """
     if os.environ.get("MJCOMM_COMMIT"):
         return os.environ["MJCOMM_COMMIT"]
-    src = Path(__file__).resolve().parent
+    src = Path(src) if src is not None else Path(__file__).resolve().parent
     try:
         rev = subprocess.run(
             ["git", "-C", str(src), "rev-parse", "HEAD"],
@@ -251,8 +259,10 @@ def git_commit() -> str:
             timeout=10,
             check=True,
         ).stdout.strip()
+        # tracked files only, and none under RESULTS_DIR
+        status = ["status", "--porcelain", "--untracked-files=no", "--"]
         dirty = subprocess.run(
-            ["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", str(src), *status, f":(top,exclude){RESULTS_DIR}"],
             capture_output=True,
             text=True,
             timeout=10,
