@@ -489,8 +489,8 @@ def play(
             traj, arm.timestep, c.energy_kind, arm.dof_inertia, c.negative_torque_cost
         )
 
-    # every episode starts still at the start pose; the start state goes in batched (`rollout`)
-    # and plus a zero computed from the sender's parameters: the scans' carry then depends on
+    # every episode starts still at the start pose; the start state goes in batched (`rollout`),
+    # plus a zero computed from the sender's parameters: the scans' carry then depends on
     # them from the first step, as it does after it, so JAX's fixpoints over which carries are
     # batched over pairs (vmap) and which have a tangent (grad) hold at their first pass instead
     # of tracing every scan body again (the quickstart's training chunk traced in 26 s instead
