@@ -3,13 +3,17 @@
 # last one stopped (on the same warm machine: its outputs sit in the git-ignored runs/gpu/).
 #
 #   bash eval/gpu_runs.sh reproduce   # stage 1: `mjcomm reproduce` (everything), SIGTERM at 510 s, then --resume
-#   bash eval/gpu_runs.sh bench       # stage 2: `mjcomm bench` at the paper's shape
+#   bash eval/gpu_runs.sh bench       # stage 2: `mjcomm bench` at the paper's shape (PAIRS=10,
+#                                     # LINALG=fused_batch_last; PAIRS=210: the reproduction's grid)
 #   bash eval/gpu_runs.sh rules       # the energy issue's GPU confirmation: the rules study at
 #                                     # --scale gpu, N = 2, 5, 10, 10 pairs per population
-#                                     # (ARM=arm4_notwist, VIEW=positions, PAIRS=...)
-#   bash eval/gpu_runs.sh pool        # stages 3-4: the zs-v2 pool at SCALE (default 0.05; not
-#                                     # resumable: one call must fit it), then
-#   bash eval/gpu_runs.sh baselines   # every built-in method on zs-v2 against it (resumes)
+#                                     # (ARM=arm4_notwist, VIEW=positions, PAIRS=..., SETS="k=v ..."
+#                                     # with TAG=name for its folder), then eval/shared_codes.py
+#                                     # and eval/mirror_cp.py on its runs
+#   bash eval/gpu_runs.sh pool        # stages 3-4: the zs-v2 pool at SCALE (default 0.02: 509 s on
+#                                     # one H200; not resumable: one call must fit it), then
+#   bash eval/gpu_runs.sh baselines   # every built-in method on zs-v2 against it (resumes;
+#                                     # POOL=DIR for another pool, SCALE its scale)
 #
 # Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md), with
 # MJCOMM_COMMIT=<the commit run> in front where that machine's copy of the repository carries
@@ -37,30 +41,45 @@ case "$stage" in
   bench)
     out="$root/bench"
     mkdir -p "$out"
-    timeout -s TERM -k 30 "$limit" python -m mjcomm bench --pairs 10 --batch 1024 --out "$out/bench_paper.json" 2>&1 | tee -a "$root/bench_console.txt"
+    pairs=${PAIRS:-10}; linalg=${LINALG:-fused_batch_last}
+    bargs=(--pairs "$pairs" --batch 1024 --linalg "$linalg" --out "$out/bench_p${pairs}_${linalg}.json")
+    [ "$pairs" -gt 10 ] && bargs+=(--skip-sequential)  # P single-pair steps would take minutes
+    timeout -s TERM -k 30 "$limit" python -m mjcomm bench "${bargs[@]}" 2>&1 | tee -a "$root/bench_console.txt"
     rc=${PIPESTATUS[0]}
     ;;
   rules)
     arm=${ARM:-arm4}; view=${VIEW:-positions_rotations}
-    out="$root/rules_${arm}_${view}"
+    out="$root/rules_${arm}_${view}${TAG:+_$TAG}"
     # 10 pairs per population: at the CPU scale one pair in 6 took the others' mirror image
     args=(--study rules --scale gpu --n-intents 2 5 10 --out "$out" --set "arm=$arm" --set "view=$view"
           --set "population_size=${PAIRS:-10}")
+    for kv in ${SETS:-}; do args+=(--set "$kv"); done  # e.g. SETS="other_play=mirror" TAG=otherplay
     [ -d "$out" ] && args+=(--resume)
     timeout -s TERM -k 30 "$limit" python eval/grounding.py "${args[@]}" 2>&1 | tee -a "$root/rules_console.txt"
     rc=${PIPESTATUS[0]}
+    if [ "$rc" -eq 0 ]; then  # which pairs share a code, and whether the blocks are mirror images
+      python eval/shared_codes.py "$out"/runs/* --out "$out/shared_codes.json" | tee -a "$root/rules_console.txt"
+      left=$((limit - $(date +%s) + t0))
+      if [ "$left" -gt 60 ]; then
+        timeout -s TERM -k 30 "$left" python eval/mirror_cp.py "$out"/runs/*_lam0.1 "$out"/runs/*_lam1 \
+          --out "$out/mirror_cp.json" 2>&1 | tee -a "$root/rules_console.txt"
+      else
+        echo "mirror_cp: $left s left of $limit: run this stage again (the study resumes as done)" | tee -a "$root/rules_console.txt"
+      fi
+    fi
     ;;
   pool)
-    scale=${SCALE:-0.05}
+    scale=${SCALE:-0.02}
     out="$root/pool-zs-v2"
     [ -f "$out/manifest.json" ] || rm -rf "$out"
     timeout -s TERM -k 30 "$limit" python train/build_pool.py --suite zs-v2 --scale "$scale" --out "$out" 2>&1 | tee -a "$root/pool_console.txt"
     rc=${PIPESTATUS[0]}
     ;;
   baselines)
-    scale=${SCALE:-0.05}
+    scale=${SCALE:-0.02}
     out="$root/baselines-zs-v2"
-    timeout -s TERM -k 30 "$limit" python eval/benchmark_baselines.py --suite zs-v2 --scale "$scale" --pool "$root/pool-zs-v2" --out "$out" --resume 2>&1 | tee -a "$root/baselines_console.txt"
+    pool=${POOL:-$root/pool-zs-v2}  # or a committed one: eval/results/gpu_stages_h200_61ddc58/pool-zs-v2 (scale 0.02)
+    timeout -s TERM -k 30 "$limit" python eval/benchmark_baselines.py --suite zs-v2 --scale "$scale" --pool "$pool" --out "$out" --resume 2>&1 | tee -a "$root/baselines_console.txt"
     rc=${PIPESTATUS[0]}
     ;;
   *) echo "unknown stage '$stage': use reproduce, bench, rules, pool or baselines" >&2; exit 2 ;;
@@ -73,8 +92,8 @@ if [ -n "${OUT:-}" ]; then
   if [ -f "$root/pool-zs-v2/manifest.json" ]; then
     tar czf "$OUT/pool-zs-v2.tar.gz" -C "$root" pool-zs-v2  # its .npz files too (about 2-5 MB)
   fi
-  if ls "$root"/reproduce/runs/*/population* >/dev/null 2>&1; then
-    tar cf - "$root"/reproduce/runs/*/population* | split -b 15M - "$OUT/populations.tar.part-"
+  if ls "$root"/*/runs/*/population* >/dev/null 2>&1; then  # reproduce's and the rules studies'
+    tar cf - "$root"/*/runs/*/population* | split -b 15M - "$OUT/populations.tar.part-"
   fi
 fi
 exit "$rc"

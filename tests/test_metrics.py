@@ -36,6 +36,31 @@ def test_cp_sem_counts_senders_not_entries():
     assert np.isnan(M.cp_stats(np.eye(2))["cp_sem"])  # two pairs: no jackknife
 
 
+def test_shared_codes_finds_two_mirror_blocks_and_a_silent_pair():
+    """Five pairs, N = 2 (majority 2/3): pairs 0, 2, 3 share one code, 1 and 4 its mirror image
+    (they read the others' intents swapped, accuracy 0.1), and a sixth pair stays at rest."""
+    code = np.array([0, 1, 0, 0, 1, 2])  # 2: the silent pair
+    a = np.where(code[:, None] == code[None, :], 0.99, 0.1)
+    a[5, :] = a[:, 5] = 2 / 3  # at rest: every receiver reads the majority
+    a[5, 5] = 0.68  # its SP beats the majority by less than min_gain
+    s = M.shared_codes(a, majority=2 / 3)
+    assert s["blocks"] == [[0, 2, 3], [1, 4]] and s["silent"] == [5]
+    assert_allclose(s["block_cp"], [0.99, 0.99])
+    assert_allclose(s["between_cp"], 0.1)
+    # one pair that reads the others only halfway (0.8 < (2/3 + 0.99) / 2 = 0.828) stands alone
+    a2 = a.copy()
+    a2[3, :3] = a2[:3, 3] = 0.8
+    a2[3, 3] = 0.99
+    s2 = M.shared_codes(a2, majority=2 / 3)
+    assert s2["blocks"] == [[0, 2], [1, 4], [3]]
+    assert np.isnan(s2["block_cp"][2])
+    # a chain: 0 reads 1 and 1 reads 2, 0 and 2 do not: one block, its CP the mean of all six
+    chain = np.array([[1.0, 0.95, 0.2], [0.95, 1.0, 0.95], [0.2, 0.95, 1.0]])
+    s3 = M.shared_codes(chain, majority=0.5)
+    assert s3["blocks"] == [[0, 1, 2]] and np.isnan(s3["between_cp"])
+    assert_allclose(s3["block_cp"][0], (4 * 0.95 + 2 * 0.2) / 6)
+
+
 @pytest.mark.parametrize("n_actors, n_folds", [(10, 5), (4, 5), (7, 3)])
 def test_folds_are_disjoint_and_cover_every_actor_once(n_actors, n_folds):
     folds = M.observer_folds(n_actors, n_folds, seed=3)

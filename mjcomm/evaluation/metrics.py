@@ -107,6 +107,61 @@ def cp_stats(matrix: np.ndarray) -> dict:
     }
 
 
+def shared_codes(matrix: np.ndarray, majority: float, min_gain: float = 0.05) -> dict:
+    """Which pairs of a population hold one code: blocks of pairs that read each other.
+
+    Pairs i and j share a code when each reads the other's sender above the midpoint between
+    the majority baseline and the lower of their two SPs:
+    ``min(A[i, j], A[j, i]) > (majority + min(A[i, i], A[j, j])) / 2``. The blocks are the
+    connected components of that relation, so a block's members need not all read each other
+    directly. A pair whose SP does not beat the majority by ``min_gain`` says nothing and is
+    listed as silent, in no block.
+
+    Args:
+        matrix: (P, P) accuracy, sender i (rows) read by receiver j (columns).
+        majority: the accuracy of always guessing the most frequent intent.
+        min_gain: how far above the majority a pair's SP must be for it to count as speaking.
+
+    Returns:
+        ``blocks``: lists of pair indices, largest first (ties by first index);
+        ``block_cp``: the mean off-diagonal accuracy within each block (NaN for a block of one);
+        ``between_cp``: the mean accuracy between the two largest blocks, both directions (NaN
+        with fewer than two); ``silent``: the pairs that say nothing.
+    """
+    a = np.asarray(matrix, dtype=np.float64)
+    p = a.shape[0]
+    sp = np.diag(a)
+    speaking = [i for i in range(p) if sp[i] > majority + min_gain]
+    label = {}
+    blocks = []
+    for start in speaking:
+        if start in label:
+            continue
+        label[start] = len(blocks)
+        block, stack = [start], [start]
+        while stack:
+            i = stack.pop()
+            for j in speaking:
+                if j not in label and min(a[i, j], a[j, i]) > (majority + min(sp[i], sp[j])) / 2:
+                    label[j] = label[start]
+                    block.append(j)
+                    stack.append(j)
+        blocks.append(sorted(block))
+    blocks.sort(key=lambda b: (-len(b), b[0]))
+    block_cp = [cp_mean(a[np.ix_(b, b)]) for b in blocks]
+    between = float("nan")
+    if len(blocks) >= 2:
+        b0, b1 = blocks[0], blocks[1]
+        across = [a[np.ix_(b0, b1)].ravel(), a[np.ix_(b1, b0)].ravel()]
+        between = float(np.concatenate(across).mean())
+    return {
+        "blocks": blocks,
+        "block_cp": block_cp,
+        "between_cp": between,
+        "silent": [i for i in range(p) if i not in label],
+    }
+
+
 class Evaluation:
     """The full evaluation (what `mjcomm eval` writes to eval.json) of R runs at once, its
     programs lowered and compiling before the trained parameters exist.
