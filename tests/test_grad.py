@@ -21,10 +21,10 @@ def x64():
 
 
 def test_rollout_gradient_matches_central_differences(x64):
-    """Without remat here; the game-loss test below goes through the default remat=True, so
-    both backward passes are checked against finite differences (remat changes no value).
-    The bundled arm4's physics here; the game-loss test composes the same step on the test
-    arm."""
+    """With remat (the default of training) here, on the bundled arm4's physics; the game-loss
+    test below composes the same step on the test arm without remat, so both backward passes
+    are checked against finite differences (remat changes no value). arm4's float64 gradient
+    compiles in about half the time with remat as without (27 s against 46 s on 2 cores)."""
     arm = A.load_arm("arm4")  # loaded under x64: the MJX model is float64
     assert arm.model.body_mass.dtype == jnp.float64
     rng = np.random.default_rng(0)
@@ -32,7 +32,7 @@ def test_rollout_gradient_matches_central_differences(x64):
     w = jnp.asarray(rng.normal(size=(3, arm.n_joints, 6)))
 
     def loss(tq):
-        traj = A.rollout(arm, lambda t, qpos, qvel: tq[t], tq.shape[0], 3, remat=False)
+        traj = A.rollout(arm, lambda t, qpos, qvel: tq[t], tq.shape[0], 3, remat=True)
         view = jnp.concatenate([traj.joint_pos, traj.joint_rot], axis=-1)
         return jnp.sum(w * view) + 1e-3 * E.energy(traj, arm.timestep)
 
@@ -53,8 +53,9 @@ def test_rollout_gradient_matches_central_differences(x64):
 
 def test_game_loss_gradient_matches_directional_differences(x64):
     """The whole pair loss (sender -> physics -> noisy view -> receiver -> CE + lambda energy),
-    differentiated with respect to sender and receiver parameters, on the test arm (arm4's
-    physics gradient is checked above; this checks what the game composes around it)."""
+    differentiated with respect to sender and receiver parameters, on the test arm and without
+    remat (arm4's physics gradient is checked above, with remat; this checks what the game
+    composes around it, and the backward pass that keeps every step's intermediates)."""
     cfg = C.from_dict(
         dict(
             n_intents=3,
@@ -66,6 +67,7 @@ def test_game_loss_gradient_matches_directional_differences(x64):
             energy_weight=0.3,
             iterations=1,
             log_every=1,
+            remat=False,
         )
     )
     arm = A.load_arm(REPO / "tests" / "assets" / "arm1.xml")
