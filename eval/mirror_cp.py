@@ -16,7 +16,6 @@ what CP would be if the pairs had agreed on that convention.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -24,8 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjcomm.cli.common import trained_runs_args
-from mjcomm.core import checkpoint as ckpt
+from mjcomm.cli.common import trained_runs_args, write_recipe_json
 from mjcomm.core.intents import sample_intents
 from mjcomm.game import agents
 from mjcomm.game import loss as GL
@@ -123,9 +121,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{d}: CP {s['cp']:.3f} as trained, {s['cp_aligned']:.3f} with the pairs in")
         print(f"  the mirror images {', '.join(s['images'])}")
     if args.out:
-        out["command"] = " ".join(["python eval/mirror_cp.py", *(argv or sys.argv[1:])])
-        out["provenance"] = ckpt.provenance()
-        args.out.write_text(json.dumps(out, indent=1) + "\n")
+        write_recipe_json(args.out, "eval/mirror_cp.py", argv, out)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-from mjcomm.core import checkpoint as ckpt
+from mjcomm.cli.common import write_recipe_json
 from mjcomm.evaluation.metrics import shared_codes
 
 
@@ -45,9 +45,7 @@ def main(argv: list[str] | None = None) -> None:
             f"between the two largest {s['between_cp']:.3f}"
         )
     if args.out:
-        out["command"] = " ".join(["python eval/shared_codes.py", *(argv or sys.argv[1:])])
-        out["provenance"] = ckpt.provenance()
-        args.out.write_text(json.dumps(out, indent=1) + "\n")
+        write_recipe_json(args.out, "eval/shared_codes.py", argv, out)
 
 
 if __name__ == "__main__":

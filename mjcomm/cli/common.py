@@ -132,6 +132,19 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def write_recipe_json(path: Path, script: str, argv: list[str] | None, figures: dict) -> None:
+    """Writes a recipe's figures to ``path`` as JSON, with the command that made them
+    (``python SCRIPT`` and ``argv``, or the process's own arguments when None) and the
+    provenance (`mjcomm.core.checkpoint.provenance`: commit, machine, versions)."""
+    import json
+
+    from mjcomm.core import checkpoint as ckpt
+
+    command = " ".join([f"python {script}", *(sys.argv[1:] if argv is None else argv)])
+    record = {**figures, "command": command, "provenance": ckpt.provenance()}
+    path.write_text(json.dumps(record, indent=1) + "\n")
+
+
 def trained_runs_args(
     tool: str, description: str, episodes: int, episodes_help: str, argv: list[str] | None
 ) -> argparse.Namespace:
