@@ -29,43 +29,6 @@ def check_jit(fun, **kwargs):
 
 
 REPO = Path(__file__).resolve().parents[1]
-
-# The test files that take longest, slowest first, in seconds of tests on 2 CPU cores with an
-# empty compilation cache (`pytest --durations=0`, summed per file; AMD EPYC, 2026-12-22).
-# `pytest_collection_modifyitems` puts them first so that the two workers of `--dist loadfile`
-# (with `--no-loadscope-reorder`) take the longest files first and end together; xdist's own
-# order (most tests first) left the one-test quickstart for last, with the other worker idle
-# for two of its three minutes. A stale figure only costs balance, never a test.
-FILE_SECONDS = {
-    "test_quickstart.py": 176,
-    "test_benchmark.py": 149,
-    "test_reliability.py": 143,
-    "test_linalg.py": 112,
-    "test_grad.py": 99,
-    "test_bench.py": 95,
-    "test_game.py": 83,
-    "test_cli.py": 79,
-    "test_ppo.py": 73,
-    "test_episodes.py": 72,
-    "test_assignment.py": 72,
-    "test_render.py": 70,
-    "test_budget.py": 66,
-    "test_sharding.py": 64,
-    "test_envs.py": 59,
-    "test_grid.py": 54,
-    "test_discrete.py": 40,
-    "test_reproduce.py": 35,
-    "test_price.py": 34,
-    "test_arm.py": 24,
-}
-
-
-def pytest_collection_modifyitems(items):
-    """Longest test files first (`FILE_SECONDS`), the rest after them in their own order."""
-    # a stable sort: each file's tests keep their order
-    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))
-
-
 ARM1 = REPO / "tests" / "assets" / "arm1.xml"
 
 
