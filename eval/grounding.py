@@ -331,7 +331,20 @@ def method_of(row: dict) -> str:
         settings["intent_assignment"] = row["intent_assignment"]
     if row.get("curriculum_credit", "all") != "all":
         settings["curriculum_credit"] = row["curriculum_credit"]
-    return next(m for m, over in METHODS.items() if over == settings)
+    match = next((m for m, over in METHODS.items() if over == settings), None)
+    if match is not None:
+        return match
+    # a study's --set changed a method's own key (e.g. other_play=mirror on the rules methods):
+    # the closest method with what differs from it
+    defaults = {"intent_assignment": "learned", "curriculum_credit": "all"}
+    ours = {**defaults, **settings}
+
+    def differing(over: dict) -> list[str]:
+        theirs = {**defaults, **over}
+        return [f"{k}={v}" for k, v in sorted(ours.items()) if theirs.get(k) != v]
+
+    name, over = min(METHODS.items(), key=lambda item: len(differing(item[1])))
+    return " + ".join([name, *differing(over)])
 
 
 def beside_paper(rows: list[dict]) -> str:

@@ -48,6 +48,11 @@ def test_each_study_is_one_valid_grid_of_the_variants_it_names():
     row = {**over, "action_noise": "disturbance"}
     assert grounding.method_of(row) == "newest_frequency_disturbance"
     assert grounding.method_of({**row, "curriculum_credit": "all"}) == "frequency_disturbance"
+    # a --set on a method's own key: the exact method where there is one, else the closest
+    mirrored = {**row, "curriculum_credit": "all", "other_play": "mirror"}
+    assert grounding.method_of(mirrored) == "mirror_frequency_disturbance"
+    paper = {**grounding.METHODS["paper"], "other_play": "mirror"}
+    assert grounding.method_of(paper) == "paper + other_play=mirror"
 
 
 @pytest.mark.parametrize(
