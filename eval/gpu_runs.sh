@@ -57,7 +57,11 @@ case "$stage" in
     [ -d "$out" ] && args+=(--resume)
     timeout -s TERM -k 30 "$limit" python eval/grounding.py "${args[@]}" 2>&1 | tee -a "$root/rules_console.txt"
     rc=${PIPESTATUS[0]}
-    if [ "$rc" -eq 0 ]; then  # which pairs share a code, and whether the blocks are mirror images
+    runs=$(ls -d "$out"/runs/*/ 2>/dev/null | wc -l)
+    evals=$(ls "$out"/runs/*/eval.json 2>/dev/null | wc -l)
+    # once every run is evaluated (even if the table step failed): which pairs share a code,
+    # and whether the blocks are mirror images
+    if [ "$runs" -gt 0 ] && [ "$evals" -eq "$runs" ]; then
       python eval/shared_codes.py "$out"/runs/* --out "$out/shared_codes.json" | tee -a "$root/rules_console.txt"
       left=$((limit - $(date +%s) + t0))
       if [ "$left" -gt 60 ]; then
