@@ -317,30 +317,29 @@ def rules_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+METHOD_KEY_DEFAULTS = {
+    "intent_weighting": "prior",
+    "other_play": "none",
+    "intent_assignment": "learned",
+    "curriculum_credit": "all",
+}
+"""The method keys a row written before they existed trained with (and `_method` leaves out
+where they take these values)."""
+
+
 def method_of(row: dict) -> str:
     """The `METHODS` name of a row's training (action noise, intent curriculum, weighting,
-    other-play, assignment and credit; a row written before the last four existed trained with
-    'prior', 'none', 'learned' and 'all')."""
-    settings = {
+    other-play, assignment and credit; `METHOD_KEY_DEFAULTS` where the row lacks a key). A row
+    whose method a study's ``--set`` changed (e.g. other_play=mirror on the rules methods) is
+    named after the closest method with what differs from it: 'paper + other_play=mirror'."""
+    ours = {
         "action_noise": row["action_noise"],
         "intent_curriculum": row["intent_curriculum"],
-        "intent_weighting": row.get("intent_weighting", "prior"),
-        "other_play": row.get("other_play", "none"),
+        **{k: row.get(k, v) for k, v in METHOD_KEY_DEFAULTS.items()},
     }
-    if row.get("intent_assignment", "learned") != "learned":
-        settings["intent_assignment"] = row["intent_assignment"]
-    if row.get("curriculum_credit", "all") != "all":
-        settings["curriculum_credit"] = row["curriculum_credit"]
-    match = next((m for m, over in METHODS.items() if over == settings), None)
-    if match is not None:
-        return match
-    # a study's --set changed a method's own key (e.g. other_play=mirror on the rules methods):
-    # the closest method with what differs from it
-    defaults = {"intent_assignment": "learned", "curriculum_credit": "all"}
-    ours = {**defaults, **settings}
 
     def differing(over: dict) -> list[str]:
-        theirs = {**defaults, **over}
+        theirs = {**METHOD_KEY_DEFAULTS, **over}
         return [f"{k}={v}" for k, v in sorted(ours.items()) if theirs.get(k) != v]
 
     name, over = min(METHODS.items(), key=lambda item: len(differing(item[1])))
