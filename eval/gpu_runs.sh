@@ -65,7 +65,8 @@ case "$stage" in
       python eval/shared_codes.py "$out"/runs/* --out "$out/shared_codes.json" | tee -a "$root/rules_console.txt"
       left=$((limit - $(date +%s) + t0))
       if [ "$left" -gt 60 ]; then
-        timeout -s TERM -k 30 "$left" python eval/mirror_cp.py "$out"/runs/*_lam0.1 "$out"/runs/*_lam1 \
+        # the lambdas at which the pairs speak (the rules study's grid is 0.01, 0.1, 1, 10)
+        timeout -s TERM -k 30 "$left" python eval/mirror_cp.py "$out"/runs/*_lam0.01 "$out"/runs/*_lam0.1 \
           --out "$out/mirror_cp.json" 2>&1 | tee -a "$root/rules_console.txt"
       else
         echo "mirror_cp: $left s left of $limit: run this stage again (the study resumes as done)" | tee -a "$root/rules_console.txt"
