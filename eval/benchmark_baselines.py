@@ -32,6 +32,7 @@ METHODS = (
     "random",
     "frequency",
     "mirror",
+    "mirror_sorted",
     "paper",
     "paper_nocurr",
     "reinforce",

@@ -149,12 +149,18 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
     assert M.load("paper").name == "paper"
     assert isinstance(M.load("mjcomm.methods.baselines:ScriptedSender"), ScriptedSender)
     assert M.load(f"{REPO}/docs/examples/my_method.py:Codebook").name == "codebook"
-    builtin = {"paper", "paper_nocurr", "frequency", "mirror", "reinforce", "random", "scripted"}
+    builtin = {"paper", "paper_nocurr", "frequency", "mirror", "mirror_sorted", "reinforce"}
+    builtin |= {"random", "scripted"}
     assert builtin <= set(M.registered())  # without a load first
     task = B.suite_tasks("zs-v2", 0.001, population_size=2)[0]
     mirror = M.load("mirror").config(task, 2)  # frequency + other-play, the task's rules kept
     assert (mirror.other_play, mirror.intent_curriculum) == ("mirror", "frequency")
     assert mirror.energy_weight == task.config.energy_weight
+    # mirror + energy-sorted messages; at this budget log_every is 4, so the sort every 48
+    # iterations (the multiple of 4 nearest the default 50) where 50 itself would be refused
+    ranked = M.load("mirror_sorted").config(task, 2)
+    assert (ranked.other_play, ranked.intent_assignment) == ("mirror", "energy_sorted")
+    assert (ranked.log_every, ranked.assignment_every) == (4, 48)
     with pytest.raises(M.MethodError, match="unknown method 'nope'"):
         M.load("nope")
     with pytest.raises(M.MethodError, match="has no attribute 'Missing'"):

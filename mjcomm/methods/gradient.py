@@ -9,7 +9,7 @@ import math
 
 import jax
 
-from mjcomm.core.config import from_dict
+from mjcomm.core.config import Config, from_dict
 from mjcomm.game import rules as G
 from mjcomm.game.agents import mlp_sender, receiver_logits
 from mjcomm.methods.api import Agents, Task, register
@@ -69,6 +69,10 @@ class GradientMethod:
             log_every=log_every,
             checkpoint_every=0,
         )
+        if self.overrides.get("intent_assignment", "learned") != "learned":
+            # the assignment step ends a chunk: the multiple of log_every nearest the default
+            default = {f.name: f.default for f in dataclasses.fields(Config)}["assignment_every"]
+            values["assignment_every"] = log_every * max(1, round(default / log_every))
         return from_dict({**values, **self.overrides}, base=task.config)
 
     def train(self, task: Task, keys: jax.Array) -> Agents:
@@ -94,3 +98,14 @@ register("mirror")(
 )
 """``frequency`` with other-play over the arm's mirror images (``other_play = 'mirror'``;
 docs/grounding.md)."""
+register("mirror_sorted")(
+    lambda: GradientMethod(
+        "mirror_sorted",
+        torque_curriculum=False,
+        intent_curriculum="frequency",
+        overrides={"other_play": "mirror", "intent_assignment": "energy_sorted"},
+    )
+)
+"""``mirror`` with each pair's messages sorted onto the intents by their energy (the cheapest
+message to the most frequent intent) every ``assignment_every`` iterations
+(``intent_assignment = 'energy_sorted'``; docs/grounding.md)."""
