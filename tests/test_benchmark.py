@@ -161,6 +161,14 @@ def test_methods_are_found_by_name_module_or_file_and_bad_ones_refused(tmp_path,
     ranked = M.load("mirror_sorted").config(task, 2)
     assert (ranked.other_play, ranked.intent_assignment) == ("mirror", "energy_sorted")
     assert (ranked.log_every, ranked.assignment_every) == (4, 48)
+    # the sort's own rollouts (32 episodes per intent per step) come out of the budget: zs-v2's
+    # n10 at scale 0.002 (batch 46, 5120 episodes) trained 100 iterations with 2 sorts, which
+    # the budget counted as 4600 + 2 x 320 = 5240 and refused; 95 with 1 sort spend 4690
+    n2, _, n10 = B.suite_tasks("zs-v2", 0.002, population_size=3)
+    assert (M.load("mirror_sorted").config(n2, 3).iterations, n10.episodes) == (100, 5120)
+    ranked = M.load("mirror_sorted").config(n10, 3)
+    assert (ranked.batch_size, ranked.iterations, ranked.assignment_every) == (46, 95, 50)
+    assert M.load("mirror").config(n10, 3).iterations == 100  # no sort, the budget unchanged
     with pytest.raises(M.MethodError, match="unknown method 'nope'"):
         M.load("nope")
     with pytest.raises(M.MethodError, match="has no attribute 'Missing'"):

@@ -12,6 +12,7 @@ import jax
 from mjcomm.core.config import Config, from_dict
 from mjcomm.game import rules as G
 from mjcomm.game.agents import mlp_sender, receiver_logits
+from mjcomm.game.assignment import EPISODES_PER_INTENT
 from mjcomm.methods.api import Agents, Task, register
 from mjcomm.training import population
 
@@ -58,9 +59,25 @@ class GradientMethod:
         batch, iterations = budget_shape(task.episodes)
         # chunks of log_every iterations; curriculum and protocol both whole chunks
         log_every = max(1, min(50, iterations // 20))
+        unit = 5 * log_every if self.torque_curriculum else log_every
         iterations = max(5 * log_every, iterations // (5 * log_every) * 5 * log_every)
+        values = {}
+        if self.overrides.get("intent_assignment", "learned") != "learned":
+            # the assignment step ends a chunk: the multiple of log_every nearest the default
+            default = {f.name: f.default for f in dataclasses.fields(Config)}["assignment_every"]
+            every = log_every * max(1, round(default / log_every))
+            values["assignment_every"] = every
+            # each step rolls out EPISODES_PER_INTENT episodes per intent, within the budget
+            per_step = task.n_intents * EPISODES_PER_INTENT
+
+            def spent(its: int) -> int:
+                protocol = its - (its // 5 if self.torque_curriculum else 0)
+                return its * batch + protocol // every * per_step
+
+            while iterations > unit and spent(iterations) > task.episodes:
+                iterations -= unit
         curriculum = iterations // 5 if self.torque_curriculum else 0
-        values = dict(
+        values.update(
             population_size=n_pairs,
             batch_size=batch,
             iterations=iterations - curriculum,
@@ -69,10 +86,6 @@ class GradientMethod:
             log_every=log_every,
             checkpoint_every=0,
         )
-        if self.overrides.get("intent_assignment", "learned") != "learned":
-            # the assignment step ends a chunk: the multiple of log_every nearest the default
-            default = {f.name: f.default for f in dataclasses.fields(Config)}["assignment_every"]
-            values["assignment_every"] = log_every * max(1, round(default / log_every))
         return from_dict({**values, **self.overrides}, base=task.config)
 
     def train(self, task: Task, keys: jax.Array) -> Agents:
