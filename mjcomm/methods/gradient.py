@@ -65,7 +65,9 @@ class GradientMethod:
         if self.overrides.get("intent_assignment", "learned") != "learned":
             # the assignment step ends a chunk: the multiple of log_every nearest the default
             default = {f.name: f.default for f in dataclasses.fields(Config)}["assignment_every"]
-            every = log_every * max(1, round(default / log_every))
+            every = self.overrides.get(
+                "assignment_every", log_every * max(1, round(default / log_every))
+            )
             values["assignment_every"] = every
             # each step rolls out EPISODES_PER_INTENT episodes per intent, within the budget
             per_step = task.n_intents * EPISODES_PER_INTENT
