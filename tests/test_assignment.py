@@ -151,3 +151,15 @@ def test_sorted_training_is_learned_training_then_a_sort_after_each_chunk(tiny_s
     assert np.any(perm != np.arange(cfg.n_intents))
     with pytest.raises(C.ConfigError, match="assignment_every=30"):
         C.validate(sorted_cfg.replace(assignment_every=30))
+
+
+def test_assignment_rollouts_count_the_steps_is_due_marks():
+    """The budget's count of the assignment steps' rollouts (`rollouts`) is the number of
+    protocol steps after which the trainer sorts (`is_due`), times 32 episodes per intent:
+    1500 protocol steps sorted every 50 roll out 30 steps x 10 intents x 32 = 9600 episodes,
+    and 95 steps every 50 one step (its second would follow step 100)."""
+    assert A.rollouts(1500, 50, 10) == 30 * 10 * 32 == 9600
+    assert A.rollouts(95, 50, 10) == 320 and A.rollouts(49, 50, 10) == 0
+    for protocol, every in [(1500, 50), (95, 50), (120, 48), (7, 1)]:
+        due = A.is_due(np.arange(1, protocol + 1), every)
+        assert int(np.sum(due)) * 10 * A.EPISODES_PER_INTENT == A.rollouts(protocol, every, 10)

@@ -34,6 +34,19 @@ EPISODES_PER_INTENT = 32
 """Episodes per intent with which `message_costs` estimates each message's cost."""
 
 
+def is_due(protocol_steps: Any, every: int) -> Any:
+    """Whether an assignment step follows once ``protocol_steps`` (>= 1) protocol steps are
+    done: after every ``every``-th (an int or an integer array, elementwise)."""
+    return protocol_steps % every == 0
+
+
+def rollouts(protocol_iterations: int, every: int, n_intents: int) -> int:
+    """Sender episodes the assignment steps of a run roll out: one step after each
+    ``every``-th of its ``protocol_iterations`` protocol steps (`is_due`), each
+    `EPISODES_PER_INTENT` episodes per intent (`message_costs`)."""
+    return protocol_iterations // every * n_intents * EPISODES_PER_INTENT
+
+
 def message_costs(
     game: G.Game,
     params: G.PairParams,

@@ -10,9 +10,9 @@ import math
 import jax
 
 from mjcomm.core.config import Config, from_dict
+from mjcomm.game import assignment
 from mjcomm.game import rules as G
 from mjcomm.game.agents import mlp_sender, receiver_logits
-from mjcomm.game.assignment import EPISODES_PER_INTENT
 from mjcomm.methods.api import Agents, Task, register
 from mjcomm.training import population
 
@@ -69,12 +69,11 @@ class GradientMethod:
                 "assignment_every", log_every * max(1, round(default / log_every))
             )
             values["assignment_every"] = every
-            # each step rolls out EPISODES_PER_INTENT episodes per intent, within the budget
-            per_step = task.n_intents * EPISODES_PER_INTENT
 
             def spent(its: int) -> int:
+                # the training's episodes and the assignment steps' rollouts, within the budget
                 protocol = its - (its // 5 if self.torque_curriculum else 0)
-                return its * batch + protocol // every * per_step
+                return its * batch + assignment.rollouts(protocol, every, task.n_intents)
 
             while iterations > unit and spent(iterations) > task.episodes:
                 iterations -= unit

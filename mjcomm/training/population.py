@@ -155,7 +155,7 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         # the pairs whose last iteration was protocol step k * assignment_every; the cond sits
         # outside the vmap so that the costs' rollouts run only in chunks where one is due
         steps = states.iteration - states.condition.curriculum_iterations
-        due = metrics["active"] & ~metrics["curriculum"] & (steps % c.assignment_every == 0)
+        due = metrics["active"] & ~metrics["curriculum"] & A.is_due(steps, c.assignment_every)
         states = jax.lax.cond(
             jnp.any(due), lambda s: jax.vmap(sort_messages)(s, due), lambda s: s, states
         )
