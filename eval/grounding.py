@@ -104,24 +104,21 @@ RULES_LAMBDAS = (0.01, 0.1, 1.0, 10.0)
 MAP_SIGMAS = (0.1, 0.3, 1.0)
 
 
-def _method(
-    noise: str,
-    curriculum: str,
-    weighting: str = "prior",
-    other_play: str = "none",
-    assignment: str = "learned",
-    credit: str = "all",
-) -> dict:
+def _method(noise: str, curriculum: str, **keys: str) -> dict:
+    """A method's config keys: its noise, curriculum, weighting and other-play always (the
+    last two at `mjcomm.core.config.Config`'s defaults unless ``keys`` names them), and any
+    other key of ``keys`` only where it differs from its default, so that the experiment keys
+    (the assignment: one grid's runs share it) stay out of the methods that leave them alone."""
+    from mjcomm.core.config import Config
+
+    default = Config()
     out = dict(
         action_noise=noise,
         intent_curriculum=curriculum,
-        intent_weighting=weighting,
-        other_play=other_play,
+        intent_weighting=keys.pop("intent_weighting", default.intent_weighting),
+        other_play=keys.pop("other_play", default.other_play),
     )
-    if credit != "all":  # set only where it differs from the default, as the assignment
-        out["curriculum_credit"] = credit
-    # an experiment key (one grid's runs share it): set only where it differs from the default
-    return out if assignment == "learned" else dict(out, intent_assignment=assignment)
+    return dict(out, **{k: v for k, v in keys.items() if v != getattr(default, k)})
 
 
 METHODS = {
@@ -129,16 +126,18 @@ METHODS = {
     "disturbance": _method("disturbance", "none"),
     "frequency": _method("command", "frequency"),
     "frequency_disturbance": _method("disturbance", "frequency"),
-    "balanced_disturbance": _method("disturbance", "none", "balanced"),
-    "balanced_frequency_disturbance": _method("disturbance", "frequency", "balanced"),
+    "balanced_disturbance": _method("disturbance", "none", intent_weighting="balanced"),
+    "balanced_frequency_disturbance": _method(
+        "disturbance", "frequency", intent_weighting="balanced"
+    ),
     "mirror_frequency_disturbance": _method("disturbance", "frequency", other_play="mirror"),
     "rarest_first_disturbance": _method("disturbance", "rarest_first"),
-    "sorted_frequency_disturbance": _method("disturbance", "frequency", assignment="sorted"),
-    "sorted_disturbance": _method("disturbance", "none", assignment="sorted"),
+    "sorted_frequency_disturbance": _method("disturbance", "frequency", intent_assignment="sorted"),
+    "sorted_disturbance": _method("disturbance", "none", intent_assignment="sorted"),
     "energy_sorted_frequency_disturbance": _method(
-        "disturbance", "frequency", assignment="energy_sorted"
+        "disturbance", "frequency", intent_assignment="energy_sorted"
     ),
-    "newest_frequency_disturbance": _method("disturbance", "frequency", credit="newest"),
+    "newest_frequency_disturbance": _method("disturbance", "frequency", curriculum_credit="newest"),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the

@@ -100,3 +100,27 @@ def test_seeds_aggregate_to_mean_and_sample_std_and_sit_beside_the_paper():
     line = next(x for x in text.splitlines() if x.startswith("| 5 | energy | energy |"))
     # majority, the paper's figure (N = 5, energy receivers, energy observer), then the methods
     assert line == "| 5 | energy | energy | 0.438 | 0.600 | 0.650 ± 0.071 | 0.950 ± 0.071 |"
+
+
+def test_a_method_names_an_experiment_key_only_away_from_its_config_default():
+    """`_method` takes its defaults from `Config`: a key left at its default (the assignment,
+    the credit) stays out of the method, so one grid holds methods that leave it alone, and
+    the weighting and other-play are always named."""
+    default = C.Config()
+    same = grounding._method(
+        "disturbance",
+        "frequency",
+        intent_assignment=default.intent_assignment,
+        curriculum_credit=default.curriculum_credit,
+    )
+    assert same == grounding.METHODS["frequency_disturbance"] == {
+        "action_noise": "disturbance",
+        "intent_curriculum": "frequency",
+        "intent_weighting": default.intent_weighting,
+        "other_play": default.other_play,
+    }
+    assert grounding.METHODS["energy_sorted_frequency_disturbance"] == dict(
+        same, intent_assignment="energy_sorted"
+    )
+    assert grounding.METHODS["newest_frequency_disturbance"]["curriculum_credit"] == "newest"
+    assert "intent_assignment" not in grounding.METHODS["mirror_frequency_disturbance"]
