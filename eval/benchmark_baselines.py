@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--pool", type=Path, default=None)
     p.add_argument("--resume", action="store_true")
     args = p.parse_args(argv)
+    from mjcomm.core.programs import enable_compilation_cache
+
+    enable_compilation_cache()  # as the mjcomm commands: a resumed call loads its compiles
     command = "python eval/benchmark_baselines.py " + shlex.join(argv)
     results = []
     for method in args.methods:

@@ -59,6 +59,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--episodes", type=int, default=400, help="Monte Carlo noise episodes")
     args = parser.parse_args(argv)
+    from mjcomm.core.programs import enable_compilation_cache
+
+    enable_compilation_cache()  # as the mjcomm commands: a resumed call loads its compiles
     if args.out.exists():
         sys.exit(f"cheap_channels: --out {str(args.out)!r} exists: choose a new directory")
     if args.episodes < 2:

@@ -104,6 +104,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch", type=int, default=128, help="episodes per iteration")
     parser.add_argument("--iterations", type=int, default=100, help="a positive multiple of 10")
     args = parser.parse_args(argv)
+    from mjcomm.core.programs import enable_compilation_cache
+
+    enable_compilation_cache()  # as the mjcomm commands: a resumed call loads its compiles
     if args.out.exists():
         sys.exit(f"energy_order: --out {str(args.out)!r} exists: choose a new directory")
     if args.pairs < 1 or args.batch < 1 or args.iterations < 10 or args.iterations % 10:

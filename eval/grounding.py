@@ -453,6 +453,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--resume", action="store_true", help="go on in an existing --out")
     args = parser.parse_args(argv)
+    from mjcomm.core.programs import enable_compilation_cache
+
+    enable_compilation_cache()  # as the mjcomm commands: a resumed call loads its compiles
     if args.out.exists() and not args.resume:
         sys.exit(f"grounding: --out {str(args.out)!r} exists: choose a new directory or --resume")
     if args.resume and not any(args.out.glob("grid*")):

@@ -9,12 +9,10 @@ import jax
 import pytest
 
 import mjcomm  # noqa: F401  (sets XLA flags before JAX starts)
+from mjcomm.core.programs import CACHE_ENV, enable_compilation_cache
 
-CACHE = os.environ.get("MJCOMM_JAX_CACHE") or str(Path.home() / ".cache" / "mjcomm" / "jax")
-os.environ["MJCOMM_JAX_CACHE"] = CACHE  # subprocesses (CLI tests) share it
-jax.config.update("jax_compilation_cache_dir", CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+CACHE = enable_compilation_cache()  # as every mjcomm command has it
+os.environ[CACHE_ENV] = CACHE  # subprocesses (CLI tests) share it
 
 CHECK_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 """XLA options for a test's own one-shot programs (`check_jit`): a reference or a check that

@@ -142,3 +142,32 @@ def test_independent_batched_solves_do_not_stall_xla_cpu():
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.strip().endswith("done")
+
+
+def test_the_compilation_cache_is_the_environments_folder_in_every_recipe(tmp_path):
+    """`enable_compilation_cache` points JAX's persistent cache at ``$MJCOMM_JAX_CACHE``, and a
+    program that compiles for over a second is loaded from it by the next process (a cache hit,
+    as a resumed GPU call or a benchmark's next method finds it)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import logging, sys, mjcomm, jax, jax.numpy as jnp\n"
+        "from mjcomm.core.programs import enable_compilation_cache\n"
+        "print(enable_compilation_cache() == jax.config.jax_compilation_cache_dir)\n"
+        "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0)\n"
+        "jax.config.update('jax_log_compiles', True)\n"
+        "print(float(jax.jit(lambda x: jnp.sin(x) * 3)(jnp.ones(4)).sum()))\n"
+    )
+    env = dict(os.environ, MJCOMM_JAX_CACHE=str(tmp_path / "cache"))
+    runs = [
+        subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        for _ in range(2)
+    ]
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert run.stdout.split()[0] == "True"
+    assert runs[0].stdout == runs[1].stdout
+    assert any((tmp_path / "cache").iterdir())
+    assert "cache hit" not in runs[0].stderr and "cache hit" in runs[1].stderr

@@ -18,8 +18,8 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                            + " --xla_force_host_platform_device_count=4")
 from pathlib import Path
 import mjcomm, jax
-from mjcomm import cli
-cli._enable_compilation_cache()
+from mjcomm.core.programs import enable_compilation_cache
+enable_compilation_cache()
 from mjcomm.core import config as C
 from mjcomm.game import rules as G
 from mjcomm.training import population as Pop

@@ -120,6 +120,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--scale", type=float, default=0.25)
     p.add_argument("--seed", type=int, default=7)
     args = p.parse_args(argv)
+    from mjcomm.core.programs import enable_compilation_cache
+
+    enable_compilation_cache()  # as the mjcomm commands: a resumed call loads its compiles
     if (args.out / "manifest.json").exists():
         sys.exit(f"build_pool: {args.out} already holds a pool; give an empty --out")
     if args.suite not in RECIPES:

@@ -16,7 +16,6 @@ from mjcomm.cli.common import (  # noqa: F401  (the names tests and scripts use)
     EXIT_DIVERGED,
     EXIT_USAGE,
     _announce,
-    _enable_compilation_cache,
     _fail,
 )
 from mjcomm.cli.paper import _add_discrete, _add_reproduce
@@ -62,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     args.argv = argv
     from mjcomm.core.checkpoint import CheckpointError
     from mjcomm.core.config import ConfigError
-    from mjcomm.core.programs import compile_threads
+    from mjcomm.core.programs import compile_threads, enable_compilation_cache
     from mjcomm.core.sharding import ShardingError, initialize
     from mjcomm.methods import MethodError
     from mjcomm.physics.arm import ArmError
@@ -72,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     from mjcomm.zs.benchmark import BenchmarkError, BenchmarkStopped
     from mjcomm.zs.pool import PoolError
 
-    _enable_compilation_cache()
+    enable_compilation_cache()
     # Ctrl-C or SIGTERM while training: checkpoint at the end of the chunk, then stop
     args.stop = SignalStop(announce=_announce)
     try:

@@ -1,10 +1,9 @@
-"""Helpers every `mjcomm` subcommand shares: exit codes, one-line errors, the compilation
-cache, and the flags built from config keys and dataclasses."""
+"""Helpers every `mjcomm` subcommand shares: exit codes, one-line errors, and the flags built
+from config keys and dataclasses (the compilation cache: `mjcomm.core.programs`)."""
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -12,15 +11,6 @@ EXIT_USAGE = 2
 
 
 EXIT_DIVERGED = 3
-
-
-def _enable_compilation_cache() -> None:
-    import jax
-
-    cache = os.environ.get("MJCOMM_JAX_CACHE") or str(Path.home() / ".cache" / "mjcomm" / "jax")
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def _announce(line: str) -> None:
@@ -162,4 +152,7 @@ def trained_runs_args(
     for d in args.runs:
         if not (d / "population.npz").is_file():
             sys.exit(f"{tool}: {d} holds no trained population: pass a run directory")
+    from mjcomm.core.programs import enable_compilation_cache
+
+    enable_compilation_cache()  # as the mjcomm commands have it
     return args

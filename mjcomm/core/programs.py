@@ -18,10 +18,27 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
+
+CACHE_ENV = "MJCOMM_JAX_CACHE"
+"""The environment variable naming the persistent compilation cache's folder (default
+``~/.cache/mjcomm/jax``)."""
+
+
+def enable_compilation_cache() -> str:
+    """Turns on JAX's persistent compilation cache in ``$MJCOMM_JAX_CACHE`` (default
+    ``~/.cache/mjcomm/jax``) for every compile over a second, as every ``mjcomm`` command and
+    recipe has it: a second process that compiles the same program (a resumed run, the next
+    method of a benchmark at the same shapes) loads it instead. Returns the folder."""
+    cache = os.environ.get(CACHE_ENV) or str(Path.home() / ".cache" / "mjcomm" / "jax")
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return cache
 
 
 def compile_threads() -> int | None:
