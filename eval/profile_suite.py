@@ -114,6 +114,16 @@ def _cpu_model() -> str:
     return f"{field.get('model name', '?')} (family {family}, model {model})"
 
 
+def _shown(argv: list[str], out: Path) -> str:
+    """The command line as recorded: ``--out`` relative to the working directory, or ``DIR``
+    when it lies elsewhere, so the record names no folder of this machine."""
+    try:
+        where = str(out.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        where = "DIR"
+    return " ".join(where if a == str(out) else a for a in argv)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, help="folder for profile.md and the raw log")
@@ -146,7 +156,7 @@ def main() -> None:
     lines = [
         "# Profile of the test suite",
         "",
-        f"Command: `python eval/profile_suite.py {' '.join(sys.argv[1:])}`; pytest: {summary} "
+        f"Command: `python eval/profile_suite.py {_shown(sys.argv[1:], out)}`; pytest: {summary} "
         f"(exit {proc.returncode}), {wall:.0f} s with start-up. Commit {prov['commit']}; "
         f"{os.cpu_count()} CPU cores, {_cpu_model()}; jax {prov['versions'].get('jax')}; "
         f"compilation cache {'empty at start' if args.cold else 'as found'}.",

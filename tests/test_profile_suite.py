@@ -51,3 +51,12 @@ def test_the_sums_by_file_and_program_of_a_hand_built_log(tmp_path):
     assert "| tests/test_a.py | 15.0 | 2.0 |" in lines
     assert "| tests/test_b.py | 0.2 | 1.0 |" in lines  # 0.25 s rounds to 0.2
     assert "| jit(step) | 2 | 15.0 |" in lines
+
+
+def test_the_recorded_command_names_no_folder_outside_the_repository(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    elsewhere = tmp_path.parent / "elsewhere"
+    shown = profile_suite._shown(["--cold", "--out", str(elsewhere)], elsewhere)
+    assert shown == "--cold --out DIR"
+    inside = tmp_path / "runs" / "p"
+    assert profile_suite._shown(["--out", str(inside)], inside) == "--out runs/p"
