@@ -141,6 +141,9 @@ def main() -> None:
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(site.resolve()), env.get("PYTHONPATH")]))
     if args.cold:
         env["MJCOMM_JAX_CACHE"] = tempfile.mkdtemp(prefix="mjcomm-cold-cache-")
+    from mjcomm.core import checkpoint as ckpt
+
+    prov = ckpt.provenance()  # before the run: the commit and tree the suite ran from
     t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", *args.pytest_args], env=env, capture_output=True, text=True
@@ -150,9 +153,6 @@ def main() -> None:
     summary = next(
         (ln.strip("= ") for ln in reversed(proc.stdout.splitlines()) if " in " in ln), "?"
     )
-    from mjcomm.core import checkpoint as ckpt
-
-    prov = ckpt.provenance()
     lines = [
         "# Profile of the test suite",
         "",

@@ -148,17 +148,22 @@ def test_the_compilation_cache_is_the_environments_folder_in_every_recipe(tmp_pa
     """`enable_compilation_cache` points JAX's persistent cache at ``$MJCOMM_JAX_CACHE``, and a
     program that compiles for over a second is loaded from it by the next process (a cache hit,
     as a resumed GPU call or a benchmark's next method finds it)."""
+    import math
     import os
     import subprocess
     import sys
 
-    code = (
-        "import logging, sys, mjcomm, jax, jax.numpy as jnp\n"
+    code = (  # the hits counted from JAX's compiler log, whoever else listens to it
+        "import logging, mjcomm, jax, jax.numpy as jnp\n"
         "from mjcomm.core.programs import enable_compilation_cache\n"
+        "hits = []\n"
+        "class Hits(logging.Handler):\n"
+        "    def emit(self, r): hits.append('cache hit' in r.getMessage())\n"
+        "log = logging.getLogger('jax._src.compiler')\n"
+        "log.addHandler(Hits()); log.setLevel(logging.DEBUG)\n"
         "print(enable_compilation_cache() == jax.config.jax_compilation_cache_dir)\n"
         "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0)\n"
-        "jax.config.update('jax_log_compiles', True)\n"
-        "print(float(jax.jit(lambda x: jnp.sin(x) * 3)(jnp.ones(4)).sum()))\n"
+        "print(float(jax.jit(lambda x: jnp.sin(x) * 3)(jnp.ones(4)).sum()), any(hits))\n"
     )
     env = dict(os.environ, MJCOMM_JAX_CACHE=str(tmp_path / "cache"))
     runs = [
@@ -168,6 +173,7 @@ def test_the_compilation_cache_is_the_environments_folder_in_every_recipe(tmp_pa
     for run in runs:
         assert run.returncode == 0, run.stderr[-2000:]
         assert run.stdout.split()[0] == "True"
-    assert runs[0].stdout == runs[1].stdout
     assert any((tmp_path / "cache").iterdir())
-    assert "cache hit" not in runs[0].stderr and "cache hit" in runs[1].stderr
+    (_, value, hit), (_, value_again, hit_again) = (r.stdout.split() for r in runs)
+    assert value == value_again and abs(float(value) - 12 * math.sin(1.0)) < 1e-5
+    assert hit == "False" and hit_again == "True"  # compiled, then loaded
