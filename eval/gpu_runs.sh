@@ -13,7 +13,8 @@
 #   bash eval/gpu_runs.sh pool        # stages 3-4: the zs-v2 pool at SCALE (default 0.02: 509 s on
 #                                     # one H200; not resumable: one call must fit it), then
 #   bash eval/gpu_runs.sh baselines   # every built-in method on zs-v2 against it (resumes;
-#                                     # POOL=DIR for another pool, SCALE its scale)
+#                                     # POOL=DIR for another pool, SCALE its scale, FROM=DIR
+#                                     # a committed cut-off table to go on from)
 #
 # Run on the GPU machine after `source .whl/setup.sh` (see docs/performance.md), with
 # MJCOMM_COMMIT=<the commit run> in front where that machine's copy of the repository carries
@@ -84,6 +85,9 @@ case "$stage" in
     scale=${SCALE:-0.02}
     out="$root/baselines-zs-v2"
     pool=${POOL:-$root/pool-zs-v2}  # or a committed one: eval/results/gpu_stages_h200_61ddc58/pool-zs-v2 (scale 0.02)
+    # FROM=DIR: a committed cut-off table (e.g. eval/results/gpu_stages_h100_12f21f0/baselines-zs-v2_cutoff)
+    # seeds a fresh machine's folder, so --resume skips what that run finished
+    if [ -n "${FROM:-}" ] && [ ! -d "$out" ]; then cp -r "$FROM" "$out"; fi
     timeout -s TERM -k 30 "$limit" python eval/benchmark_baselines.py --suite zs-v2 --scale "$scale" --pool "$pool" --out "$out" --resume 2>&1 | tee -a "$root/baselines_console.txt"
     rc=${PIPESTATUS[0]}
     ;;
