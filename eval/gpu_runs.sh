@@ -7,7 +7,8 @@
 #                                     # LINALG=fused_batch_last; PAIRS=210: the reproduction's grid)
 #   bash eval/gpu_runs.sh rules       # the energy issue's GPU confirmation: the rules study at
 #                                     # --scale gpu, N = 2, 5, 10, 10 pairs per population
-#                                     # (ARM=arm4_notwist, VIEW=positions, PAIRS=..., SETS="k=v ..."
+#                                     # (ARM=arm4_notwist, VIEW=positions, PAIRS=..., NS="5 10",
+#                                     # METHODS="...", LAMBDAS="0.1 1", SETS="k=v ..."
 #                                     # with TAG=name for its folder), then eval/shared_codes.py
 #                                     # and eval/mirror_cp.py on its runs
 #   bash eval/gpu_runs.sh pool        # stages 3-4: the zs-v2 pool at SCALE (default 0.02: 509 s on
@@ -52,8 +53,11 @@ case "$stage" in
     arm=${ARM:-arm4}; view=${VIEW:-positions_rotations}
     out="$root/rules_${arm}_${view}${TAG:+_$TAG}"
     # 10 pairs per population: at the CPU scale one pair in 6 took the others' mirror image
-    args=(--study rules --scale gpu --n-intents 2 5 10 --out "$out" --set "arm=$arm" --set "view=$view"
+    # shellcheck disable=SC2206  # NS, METHODS and LAMBDAS are word lists
+    args=(--study rules --scale gpu --n-intents ${NS:-2 5 10} --out "$out" --set "arm=$arm" --set "view=$view"
           --set "population_size=${PAIRS:-10}")
+    [ -n "${METHODS:-}" ] && args+=(--methods $METHODS)  # default: the study's two
+    [ -n "${LAMBDAS:-}" ] && args+=(--lambdas $LAMBDAS)  # default: 0.01 0.1 1 10
     for kv in ${SETS:-}; do args+=(--set "$kv"); done  # e.g. SETS="other_play=mirror" TAG=otherplay
     [ -d "$out" ] && args+=(--resume)
     timeout -s TERM -k 30 "$limit" python eval/grounding.py "${args[@]}" 2>&1 | tee -a "$root/rules_console.txt"
@@ -67,7 +71,9 @@ case "$stage" in
       left=$((limit - $(date +%s) + t0))
       if [ "$left" -gt 60 ]; then
         # the lambdas at which the pairs speak (the rules study's grid is 0.01, 0.1, 1, 10)
-        timeout -s TERM -k 30 "$left" python eval/mirror_cp.py "$out"/runs/*_lam0.01 "$out"/runs/*_lam0.1 \
+        speak=$(ls -d "$out"/runs/*_lam0.01 "$out"/runs/*_lam0.1 2>/dev/null)
+        # shellcheck disable=SC2086  # one run directory per word
+        [ -n "$speak" ] && timeout -s TERM -k 30 "$left" python eval/mirror_cp.py $speak \
           --out "$out/mirror_cp.json" 2>&1 | tee -a "$root/rules_console.txt"
       else
         echo "mirror_cp: $left s left of $limit: run this stage again (the study resumes as done)" | tee -a "$root/rules_console.txt"

@@ -121,6 +121,10 @@ def _method(noise: str, curriculum: str, **keys: str) -> dict:
     return dict(out, **{k: v for k, v in keys.items() if v != getattr(default, k)})
 
 
+ANNEAL_FROM = 0.01
+"""The energy schedule's start (`energy_anneal_from`, in the visible unit): the smallest lambda
+of `RULES_LAMBDAS`, at which pairs of the project's method speak at every N on the GPU."""
+
 METHODS = {
     "paper": _method("command", "none"),
     "disturbance": _method("disturbance", "none"),
@@ -138,6 +142,9 @@ METHODS = {
         "disturbance", "frequency", intent_assignment="energy_sorted"
     ),
     "newest_frequency_disturbance": _method("disturbance", "frequency", curriculum_credit="newest"),
+    "annealed_mirror_frequency_disturbance": _method(
+        "disturbance", "frequency", other_play="mirror", energy_anneal_from=ANNEAL_FROM
+    ),
 }
 """The training methods compared: the paper's, each of the two changes alone, both, each
 with the intents balanced in the cross-entropy (``intent_weighting = 'balanced'``), and the
@@ -146,7 +153,9 @@ with the curriculum reversed, the most frequent intent entering last (``intent_c
 'rarest_first'``), and with each pair's messages sorted onto the intents every 50 iterations by
 their cost in the loss (``intent_assignment = 'sorted'``, with and without the curriculum) or
 by their energy alone (``'energy_sorted'``), and with each stage's newcomer alone moving the
-sender for the first half of its stage (``curriculum_credit = 'newest'``); the assignment is an
+sender for the first half of its stage (``curriculum_credit = 'newest'``), and with other-play and
+lambda rising from `ANNEAL_FROM` to the run's own over the first half of protocol training
+(``energy_anneal_from``, an energy schedule); the assignment is an
 experiment key, so a study runs each of these on its own. The
 noise and method studies default to the first four."""
 FIRST_METHODS = tuple(METHODS)[:4]
@@ -217,6 +226,8 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "intent_assignment": cfg.intent_assignment,
         "curriculum_credit": cfg.curriculum_credit,
         "energy_weight": cfg.energy_weight,
+        "energy_anneal_from": cfg.energy_anneal_from,
+        "energy_anneal_fraction": cfg.energy_anneal_fraction,
         "energy_unit": cfg.energy_unit,
         "negative_torque_cost": cfg.negative_torque_cost,
         "start_pose": cfg.start_pose,
@@ -321,6 +332,7 @@ METHOD_KEY_DEFAULTS = {
     "other_play": "none",
     "intent_assignment": "learned",
     "curriculum_credit": "all",
+    "energy_anneal_from": 0.0,
 }
 """The method keys a row written before they existed trained with (and `_method` leaves out
 where they take these values)."""
@@ -328,9 +340,10 @@ where they take these values)."""
 
 def method_of(row: dict) -> str:
     """The `METHODS` name of a row's training (action noise, intent curriculum, weighting,
-    other-play, assignment and credit; `METHOD_KEY_DEFAULTS` where the row lacks a key). A row
-    whose method a study's ``--set`` changed (e.g. other_play=mirror on the rules methods) is
-    named after the closest method with what differs from it: 'paper + other_play=mirror'."""
+    other-play, assignment, credit and energy schedule; `METHOD_KEY_DEFAULTS` where the row
+    lacks a key). A row whose method a study's ``--set`` changed (e.g. other_play=mirror on the
+    rules methods) is named after the closest method with what differs from it: 'paper +
+    other_play=mirror'."""
     ours = {
         "action_noise": row["action_noise"],
         "intent_curriculum": row["intent_curriculum"],

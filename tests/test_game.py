@@ -270,6 +270,13 @@ def test_other_play_episodes_are_the_mirror_images_of_the_senders_own(arm):
             {"start_pose": "raised", "other_play": "mirror"},
             "start_pose='raised' with other_play='mirror': a held pose has no mirror image",
         ),
+        ({"energy_anneal_from": -0.1}, r"energy_anneal_from=-0.1: must be a finite number >= 0"),
+        ({"energy_anneal_fraction": 0.0}, r"energy_anneal_fraction=0.0: must be in \(0, 1\]"),
+        ({"energy_anneal_fraction": 1.5}, r"energy_anneal_fraction=1.5: must be in \(0, 1\]"),
+        (
+            {"energy_anneal_from": 0.01},
+            "energy_anneal_from=0.01 with energy_weight=0: a geometric schedule needs",
+        ),
     ],
 )
 def test_bad_noise_or_curriculum_names_the_value(change, message):
@@ -325,3 +332,49 @@ def test_mirror_invariant_view_by_hand():
         jnp.asarray([[1.0, -1.0, 2.0]])
     )
     assert np.all(np.isfinite(np.asarray(grad)))
+
+
+def test_the_energy_schedule_is_geometric_from_its_start_to_lambda_then_flat():
+    """lambda from 0.01 to 0.1 over the first half of 100 protocol steps: 0.01 at step 0 (and
+    in the torque curriculum before it), 0.01 * 10 ** (25 / 50) at step 25, 0.1 from step 50 on;
+    with energy_anneal_from = 0 lambda is energy_weight at every step, exactly."""
+    cfg = C.Config(n_intents=3, iterations=100, energy_weight=0.1, energy_anneal_from=0.01)
+    cond = G.make_condition(cfg, 3, 1.0)
+    at = check_jit(GL.energy_weight_at)
+    got = [float(at(cond, s)) for s in (-5, 0, 10, 25, 50, 80, 200)]
+    want = [0.01, 0.01, 0.01 * 10**0.2, 0.01 * 10**0.5, 0.1, 0.1, 0.1]
+    assert_allclose(got, want, rtol=1e-6)
+    quarter = G.make_condition(cfg.replace(energy_anneal_fraction=0.25), 3, 1.0)
+    assert_allclose(float(at(quarter, 25)), 0.1, rtol=1e-6)  # done after 25 of 100 steps
+    down = G.make_condition(cfg.replace(energy_anneal_from=1.0), 3, 1.0)  # a decay works too
+    assert_allclose(float(at(down, 25)), 10**-0.5, rtol=1e-6)
+    flat = G.make_condition(cfg.replace(energy_anneal_from=0.0, energy_weight=0.37), 3, 1.0)
+    assert [float(at(flat, s)) for s in (0, 30, 99)] == [float(np.float32(0.37))] * 3
+
+
+def test_the_loss_charges_the_scheduled_lambda(test_arm):
+    """pair_loss of an annealed pair at protocol step s is pair_loss of the same pair with
+    lambda fixed at the schedule's value for s: the same draws, the penalty lambda_s * mean(Phi)
+    / Phi_unit, so the schedule reaches training through the loss and nowhere else."""
+    cfg = C.Config(**SMALL, energy_weight=0.5, energy_anneal_from=0.005, sigma_action=0.3)
+    game = G.make_game(test_arm, cfg)
+    params = G.init_pair(game, jax.random.PRNGKey(1))
+    params = params._replace(sender=jax.tree_util.tree_map(lambda x: 3 * x, params.sender))
+    loss = check_jit(lambda p, c, k, s: GL.pair_loss(game, p, c, k, False, s))
+    key = jax.random.PRNGKey(4)
+    annealed = game.condition()
+    unit = float(annealed.energy_unit)
+    for step in (0, 20, 50):
+        lam = 0.005 * 100 ** min(1.0, step / 50)
+        fixed = annealed._replace(
+            energy_weight=jnp.float32(lam), energy_anneal_from=jnp.float32(0.0)
+        )
+        total, m = loss(params, annealed, key, step)
+        want, m_fixed = loss(params, fixed, key, step)
+        assert_allclose(float(total), float(want), rtol=1e-6)
+        assert_allclose(float(m["energy"]), float(m_fixed["energy"]), rtol=1e-6)
+        penalty = float(total) - float(m["cross_entropy"])
+        assert_allclose(penalty, lam * float(m["energy"]) / unit, rtol=1e-3, atol=1e-7)
+    first, _ = loss(params, annealed, key, 0)
+    last, _ = loss(params, annealed, key, 50)
+    assert float(last) > float(first)  # lambda rose 100-fold over the same episodes

@@ -53,6 +53,15 @@ def test_each_study_is_one_valid_grid_of_the_variants_it_names():
     assert grounding.method_of(mirrored) == "mirror_frequency_disturbance"
     paper = {**grounding.METHODS["paper"], "other_play": "mirror"}
     assert grounding.method_of(paper) == "paper + other_play=mirror"
+    # the energy schedule is a condition: annealed and constant lambda train as one grid
+    pair = ("mirror_frequency_disturbance", "annealed_mirror_frequency_disturbance")
+    annealed = grounding.variants("rules", pair, (5, 10), (0.1,))
+    sorted_gpu = {**grounding.SCALES["gpu"], "intent_assignment": "energy_sorted"}
+    Gr.check_grid({n: C.from_dict({**sorted_gpu, **v}) for n, v in annealed.items()})
+    row = annealed["annealed_mirror_frequency_disturbance_n10_lam0.1"]
+    assert row["energy_anneal_from"] == grounding.ANNEAL_FROM < row["energy_weight"]
+    assert grounding.method_of(row) == "annealed_mirror_frequency_disturbance"
+    assert "energy_anneal_from" not in annealed["mirror_frequency_disturbance_n5_lam0.1"]
 
 
 @pytest.mark.parametrize(
@@ -113,12 +122,16 @@ def test_a_method_names_an_experiment_key_only_away_from_its_config_default():
         intent_assignment=default.intent_assignment,
         curriculum_credit=default.curriculum_credit,
     )
-    assert same == grounding.METHODS["frequency_disturbance"] == {
-        "action_noise": "disturbance",
-        "intent_curriculum": "frequency",
-        "intent_weighting": default.intent_weighting,
-        "other_play": default.other_play,
-    }
+    assert (
+        same
+        == grounding.METHODS["frequency_disturbance"]
+        == {
+            "action_noise": "disturbance",
+            "intent_curriculum": "frequency",
+            "intent_weighting": default.intent_weighting,
+            "other_play": default.other_play,
+        }
+    )
     assert grounding.METHODS["energy_sorted_frequency_disturbance"] == dict(
         same, intent_assignment="energy_sorted"
     )

@@ -75,6 +75,21 @@ class Config:
         "lambda: loss = cross-entropy + lambda * Phi / Phi_unit (0: no energy penalty).",
         role="condition",
     )
+    energy_anneal_from: float = _f(
+        0.0,
+        "Energy schedule of protocol training (beyond the paper): lambda starts at this value "
+        "and moves geometrically to energy_weight over the first energy_anneal_fraction of the "
+        "protocol iterations, then stays there (0: lambda = energy_weight throughout). E.g. "
+        "0.01 with energy_weight = 0.1 lets pairs learn to speak under a small price before "
+        "the full price compresses their gestures.",
+        role="condition",
+    )
+    energy_anneal_fraction: float = _f(
+        0.5,
+        "Share of the protocol iterations over which lambda moves from energy_anneal_from to "
+        "energy_weight (in (0, 1]; read only when energy_anneal_from > 0).",
+        role="condition",
+    )
     energy_kind: str = _f(
         "torque_sq",
         "Phi: 'torque_sq' (sum tau^2 dt), 'work' (sum |tau omega| dt) or 'kinematic' (the "
@@ -485,6 +500,25 @@ def validate(cfg: Config) -> None:
         _need(value >= 0, f"{name}={value}: must be >= 0")
     _validate_rules(cfg)
     _validate_training(cfg)
+    _validate_anneal(cfg)
+
+
+def _validate_anneal(cfg: Config) -> None:
+    """The energy schedule (`energy_anneal_from`, `energy_anneal_fraction`)."""
+    start, frac = cfg.energy_anneal_from, cfg.energy_anneal_fraction
+    _need(
+        math.isfinite(start) and start >= 0,
+        f"energy_anneal_from={start}: must be a finite number >= 0 (0: a constant lambda)",
+    )
+    _need(
+        math.isfinite(frac) and 0 < frac <= 1,
+        f"energy_anneal_fraction={frac}: must be in (0, 1] (0.5: the first half of training)",
+    )
+    _need(
+        start == 0 or cfg.energy_weight > 0,
+        f"energy_anneal_from={start} with energy_weight=0: a geometric schedule needs a "
+        "positive end; set energy_weight > 0 or energy_anneal_from=0",
+    )
 
 
 def _validate_rules(cfg: Config) -> None:

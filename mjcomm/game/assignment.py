@@ -146,7 +146,9 @@ def sort_pair(
         the permutation applied (the identity when the assignment was already sorted).
     """
     first, k = GL.active_window(condition, step)
-    costs = message_costs(game, params, condition, key, first, k, energy_only=energy_only)
+    # the loss's lambda at this step (`GL.energy_weight_at`: constant unless annealed)
+    now = condition._replace(energy_weight=GL.energy_weight_at(condition, step))
+    costs = message_costs(game, params, now, key, first, k, energy_only=energy_only)
     perm = sorted_assignment(costs, condition.probs, first, k)
     offset = game.arm.nq + game.arm.nv + 1
     return relabel(params, perm, offset), relabel_tree(opt_state, perm, offset), perm

@@ -61,8 +61,9 @@ def pair_loss(
     """One iteration's loss for one pair on a fresh batch, and its metrics.
 
     Protocol training: intents from ``condition.probs``, loss = mean cross-entropy + lambda *
-    mean(Phi) / condition.energy_unit; with an intent curriculum, protocol step ``step``
-    (0-based) draws only the k most frequent intents, or the k rarest (`active_window`), Zipf
+    mean(Phi) / condition.energy_unit, lambda that of protocol step ``step`` (0-based;
+    `energy_weight_at`); with an intent curriculum, that step draws only the k most frequent
+    intents, or the k rarest (`active_window`), Zipf
     renormalised over them, and the receiver's logits are masked to them. With
     ``balanced_intents`` the intents are drawn uniformly over those k and each episode's Phi
     is weighted by p_i / u_i, so the penalty is still lambda E_p[Phi] / Phi_unit
@@ -105,7 +106,7 @@ def pair_loss(
     ce = jnp.mean(cross_entropy(logits, intents))
     mean_phi = jnp.mean(episodes.energy)
     expected_phi = jnp.mean(weight[intents] * episodes.energy)
-    penalty = condition.energy_weight * (expected_phi / condition.energy_unit)
+    penalty = energy_weight_at(condition, step) * (expected_phi / condition.energy_unit)
     loss = jnp.where(curriculum, mean_phi / game.energy_unit, ce + penalty)
     metrics = {
         "accuracy": jnp.where(
@@ -117,6 +118,20 @@ def pair_loss(
         "active_intents": k,
     }
     return loss, metrics
+
+
+def energy_weight_at(condition: Condition, step: jax.Array | int) -> jax.Array:
+    """() lambda at protocol step ``step`` (0-based; a step before 0, in the torque curriculum,
+    counts as 0): ``energy_weight`` when ``energy_anneal_from`` is 0, else
+    ``from * (energy_weight / from) ** min(1, step / (fraction * iterations))``, a geometric
+    path from ``energy_anneal_from`` at step 0 to ``energy_weight`` after the first
+    ``energy_anneal_fraction`` of the protocol iterations."""
+    end, start = condition.energy_weight, condition.energy_anneal_from
+    span = jnp.maximum(condition.energy_anneal_fraction * condition.iterations, 1.0)
+    done = jnp.clip(jnp.asarray(step, jnp.float32) / span, 0.0, 1.0)
+    safe = jnp.where(start > 0, start, 1.0)
+    path = safe * (jnp.where(end > 0, end, 1.0) / safe) ** done
+    return jnp.where(start > 0, path, end)
 
 
 def active_window(condition: Condition, step: jax.Array | int) -> tuple[jax.Array, jax.Array]:

@@ -38,7 +38,11 @@ class Condition(NamedTuple):
     Attributes:
         probs: (N_max,) intent probabilities; zero beyond the pair's own ``n_intents``.
         n_intents: () int32, the pair's N (intents >= N do not exist for it).
-        energy_weight: () lambda of the energy penalty.
+        energy_weight: () lambda of the energy penalty (its value at the end of the energy
+            schedule, `mjcomm.game.loss.energy_weight_at`).
+        energy_anneal_from: () lambda at protocol step 0 (0: lambda constant).
+        energy_anneal_fraction: () share of the protocol iterations over which lambda moves
+            geometrically from ``energy_anneal_from`` to ``energy_weight``.
         energy_unit: () Phi_unit (`penalty_unit`), in the units of Phi: the penalty divides Phi
             by it, and energy receivers and observers read Phi in it.
         energy_input: () bool, the receiver reads Phi / Phi_unit instead of the trajectory.
@@ -64,6 +68,8 @@ class Condition(NamedTuple):
     probs: jax.Array
     n_intents: jax.Array
     energy_weight: jax.Array
+    energy_anneal_from: jax.Array
+    energy_anneal_fraction: jax.Array
     energy_unit: jax.Array
     energy_input: jax.Array
     curriculum_iterations: jax.Array
@@ -217,6 +223,8 @@ def make_condition(config: Config, n_max: int, energy_unit: float) -> Condition:
         probs=jnp.asarray(probs, dtype=jnp.float32),
         n_intents=jnp.asarray(config.n_intents, jnp.int32),
         energy_weight=jnp.asarray(config.energy_weight, jnp.float32),
+        energy_anneal_from=jnp.asarray(config.energy_anneal_from, jnp.float32),
+        energy_anneal_fraction=jnp.asarray(config.energy_anneal_fraction, jnp.float32),
         energy_unit=jnp.asarray(energy_unit, jnp.float32),
         energy_input=jnp.asarray(config.receiver_input == "energy"),
         curriculum_iterations=jnp.asarray(config.curriculum_iterations, jnp.int32),
