@@ -106,28 +106,59 @@ def mjcomm_cli(*args, check=True, timeout=900, python=None, cwd=None):
     return proc
 
 
-@pytest.fixture(scope="session")
-def tiny_run(tmp_path_factory):
-    """An uninterrupted CLI run of tests/tiny.toml (150 iterations, checkpoints every 25)."""
-    out = tmp_path_factory.mktemp("runs") / "tiny"
-    mjcomm_cli("train", "--config", TINY, "--out", out, "--quiet")
+def shared_dir(tmp_path_factory, name: str, build) -> Path:
+    """A session fixture's directory built once for all pytest-xdist workers (the pattern of
+    xdist's docs): the first worker to ask runs ``build(path)`` under a lock in the temporary
+    root the workers share; the others wait for it and read the same directory. Its users
+    must only read it."""
+    import fcntl
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # gw0, gw1, ... sit in one session root
+    out, done = root / name, root / f"{name}.done"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not done.is_file():
+            shutil.rmtree(out, ignore_errors=True)  # a build cut short by a failed worker
+            build(out)
+            done.write_text("")
     return out
 
 
 @pytest.fixture(scope="session")
-def tiny_evaluated(tiny_run):
-    """``tiny_run`` after ``mjcomm eval`` with a small observer; (run dir, the eval process)."""
-    proc = mjcomm_cli(
-        "eval",
-        tiny_run,
-        "--set",
-        "observer_iterations=20",
-        "--set",
-        "observer_batch_size=32",
-        "--set",
-        "eval_batch_size=128",
+def tiny_run(tmp_path_factory):
+    """An uninterrupted CLI run of tests/tiny.toml (150 iterations, checkpoints every 25),
+    trained once for the whole session (`shared_dir`): tests only read it."""
+    return shared_dir(
+        tmp_path_factory,
+        "tiny",
+        lambda out: mjcomm_cli("train", "--config", TINY, "--out", out, "--quiet"),
     )
-    return tiny_run, proc
+
+
+@pytest.fixture(scope="session")
+def tiny_evaluated(tiny_run, tmp_path_factory):
+    """A copy of ``tiny_run`` after ``mjcomm eval`` with a small observer, made once for the
+    session (`shared_dir`); (run dir, what eval printed). A copy, so that ``tiny_run`` never
+    changes while other tests read it."""
+
+    def build(out):
+        shutil.copytree(tiny_run, out)
+        proc = mjcomm_cli(
+            "eval",
+            out,
+            "--set",
+            "observer_iterations=20",
+            "--set",
+            "observer_batch_size=32",
+            "--set",
+            "eval_batch_size=128",
+        )
+        (out.parent / "tiny_evaluated.stdout").write_text(proc.stdout)
+
+    out = shared_dir(tmp_path_factory, "tiny_evaluated", build)
+    return out, (out.parent / "tiny_evaluated.stdout").read_text()
 
 
 @pytest.fixture(scope="session")

@@ -66,8 +66,8 @@ def test_bundled_and_paper_configs_validate():
 
 
 def test_eval_writes_every_documented_key(tiny_evaluated):
-    run_dir, proc = tiny_evaluated
-    assert "majority baseline" in proc.stdout and "external observer" in proc.stdout
+    run_dir, printed = tiny_evaluated
+    assert "majority baseline" in printed and "external observer" in printed
     ev = json.loads((run_dir / "eval.json").read_text())
     for key in (
         "majority_baseline",
