@@ -129,9 +129,8 @@ def energy_weight_at(condition: Condition, step: jax.Array | int) -> jax.Array:
     end, start = condition.energy_weight, condition.energy_anneal_from
     span = jnp.maximum(condition.energy_anneal_fraction * condition.iterations, 1.0)
     done = jnp.clip(jnp.asarray(step, jnp.float32) / span, 0.0, 1.0)
-    safe = jnp.where(start > 0, start, 1.0)
-    path = safe * (jnp.where(end > 0, end, 1.0) / safe) ** done
-    return jnp.where(start > 0, path, end)
+    safe = jnp.where(start > 0, start, 1.0)  # validation: start > 0 only with end > 0
+    return jnp.where(start > 0, safe * (end / safe) ** done, end)
 
 
 def active_window(condition: Condition, step: jax.Array | int) -> tuple[jax.Array, jax.Array]:
