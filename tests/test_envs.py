@@ -87,6 +87,9 @@ def test_reset_draws_from_the_task_distribution_and_registry_errors():
         envs.load("nope")
     with pytest.raises(ConfigError, match="n_intents"):
         envs.load("gesture", {"n_intents": 1})
+    # a training schedule of lambda is refused, not silently charged as a constant
+    with pytest.raises(ConfigError, match=r"energy_anneal_from=0.01: an environment charges one"):
+        envs.load("gesture", {"energy_anneal_from": 0.01, "energy_weight": 0.1})
 
 
 def test_the_environment_starts_at_the_held_start_pose():

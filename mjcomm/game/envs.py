@@ -95,6 +95,14 @@ class GestureEnv:
     receiver_params: Any = None
 
     def __post_init__(self):
+        if self.config.energy_anneal_from > 0:
+            # the schedule runs over protocol iterations, which an episode has no notion of;
+            # charging the constant energy_weight instead would ignore it without a word
+            raise C.ConfigError(
+                f"energy_anneal_from={self.config.energy_anneal_from}: an environment charges "
+                "one lambda (energy_weight); set energy_anneal_from = 0 and pass the scheduled "
+                "lambda as energy_weight (mjcomm.game.loss.energy_weight_at gives it per step)"
+            )
         game = G.make_game(load_arm(self.config.arm), self.config)
         object.__setattr__(self, "game", game)
         d0, physics = rollout_physics(game.arm, None, remat=False, linalg=self.config.linalg)
