@@ -38,6 +38,38 @@ def test_sorted_assignment_gives_the_more_frequent_intent_the_cheaper_message():
     assert np.asarray(perm).tolist() == [1, 2, 0]
 
 
+def test_a_sort_applies_only_when_its_gain_exceeds_its_standard_errors():
+    """`significant` by hand: probs (0.5, 0.3, 0.2), costs (3, 1, 2), sorted perm (1, 2, 0).
+    Message 0 goes to intent 2, 1 to 0, 2 to 1, so q = (0.2, 0.5, 0.3), p - q = (0.3, -0.2,
+    -0.1), the gain 0.3*3 - 0.2*1 - 0.1*2 = 0.5 and its sd sqrt(sum ((p - q) s)^2)."""
+    probs = jnp.asarray([0.5, 0.3, 0.2])
+    costs = jnp.asarray([3.0, 1.0, 2.0])
+    perm = A.sorted_assignment(costs, probs, 0, 3)
+    assert np.asarray(perm).tolist() == [1, 2, 0]
+    sems = jnp.asarray([0.5, 0.5, 1.0])
+    sd = np.sqrt((0.3 * 0.5) ** 2 + (0.2 * 0.5) ** 2 + (0.1 * 1.0) ** 2)  # 0.2062
+    assert 0.5 / sd == pytest.approx(2.425, abs=1e-3)
+
+    def sig(z, s=sems, c=costs, first=0, k=3):
+        p = A.sorted_assignment(c, probs, first, k)
+        return np.asarray(A.significant(p, c, s, probs, first, k, z)).tolist()
+
+    assert sig(2.4) == [1, 2, 0]  # 0.5 > 2.4 sd
+    assert sig(2.45) == [0, 1, 2]  # 0.5 < 2.45 sd: kept as it is
+    assert sig(0.0) == [1, 2, 0] and sig(100.0, s=0 * sems) == [1, 2, 0]  # exact costs
+    # already sorted: no gain, the identity at any z
+    assert sig(0.0, c=jnp.asarray([1.0, 2.0, 3.0])) == [0, 1, 2]
+    # a window [0, 2) of a curriculum: intent 2 outside (cost +inf) stays, its sem ignored
+    inf_costs = jnp.asarray([2.0, 1.0, jnp.inf])
+    big = jnp.asarray([0.01, 0.01, 1e6])
+    # gain (0.5 - 0.3) * (2 - 1) = 0.2, sd 0.2 * sqrt(2) * 0.01
+    assert sig(10.0, s=big, c=inf_costs, k=2) == [1, 0, 2]
+    assert sig(80.0, s=big, c=inf_costs, k=2) == [0, 1, 2]
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(C.ConfigError, match=f"assignment_min_z={bad}: must be a finite"):
+            C.validate(C.Config(assignment_min_z=bad))
+
+
 def test_relabel_moves_each_message_with_its_intent_exactly(test_arm):  # not physics under test
     """After relabel(perm), intent i's episode is the old pair's episode of intent perm[i]
     under the same noise (trajectory and energy up to float rounding: the one-hot row sits at
@@ -116,6 +148,27 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(test_arm):
     perm = np.asarray(perm)
     assert perm[2] == 0 and perm[0] == int(jnp.argmin(costs))
     assert sorted(perm.tolist()) == [0, 1, 2]
+    # a gain this large passes a test of 3 standard errors
+    sort_z = check_jit(lambda p, o: A.sort_pair(game, p, o, cond, key, step, min_z=3.0))
+    assert np.asarray(sort_z(params, opt_state)[2]).tolist() == perm.tolist()
+    # every intent's message the same (a silent pair's): their costs differ by noise alone, so
+    # a sort by energy swaps them (and the receiver's prior with them), one that asks for two
+    # standard errors keeps them
+    same = jax.tree_util.tree_map(lambda x: x, params)
+    w = same.sender["layers"][0]["w"]
+    same.sender["layers"][0]["w"] = w.at[offset : offset + 3].set(w[offset + 1])
+    window = GL.active_window(cond, step)
+    energy, sems = A.message_cost_stats(game, same, cond, key, *window, energy_only=True)
+    assert np.all(np.asarray(sems) > 0)
+    assert np.ptp(np.asarray(energy)) < 2 * float(jnp.max(sems))  # they tie within the noise
+
+    def sort_same(z):
+        return check_jit(lambda p, o: A.sort_pair(game, p, o, cond, key, step, True, z))(
+            same, opt_state
+        )[2]
+
+    assert np.asarray(sort_same(0.0)).tolist() != [0, 1, 2]  # moved by noise
+    assert np.asarray(sort_same(2.0)).tolist() == [0, 1, 2]
 
 
 def test_sorted_training_is_learned_training_then_a_sort_after_each_chunk(tiny_setup):

@@ -234,6 +234,13 @@ class Config:
         "Protocol iterations between two assignment steps of a sorted intent_assignment (a "
         "multiple of log_every: the step runs at the end of a training chunk).",
     )
+    assignment_min_z: float = _f(
+        0.0,
+        "A sorted intent_assignment's step applies its permutation only when the sorted cost "
+        "sum_i p_i c_m(i) is lower than the current one by more than this many standard errors "
+        "of that change (the costs are estimated on 32 episodes per intent), so messages whose "
+        "costs differ only by noise are not swapped (0: every step applies its sort).",
+    )
     curriculum_iterations: int = _f(
         0,
         "Torque curriculum: iterations of pre-training senders to minimise energy (0: off).",
@@ -572,6 +579,11 @@ def _validate_training(cfg: Config) -> None:
         or (cfg.assignment_every > 0 and cfg.assignment_every % cfg.log_every == 0),
         f"assignment_every={cfg.assignment_every} is not a positive multiple of "
         f"log_every={cfg.log_every}: change one so that log_every divides it",
+    )
+    _need(
+        math.isfinite(cfg.assignment_min_z) and cfg.assignment_min_z >= 0,
+        f"assignment_min_z={cfg.assignment_min_z}: must be a finite number >= 0 (0: every "
+        "assignment step applies its sort; 2: only a gain of two standard errors)",
     )
     _need(
         cfg.observer_iterations >= 0,

@@ -64,6 +64,24 @@ def message_costs(
     with the training noise, read by the pair's receiver with its logits masked to the window
     [first, first + k) as in training. Messages outside the window come out as +inf.
     """
+    return message_cost_stats(
+        game, params, condition, key, first, k, episodes_per_intent, energy_only
+    )[0]
+
+
+def message_cost_stats(
+    game: G.Game,
+    params: G.PairParams,
+    condition: G.Condition,
+    key: jax.Array,
+    first: jax.Array,
+    k: jax.Array,
+    episodes_per_intent: int = EPISODES_PER_INTENT,
+    energy_only: bool = False,
+) -> tuple[jax.Array, jax.Array]:
+    """`message_costs` and the standard error of each: (costs (N_max,), sems (N_max,)), the
+    sem the episodes' standard deviation over sqrt(episodes_per_intent); +inf and 0 outside
+    the window."""
     n = game.n_intents
     intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), episodes_per_intent)
     ka, ko = jax.random.split(key)
@@ -76,9 +94,11 @@ def message_costs(
         if energy_only
         else GL.cross_entropy(logits, intents) + (condition.energy_weight * energy)
     )
-    per_message = jnp.mean(cost.reshape(n, episodes_per_intent), axis=1)
-    inside = window_mask(n, k, first)
-    return jnp.where(inside & jnp.isfinite(per_message), per_message, jnp.inf)
+    per_episode = cost.reshape(n, episodes_per_intent)
+    per_message = jnp.mean(per_episode, axis=1)
+    sem = jnp.std(per_episode, axis=1, ddof=1) / jnp.sqrt(episodes_per_intent)
+    inside = window_mask(n, k, first) & jnp.isfinite(per_message)
+    return jnp.where(inside, per_message, jnp.inf), jnp.where(inside, sem, 0.0)
 
 
 def sorted_assignment(
@@ -101,6 +121,41 @@ def sorted_assignment(
     frequent = jnp.argsort(jnp.where(inside, -probs, jnp.inf), stable=True)
     chosen = jnp.where(index < k, cheapest, frequent).astype(jnp.int32)
     return index.at[frequent].set(chosen)
+
+
+def significant(
+    perm: jax.Array,
+    costs: jax.Array,
+    sems: jax.Array,
+    probs: jax.Array,
+    first: jax.Array | int,
+    k: jax.Array | int,
+    min_z: float,
+) -> jax.Array:
+    """(N_max,) int32: ``perm`` where it lowers the assigned cost by more than ``min_z``
+    standard errors, else the identity (keep the assignment).
+
+    The gain of moving intent i from message i to message perm[i] is
+    G = sum_i p_i (c_i - c_perm[i]) = sum_m c_m (p_m - q_m), with q_m the probability of the
+    intent that takes message m; the messages' cost estimates are independent, so
+    sd(G) = sqrt(sum_m (p_m - q_m)^2 s_m^2). ``perm`` applies when G > min_z sd(G) and G > 0.
+
+    Args:
+        perm: (N_max,) the sorted assignment (`sorted_assignment`).
+        costs, sems: (N_max,) each message's cost and its standard error (`message_cost_stats`).
+        probs: (N_max,) the intents' probabilities.
+        first, k: the window of intents (outside it perm[i] = i).
+        min_z: the standard errors a gain must exceed.
+    """
+    n = costs.shape[0]
+    index = jnp.arange(n, dtype=jnp.int32)
+    inside = window_mask(n, k, first)
+    q = jnp.zeros_like(probs).at[perm].set(probs)  # q[perm[i]] = p_i
+    weight = jnp.where(inside, probs - q, 0.0)
+    gain = jnp.sum(weight * jnp.where(inside, costs, 0.0))
+    sd = jnp.sqrt(jnp.sum(jnp.square(weight * sems)))
+    keep = (gain > 0) & (gain > min_z * sd)
+    return jnp.where(keep, perm, index).astype(jnp.int32)
 
 
 def relabel(params: G.PairParams, perm: jax.Array, intent_offset: int) -> G.PairParams:
@@ -136,10 +191,12 @@ def sort_pair(
     key: jax.Array,
     step: jax.Array,
     energy_only: bool = False,
+    min_z: float = 0.0,
 ) -> tuple[G.PairParams, Any, jax.Array]:
     """One pair's assignment step after protocol step ``step`` (0-based): its messages'
     costs over that step's window (`message_costs`; ``energy_only``: their energies alone),
-    sorted onto the intents by frequency.
+    sorted onto the intents by frequency; with ``min_z`` > 0, only when the sort's gain
+    exceeds ``min_z`` standard errors (`significant`).
 
     Returns:
         (params, opt_state, perm (N_max,)): the relabelled pair, its relabelled Adam state and
@@ -148,7 +205,9 @@ def sort_pair(
     first, k = GL.active_window(condition, step)
     # the loss's lambda at this step (`GL.energy_weight_at`: constant unless annealed)
     now = condition._replace(energy_weight=GL.energy_weight_at(condition, step))
-    costs = message_costs(game, params, now, key, first, k, energy_only=energy_only)
+    costs, sems = message_cost_stats(game, params, now, key, first, k, energy_only=energy_only)
     perm = sorted_assignment(costs, condition.probs, first, k)
+    if min_z > 0:
+        perm = significant(perm, costs, sems, condition.probs, first, k, min_z)
     offset = game.arm.nq + game.arm.nv + 1
     return relabel(params, perm, offset), relabel_tree(opt_state, perm, offset), perm

@@ -137,7 +137,7 @@ def make_trainer(game: G.Game, init_params: Callable | None = None) -> Trainer:
         key = jax.random.fold_in(state.key, 11)
         energy_only = c.intent_assignment == "energy_sorted"
         params, opt_state, _ = A.sort_pair(
-            game, state.params, state.opt_state, cond, key, step, energy_only
+            game, state.params, state.opt_state, cond, key, step, energy_only, c.assignment_min_z
         )
         return G.tree_where(protocol, state._replace(params=params, opt_state=opt_state), state)
 
