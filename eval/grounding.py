@@ -224,6 +224,7 @@ def row(name: str, variant: str, cfg, ev: dict, summary: dict | None = None) -> 
         "intent_weighting": cfg.intent_weighting,
         "other_play": cfg.other_play,
         "intent_assignment": cfg.intent_assignment,
+        "assignment_min_z": cfg.assignment_min_z,
         "curriculum_credit": cfg.curriculum_credit,
         "energy_weight": cfg.energy_weight,
         "energy_anneal_from": cfg.energy_anneal_from,
@@ -333,6 +334,7 @@ METHOD_KEY_DEFAULTS = {
     "intent_assignment": "learned",
     "curriculum_credit": "all",
     "energy_anneal_from": 0.0,
+    "assignment_min_z": 0.0,
 }
 """The method keys a row written before they existed trained with (and `_method` leaves out
 where they take these values)."""

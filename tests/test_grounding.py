@@ -62,6 +62,11 @@ def test_each_study_is_one_valid_grid_of_the_variants_it_names():
     assert row["energy_anneal_from"] == grounding.ANNEAL_FROM < row["energy_weight"]
     assert grounding.method_of(row) == "annealed_mirror_frequency_disturbance"
     assert "energy_anneal_from" not in annealed["mirror_frequency_disturbance_n5_lam0.1"]
+    # a sort held to its noise is a --set of the method's: named as what differs
+    assert (
+        grounding.method_of({**row, "assignment_min_z": 2.0})
+        == "annealed_mirror_frequency_disturbance + assignment_min_z=2.0"
+    )
 
 
 @pytest.mark.parametrize(
