@@ -137,10 +137,10 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(test_arm):
     opt_state = optax.adam(0.1).init(params)
     step = jnp.asarray(cfg.iterations - 1)
     key = jax.random.PRNGKey(5)
-    costs = A.message_costs(game, params, cond, key, *GL.active_window(cond, step))
+    costs, _ = A.message_costs(game, params, cond, key, *GL.active_window(cond, step))
     assert int(jnp.argmax(costs)) == 0
     # the cost is the cross-entropy (log 3: the receiver reads nothing) + lambda (1) x energy
-    energy = A.message_costs(
+    energy, _ = A.message_costs(
         game, params, cond, key, *GL.active_window(cond, step), energy_only=True
     )
     assert_allclose(np.asarray(costs - energy), np.log(3), rtol=1e-5)
@@ -158,7 +158,7 @@ def test_sort_pair_gives_an_expensive_message_to_the_rarest_intent(test_arm):
     w = same.sender["layers"][0]["w"]
     same.sender["layers"][0]["w"] = w.at[offset : offset + 3].set(w[offset + 1])
     window = GL.active_window(cond, step)
-    energy, sems = A.message_cost_stats(game, same, cond, key, *window, energy_only=True)
+    energy, sems = A.message_costs(game, same, cond, key, *window, energy_only=True)
     assert np.all(np.asarray(sems) > 0)
     assert np.ptp(np.asarray(energy)) < 2 * float(jnp.max(sems))  # they tie within the noise
 

@@ -56,32 +56,16 @@ def message_costs(
     k: jax.Array,
     episodes_per_intent: int = EPISODES_PER_INTENT,
     energy_only: bool = False,
-) -> jax.Array:
-    """(N_max,) each message's expected cost in nats: cross-entropy + lambda Phi / Phi_unit
-    (``energy_only``: its energy alone, Phi / Phi_unit).
+) -> tuple[jax.Array, jax.Array]:
+    """(costs, sems), each (N_max,): each message's expected cost in nats, cross-entropy +
+    lambda Phi / Phi_unit (``energy_only``: its energy alone, Phi / Phi_unit), and that
+    estimate's standard error (the episodes' standard deviation over
+    sqrt(episodes_per_intent)).
 
     Message m is what the pair does for intent m now: ``episodes_per_intent`` episodes of it,
     with the training noise, read by the pair's receiver with its logits masked to the window
-    [first, first + k) as in training. Messages outside the window come out as +inf.
+    [first, first + k) as in training. Messages outside the window come out as +inf (sem 0).
     """
-    return message_cost_stats(
-        game, params, condition, key, first, k, episodes_per_intent, energy_only
-    )[0]
-
-
-def message_cost_stats(
-    game: G.Game,
-    params: G.PairParams,
-    condition: G.Condition,
-    key: jax.Array,
-    first: jax.Array,
-    k: jax.Array,
-    episodes_per_intent: int = EPISODES_PER_INTENT,
-    energy_only: bool = False,
-) -> tuple[jax.Array, jax.Array]:
-    """`message_costs` and the standard error of each: (costs (N_max,), sems (N_max,)), the
-    sem the episodes' standard deviation over sqrt(episodes_per_intent); +inf and 0 outside
-    the window."""
     n = game.n_intents
     intents = jnp.repeat(jnp.arange(n, dtype=jnp.int32), episodes_per_intent)
     ka, ko = jax.random.split(key)
@@ -142,7 +126,7 @@ def significant(
 
     Args:
         perm: (N_max,) the sorted assignment (`sorted_assignment`).
-        costs, sems: (N_max,) each message's cost and its standard error (`message_cost_stats`).
+        costs, sems: (N_max,) each message's cost and its standard error (`message_costs`).
         probs: (N_max,) the intents' probabilities.
         first, k: the window of intents (outside it perm[i] = i).
         min_z: the standard errors a gain must exceed.
@@ -205,7 +189,7 @@ def sort_pair(
     first, k = GL.active_window(condition, step)
     # the loss's lambda at this step (`GL.energy_weight_at`: constant unless annealed)
     now = condition._replace(energy_weight=GL.energy_weight_at(condition, step))
-    costs, sems = message_cost_stats(game, params, now, key, first, k, energy_only=energy_only)
+    costs, sems = message_costs(game, params, now, key, first, k, energy_only=energy_only)
     perm = sorted_assignment(costs, condition.probs, first, k)
     if min_z > 0:
         perm = significant(perm, costs, sems, condition.probs, first, k, min_z)
